@@ -1,0 +1,34 @@
+"""Shared test fixtures: paths to ../shared data (a failure in CI when missing, a skip elsewhere)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("R3_SHARED", REPO.parent / "shared"))
+
+
+def shared_path(relative: str) -> Path:
+    """A file under ../shared: fails in CI (CI=true) when missing, skips on a developer machine."""
+    path = SHARED / relative
+    if not path.exists():
+        message = f"{path} is missing (the shared data folder must sit beside the repository)"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(message)
+        pytest.skip(message)
+    return path
+
+
+@pytest.fixture(scope="session")
+def release_archive() -> Path:
+    """The real R3 light release archive, ../shared/data/r3-light.tar.gz."""
+    return shared_path("data/r3-light.tar.gz")
+
+
+@pytest.fixture(scope="session")
+def real_lidar_dir() -> Path:
+    """Real KITTI sweeps with labelled vehicles, ../shared/data/real-lidar."""
+    return shared_path("data/real-lidar")
