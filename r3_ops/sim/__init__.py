@@ -1,0 +1,1 @@
+"""The driving simulator: scene geometry, LiDAR ray casting, roads, traffic and the MCAP writer."""

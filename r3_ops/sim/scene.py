@@ -1,0 +1,146 @@
+"""Scene geometry the simulated LiDARs can hit at one instant, in the world frame.
+
+World frame: local metres, x east, y north, z up. A scene is a ground heightmap (road crown, slopes,
+curbs as steep steps between cells) plus two primitive kinds: oriented boxes (vehicles, guard rails,
+walls, parked cars) and vertical cylinders (poles, tree trunks and crowns). Each primitive carries a
+:class:`Material` code that sets its LiDAR reflectivity.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+
+class Material(IntEnum):
+    """Surface material codes (uint8 in the arrays below)."""
+
+    ASPHALT = 0
+    LANE_PAINT = 1
+    CONCRETE = 2
+    GRASS = 3
+    VEHICLE = 4
+    METAL = 5
+    WOOD = 6
+    FOLIAGE = 7
+
+
+MATERIAL: dict[str, int] = {m.name.lower(): int(m) for m in Material}
+"""Name -> code, e.g. ``MATERIAL["lane_paint"] == 1``."""
+
+REFLECTIVITY: np.ndarray = np.array(
+    [0.10, 0.75, 0.30, 0.20, 0.45, 0.60, 0.25, 0.15], dtype=np.float32
+)
+"""Diffuse reflectivity (0..1) per :class:`Material` code: asphalt dark, lane paint retroreflective
+bright, vehicle paint / metal in between, vegetation dark. Index with the uint8 material code."""
+
+
+@dataclass(frozen=True)
+class Heightmap:
+    """Ground surface on a regular grid; bilinear between cell centres.
+
+    May be a local window around the ego; rays that leave the window see no ground.
+    """
+
+    x0: float
+    """World x of cell (0, 0)'s centre, m."""
+    y0: float
+    """World y of cell (0, 0)'s centre, m."""
+    resolution_m: float
+    """Cell size (square cells), m."""
+    height_m: np.ndarray
+    """(ny, nx) float32 ground height at cell centres, m (row = y index, column = x index)."""
+    material: np.ndarray
+    """(ny, nx) uint8 :class:`Material` code per cell."""
+
+    def __post_init__(self) -> None:
+        if self.height_m.ndim != 2 or self.height_m.shape[0] < 2 or self.height_m.shape[1] < 2:
+            raise ValueError(f"Heightmap: height_m must be (ny, nx) with ny, nx >= 2, got {self.height_m.shape}")
+        if self.material.shape != self.height_m.shape:
+            raise ValueError(
+                f"Heightmap: material shape {self.material.shape} != height_m shape {self.height_m.shape}"
+            )
+        if not self.resolution_m > 0:
+            raise ValueError(f"Heightmap: resolution_m must be > 0, got {self.resolution_m}")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(ny, nx)."""
+        return self.height_m.shape  # type: ignore[return-value]
+
+    def height_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Bilinear ground height at world points (clamped to the grid's edge), m."""
+        ny, nx = self.shape
+        u = np.clip((np.asarray(x, dtype=np.float64) - self.x0) / self.resolution_m, 0.0, nx - 1.0)
+        v = np.clip((np.asarray(y, dtype=np.float64) - self.y0) / self.resolution_m, 0.0, ny - 1.0)
+        i = np.minimum(u.astype(np.int64), nx - 2)
+        j = np.minimum(v.astype(np.int64), ny - 2)
+        fu, fv = u - i, v - j
+        h = self.height_m
+        return ((h[j, i] * (1 - fu) + h[j, i + 1] * fu) * (1 - fv)
+                + (h[j + 1, i] * (1 - fu) + h[j + 1, i + 1] * fu) * fv)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Everything a sweep can hit at one instant, world frame."""
+
+    ground: Heightmap
+    boxes: np.ndarray
+    """(N, 7) float64: cx, cy, z_bottom, length, width, height (m), yaw (rad, ccw from +x)."""
+    box_material: np.ndarray
+    """(N,) uint8 :class:`Material` codes."""
+    cylinders: np.ndarray
+    """(M, 5) float64: cx, cy, z_bottom, radius, height (m); vertical axis."""
+    cylinder_material: np.ndarray
+    """(M,) uint8 :class:`Material` codes."""
+
+    def __post_init__(self) -> None:
+        if self.boxes.ndim != 2 or self.boxes.shape[1] != 7:
+            raise ValueError(f"Scene: boxes must be (N, 7), got {self.boxes.shape}")
+        if self.cylinders.ndim != 2 or self.cylinders.shape[1] != 5:
+            raise ValueError(f"Scene: cylinders must be (M, 5), got {self.cylinders.shape}")
+        if self.box_material.shape != (self.boxes.shape[0],):
+            raise ValueError(f"Scene: box_material {self.box_material.shape} does not match {len(self.boxes)} boxes")
+        if self.cylinder_material.shape != (self.cylinders.shape[0],):
+            raise ValueError(
+                f"Scene: cylinder_material {self.cylinder_material.shape} does not match "
+                f"{len(self.cylinders)} cylinders"
+            )
+
+
+def empty_boxes() -> np.ndarray:
+    """A (0, 7) float64 box array."""
+    return np.zeros((0, 7), dtype=np.float64)
+
+
+def empty_cylinders() -> np.ndarray:
+    """A (0, 5) float64 cylinder array."""
+    return np.zeros((0, 5), dtype=np.float64)
+
+
+def heightmap_from_function(
+    x0: float,
+    y0: float,
+    nx: int,
+    ny: int,
+    resolution_m: float,
+    height_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    material_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
+) -> Heightmap:
+    """Sample vectorised ``height_fn(x, y) -> m`` and ``material_fn(x, y) -> code`` at cell centres.
+
+    ``x``, ``y`` passed to both are (ny, nx) float64 world coordinates of the cell centres; cell
+    (0, 0) is at (x0, y0), cell (j, i) at (x0 + i * resolution_m, y0 + j * resolution_m).
+    """
+    xs = x0 + resolution_m * np.arange(nx, dtype=np.float64)
+    ys = y0 + resolution_m * np.arange(ny, dtype=np.float64)
+    gx, gy = np.meshgrid(xs, ys)
+    height = np.broadcast_to(np.asarray(height_fn(gx, gy), dtype=np.float32), (ny, nx)).copy()
+    material = np.broadcast_to(np.asarray(material_fn(gx, gy)), (ny, nx)).astype(np.uint8)
+    if not np.all(np.isfinite(height)):
+        raise ValueError("heightmap_from_function: height_fn returned non-finite heights")
+    return Heightmap(float(x0), float(y0), float(resolution_m), height, material)
