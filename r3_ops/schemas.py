@@ -111,3 +111,12 @@ OBJECT_LISTS = pa.schema([
     ("iterations", pa.int32()),
 ])
 """Detected vehicles per frame."""
+
+TABLE_SCHEMAS: dict[str, pa.Schema] = {
+    "point_clouds": POINT_CLOUDS,
+    "ego_states": EGO_STATES,
+    "tracks": TRACKS,
+    "ground_truth": GROUND_TRUTH,
+    "object_lists": OBJECT_LISTS,
+}
+"""Declared schemas by table name (tables not listed keep the schema their stage produces)."""

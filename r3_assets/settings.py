@@ -1,0 +1,53 @@
+"""Configuration from the environment, read once when the definitions load.
+
+| variable | meaning | default |
+|---|---|---|
+| ``R3_DATA`` | data root URI (local folder or ``s3://...``) | ``./data`` |
+| ``R3_RAW`` | a folder of your own MCAP logs: ``raw_logs`` then only observes them | unset: simulate into ``<root>/raw`` |
+| ``R3_PRESET`` | simulator preset for ``raw_logs`` (``tiny``, ``small``, ``paper``) | ``small`` |
+| ``R3_SEED`` | simulator seed | ``0`` |
+| ``R3_RELEASE`` | the R3 light release: its ``dataset/`` folder or the ``.tar.gz`` | ``../shared/data/r3-light.tar.gz`` |
+| ``R3_TRAINING`` | training preset: ``full`` (SPEC section 7) or ``quick`` (few epochs, for tests) | ``full`` |
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@dataclass(frozen=True)
+class Settings:
+    data_root: str
+    raw_folder: str | None
+    preset: str
+    seed: int
+    release_path: str
+    training: str
+
+    @property
+    def simulate(self) -> bool:
+        """True when ``raw_logs`` runs the simulator (no user folder configured)."""
+        return self.raw_folder is None
+
+
+def load_settings() -> Settings:
+    """The settings in force now (environment variables, then defaults)."""
+    preset = os.environ.get("R3_PRESET", "small")
+    if preset not in ("tiny", "small", "paper"):
+        raise ValueError(f"R3_PRESET={preset!r}: expected tiny, small or paper")
+    training = os.environ.get("R3_TRAINING", "full")
+    if training not in ("full", "quick"):
+        raise ValueError(f"R3_TRAINING={training!r}: expected full or quick")
+    return Settings(
+        data_root=os.environ.get("R3_DATA", "./data"),
+        raw_folder=os.environ.get("R3_RAW") or None,
+        preset=preset,
+        seed=int(os.environ.get("R3_SEED", "0")),
+        release_path=os.environ.get("R3_RELEASE",
+                                    str(REPO.parent / "shared" / "data" / "r3-light.tar.gz")),
+        training=training,
+    )

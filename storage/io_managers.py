@@ -1,0 +1,112 @@
+"""Dagster IO managers: tables as partitioned Parquet, models as binary artefacts.
+
+Asset key ``[source, table]`` decides the place (:mod:`storage.layout`). A partitioned asset's
+output goes to its partition folder; an unpartitioned one to ``<root>/<source>/<table>.parquet``.
+Inputs load as ``polars.LazyFrame`` scans (every mapped upstream partition at once), so a stage
+reads only the columns and frames it asks for.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import dagster as dg
+import polars as pl
+import pyarrow as pa
+
+from r3_ops.schemas import TABLE_SCHEMAS
+from storage.layout import DataRoot
+from storage.parquet import (read_bytes, read_manifest, scan_partitions, write_bytes_atomic,
+                             write_partition, write_table_atomic)
+
+
+def _source_table(context: dg.OutputContext | dg.InputContext) -> tuple[str, str]:
+    path = context.asset_key.path
+    if len(path) != 2:
+        raise ValueError(f"asset key {context.asset_key.to_user_string()!r}: expected "
+                         f"<source>/<table>")
+    return path[0], path[1]
+
+
+def _schema_of(table: str, obj: object) -> pa.Schema:
+    if table in TABLE_SCHEMAS:
+        return TABLE_SCHEMAS[table]
+    if isinstance(obj, pl.DataFrame):
+        return obj.to_arrow().schema
+    if isinstance(obj, pa.Table):
+        return obj.schema
+    raise ValueError(f"table {table!r} has no declared schema; a stream needs one")
+
+
+class ParquetIOManager(dg.ConfigurableIOManager):
+    """Tables (pyarrow / polars, or a stream of per-frame pyarrow tables) as Parquet."""
+
+    root: str
+
+    @property
+    def data_root(self) -> DataRoot:
+        return DataRoot(self.root)
+
+    def handle_output(self, context: dg.OutputContext,
+                      obj: pa.Table | pl.DataFrame | Iterable[pa.Table] | None) -> None:
+        if obj is None:
+            return
+        source, table = _source_table(context)
+        root = self.data_root
+        if not context.has_asset_partitions:
+            frame = obj if isinstance(obj, (pa.Table, pl.DataFrame)) else pa.concat_tables(obj)
+            path = root.result_path(source, f"{table}.parquet")
+            write_table_atomic(root, path, frame)
+            rows = frame.num_rows if isinstance(frame, pa.Table) else frame.height
+            context.add_output_metadata({"path": dg.MetadataValue.path(root.uri_of(path)),
+                                         "rows": dg.MetadataValue.int(rows)})
+            return
+        scenarios: tuple[str, ...] = tuple(context.definition_metadata.get("scenarios", ()))
+        written = write_partition(root, source, table, context.asset_partition_key, obj,
+                                  _schema_of(table, obj), scenarios=scenarios)
+        context.add_output_metadata({
+            "path": dg.MetadataValue.path(written.path),
+            "rows": dg.MetadataValue.int(written.rows),
+            "bytes": dg.MetadataValue.int(written.bytes),
+            "files": dg.MetadataValue.int(len(written.files)),
+        })
+
+    def load_input(self, context: dg.InputContext) -> pl.LazyFrame:
+        source, table = _source_table(context)
+        root = self.data_root
+        if not context.has_asset_partitions:
+            path = root.result_path(source, f"{table}.parquet")
+            read_bytes(root, path)  # clear error when missing
+            return pl.scan_parquet(root.uri_of(path))
+        keys = context.asset_partition_keys
+        schema = TABLE_SCHEMAS.get(table)
+        if schema is None:
+            manifest = read_manifest(root, source, table, keys[0])
+            if manifest is None:
+                raise FileNotFoundError(f"{source}/{table} partition {keys[0]!r} has not been "
+                                        f"materialized under {root.uri}")
+            directory = root.partition_dir(source, table, keys[0])
+            schema = pl.scan_parquet(f"{root.uri_of(directory)}/{manifest['files'][0]}") \
+                .collect_schema().to_arrow() if manifest["files"] else pa.schema([])
+        return scan_partitions(root, source, table, keys, schema)
+
+
+class ArtefactIOManager(dg.ConfigurableIOManager):
+    """Binary artefacts (serialised models) at ``<root>/<source>/models/<table>.bin``."""
+
+    root: str
+
+    def _path(self, context: dg.OutputContext | dg.InputContext) -> tuple[DataRoot, str]:
+        source, table = _source_table(context)
+        root = DataRoot(self.root)
+        return root, root.path(source, "models", f"{table}.bin")
+
+    def handle_output(self, context: dg.OutputContext, obj: bytes) -> None:
+        root, path = self._path(context)
+        write_bytes_atomic(root, path, obj)
+        context.add_output_metadata({"path": dg.MetadataValue.path(root.uri_of(path)),
+                                     "bytes": dg.MetadataValue.int(len(obj))})
+
+    def load_input(self, context: dg.InputContext) -> bytes:
+        root, path = self._path(context)
+        return read_bytes(root, path)

@@ -1,0 +1,218 @@
+"""Parquet tables: atomic partition writes and lazy reads.
+
+A partition is written into ``<root>/.staging/<token>/`` first, one file per scenario (row groups
+of whole frames for frame-batched input), with a ``_manifest.json`` written last; the staged
+directory then replaces the old partition by rename. A run killed half way leaves the previous
+good partition in place and only a stale staging folder behind (swept on the next write).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import uuid
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+import polars as pl
+import pyarrow as pa
+import pyarrow.fs as pafs
+import pyarrow.parquet as pq
+
+from storage.layout import DataRoot
+
+MANIFEST = "_manifest.json"
+STALE_STAGING_S = 6 * 3600.0
+
+
+@dataclass(frozen=True)
+class WrittenPartition:
+    """What a partition write produced."""
+
+    path: str
+    rows: int
+    bytes: int
+    scenarios: tuple[str, ...]
+    files: tuple[str, ...]
+
+
+def _writer_options(schema: pa.Schema) -> dict:
+    floats = [f.name for f in schema if pa.types.is_floating(f.type)]
+    return {"compression": "zstd", "use_byte_stream_split": floats or False,
+            "write_statistics": True}
+
+
+def _as_batches(data: pa.Table | pl.DataFrame | Iterable[pa.Table]) -> Iterator[pa.Table]:
+    if isinstance(data, pl.DataFrame):
+        data = data.to_arrow()
+    if isinstance(data, pa.Table):
+        if data.num_rows == 0:
+            return
+        scenarios = data.column("scenario")
+        # split per scenario, keeping the input order of scenarios
+        for name in dict.fromkeys(scenarios.to_pylist()):
+            yield data.filter(pa.compute.equal(scenarios, name))
+        return
+    yield from data
+
+
+def write_partition(root: DataRoot, source: str, table: str, partition_key: str,
+                    data: pa.Table | pl.DataFrame | Iterable[pa.Table], schema: pa.Schema,
+                    scenarios: Iterable[str] = ()) -> WrittenPartition:
+    """Write one table partition atomically.
+
+    ``data`` is a whole table (split per scenario) or a stream of tables, each one row group
+    (e.g. one frame of points), grouped by scenario. Every batch is cast to ``schema``; a batch
+    that does not fit raises ``ValueError`` naming the table and partition, and nothing is
+    replaced. ``scenarios`` names scenarios that must get a file even when they have no rows.
+    """
+    fs = root.filesystem
+    _sweep_staging(root)
+    token = f"{int(time.time())}-{uuid.uuid4().hex[:12]}"
+    stage = root.staging_dir(token)
+    fs.create_dir(stage, recursive=True)
+    files: dict[str, str] = {}
+    rows = 0
+    writer: pq.ParquetWriter | None = None
+    current: str | None = None
+    options = _writer_options(schema)
+    try:
+        for batch in _as_batches(data):
+            if batch.num_rows == 0:
+                continue
+            try:
+                batch = batch.select(schema.names).cast(schema)
+            except (KeyError, pa.ArrowInvalid, pa.ArrowNotImplementedError) as error:
+                raise ValueError(f"{source}/{table} partition {partition_key!r}: batch does not "
+                                 f"match the table schema: {error}") from error
+            scenario = batch.column("scenario")[0].as_py()
+            if scenario != current:
+                if writer is not None:
+                    writer.close()
+                if scenario in files:
+                    raise ValueError(f"{source}/{table} partition {partition_key!r}: batches of "
+                                     f"scenario {scenario!r} are not contiguous")
+                current = scenario
+                files[scenario] = f"scenario={scenario}/part-0.parquet"
+                fs.create_dir(f"{stage}/scenario={scenario}", recursive=True)
+                writer = pq.ParquetWriter(f"{stage}/{files[scenario]}", schema, filesystem=fs,
+                                          **options)
+            writer.write_table(batch, row_group_size=max(batch.num_rows, 1))
+            rows += batch.num_rows
+        if writer is not None:
+            writer.close()
+            writer = None
+        for scenario in scenarios:
+            if scenario not in files:
+                files[scenario] = f"scenario={scenario}/part-0.parquet"
+                fs.create_dir(f"{stage}/scenario={scenario}", recursive=True)
+                pq.write_table(schema.empty_table(), f"{stage}/{files[scenario]}",
+                               filesystem=fs, **options)
+        size = sum(fs.get_file_info(f"{stage}/{f}").size for f in files.values())
+        manifest = {"source": source, "table": table, "partition_key": partition_key,
+                    "rows": rows, "bytes": size, "files": sorted(files.values()),
+                    "schema": schema.to_string(show_schema_metadata=False)}
+        with fs.open_output_stream(f"{stage}/{MANIFEST}") as out:
+            out.write(json.dumps(manifest, indent=1).encode())
+        target = root.partition_dir(source, table, partition_key)
+        _replace_dir(fs, stage, target, root.staging_dir(f"{token}-old"))
+    except BaseException:
+        if writer is not None:
+            writer.close()
+        fs.delete_dir(stage) if _exists(fs, stage) else None
+        raise
+    return WrittenPartition(path=root.uri_of(target), rows=rows, bytes=size,
+                            scenarios=tuple(sorted(files)), files=tuple(sorted(files.values())))
+
+
+def _exists(fs: pafs.FileSystem, path: str) -> bool:
+    return fs.get_file_info(path).type != pafs.FileType.NotFound
+
+
+def _replace_dir(fs: pafs.FileSystem, stage: str, target: str, trash: str) -> None:
+    parent = target.rsplit("/", 1)[0]
+    fs.create_dir(parent, recursive=True)
+    if _exists(fs, target):
+        fs.move(target, trash)
+        fs.move(stage, target)
+        fs.delete_dir(trash)
+    else:
+        fs.move(stage, target)
+
+
+def _sweep_staging(root: DataRoot) -> None:
+    """Remove staging folders of writes that died more than a few hours ago."""
+    fs = root.filesystem
+    base = root.path(".staging")
+    if not _exists(fs, base):
+        return
+    now = time.time()
+    for info in fs.get_file_info(pafs.FileSelector(base)):
+        started = info.base_name.split("-", 1)[0]
+        if started.isdigit() and now - int(started) > STALE_STAGING_S:
+            fs.delete_dir(info.path)
+
+
+def read_manifest(root: DataRoot, source: str, table: str, partition_key: str) -> dict | None:
+    """The manifest of a committed partition, or None when it was never written."""
+    fs = root.filesystem
+    path = f"{root.partition_dir(source, table, partition_key)}/{MANIFEST}"
+    if not _exists(fs, path):
+        return None
+    with fs.open_input_stream(path) as stream:
+        return json.loads(stream.read())
+
+
+def scan_partitions(root: DataRoot, source: str, table: str, partition_keys: Iterable[str],
+                    schema: pa.Schema) -> pl.LazyFrame:
+    """A lazy polars scan over committed partitions (hive columns location, road_type,
+    hazards added). A partition never written raises ``FileNotFoundError`` naming it."""
+    files: list[str] = []
+    for key in partition_keys:
+        manifest = read_manifest(root, source, table, key)
+        if manifest is None:
+            raise FileNotFoundError(f"{source}/{table} partition {key!r} has not been "
+                                    f"materialized under {root.uri}")
+        directory = root.partition_dir(source, table, key)
+        files += [root.uri_of(f"{directory}/{name}") for name in manifest["files"]]
+    empty = pl.from_arrow(schema.empty_table())
+    if not files:
+        return empty.lazy()
+    return pl.scan_parquet(files, hive_partitioning=True, schema=empty.schema,
+                           hive_schema={"location": pl.String, "road_type": pl.String,
+                                        "hazards": pl.String, "scenario": pl.String},
+                           missing_columns="insert", extra_columns="ignore")
+
+
+def write_bytes_atomic(root: DataRoot, path: str, payload: bytes) -> None:
+    """Write a whole file under a temporary name, then rename it into place."""
+    fs = root.filesystem
+    parent = path.rsplit("/", 1)[0]
+    fs.create_dir(parent, recursive=True)
+    temporary = f"{path}.tmp-{uuid.uuid4().hex[:8]}"
+    try:
+        with fs.open_output_stream(temporary) as out:
+            out.write(payload)
+        fs.move(temporary, path)
+    except BaseException:
+        if _exists(fs, temporary):
+            fs.delete_file(temporary)
+        raise
+
+
+def read_bytes(root: DataRoot, path: str) -> bytes:
+    """A whole file's bytes (``FileNotFoundError`` naming the path when absent)."""
+    fs = root.filesystem
+    if not _exists(fs, path):
+        raise FileNotFoundError(f"{root.uri_of(path)} does not exist")
+    with fs.open_input_stream(path) as stream:
+        return stream.read()
+
+
+def write_table_atomic(root: DataRoot, path: str, table: pa.Table | pl.DataFrame) -> None:
+    """One unpartitioned Parquet file, atomically."""
+    if isinstance(table, pl.DataFrame):
+        table = table.to_arrow()
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, **_writer_options(table.schema))
+    write_bytes_atomic(root, path, sink.getvalue().to_pybytes())
