@@ -1,0 +1,3 @@
+# Simulator ground truth at one instant (10 Hz): every vehicle box, never read by perception.
+std_msgs/Header header   # stamp: the front-left sweep time it belongs to; frame_id: base_link
+Object[] objects
