@@ -399,8 +399,8 @@ def _read_frames(store: _DirectoryStore | _ArchiveStore, scenario: ReleaseScenar
             object_rows.append(row)
             object_frames.append(frame)
 
-    _check_finite(store, scenario, ego, "ego keys", EGO_KEYS)
-    _check_finite(store, scenario, np.where(has_lanes[:, None], lanes, 0.0), "lane coefficients",
+    _check_finite(store, scenario, ego, "ego key", EGO_KEYS)
+    _check_finite(store, scenario, np.where(has_lanes[:, None], lanes, 0.0), "lane coefficient",
                   LANE_COLUMNS)
     frames = np.arange(1, n + 1, dtype=np.int32)
     ego_columns: dict[str, Any] = {
@@ -424,7 +424,7 @@ def _read_frames(store: _DirectoryStore | _ArchiveStore, scenario: ReleaseScenar
     fields = np.array([r[:-2] for r in object_rows], dtype=np.float64).reshape(-1, 8)
     object_frame_array = np.array(object_frames, dtype=np.int32)
     if len(object_rows):
-        _check_finite(store, scenario, fields, "object fields", OBJECT_FIELDS,
+        _check_finite(store, scenario, fields, "object field", OBJECT_FIELDS,
                       frame_of_row=object_frame_array)
     ages = np.array([r[-2] for r in object_rows], dtype=np.int64)
     ids = np.array([r[-1] for r in object_rows], dtype=np.int64)
@@ -450,6 +450,6 @@ def _check_finite(store: _DirectoryStore | _ArchiveStore, scenario: ReleaseScena
     row, column = (int(i[0]) for i in np.nonzero(bad))
     frame = int(frame_of_row[row]) if frame_of_row is not None else row + 1
     where = store.describe(scenario.folder, f"data/{frame:06d}.json")
-    value = values[row, column]
+    value = float(values[row, column])
     raise ValueError(f"{where}: frame {frame}: {what} {names[column]!r} is {value!r} "
                      f"(non-finite values are not repaired)")
