@@ -135,6 +135,7 @@ def heightmap_from_function(
 
     ``x``, ``y`` passed to both are (ny, nx) float64 world coordinates of the cell centres; cell
     (0, 0) is at (x0, y0), cell (j, i) at (x0 + i * resolution_m, y0 + j * resolution_m).
+    The returned arrays are read-only, which lets the ray caster cache derived data per heightmap.
     """
     xs = x0 + resolution_m * np.arange(nx, dtype=np.float64)
     ys = y0 + resolution_m * np.arange(ny, dtype=np.float64)
@@ -143,4 +144,6 @@ def heightmap_from_function(
     material = np.broadcast_to(np.asarray(material_fn(gx, gy)), (ny, nx)).astype(np.uint8)
     if not np.all(np.isfinite(height)):
         raise ValueError("heightmap_from_function: height_fn returned non-finite heights")
+    height.setflags(write=False)
+    material.setflags(write=False)
     return Heightmap(float(x0), float(y0), float(resolution_m), height, material)

@@ -1,0 +1,618 @@
+"""VLP-16 Hi-Res ray caster: one full 360-degree sweep against a :class:`~r3_ops.sim.scene.Scene`.
+
+Model (SPEC section 4):
+
+- 16 lasers at the listed elevations, fired in that order (the order is the ``ring`` index), 2.304 us
+  apart; ``azimuth_steps`` firing cycles per revolution at ``rate_hz``. The head spins clockwise seen
+  from above (as a Velodyne does), starting at ``start_azimuth_deg`` (sensor frame, ccw from +x); a
+  point's ``time`` is its firing time since the sweep start, and each laser's azimuth includes its
+  in-cycle firing offset.
+- Each ray returns the nearest of: the ground heightmap (bilinear surface between cell centres, solved
+  exactly per cell after a two-level max-height traversal, so curbs' steep steps show), oriented boxes
+  (slab test), vertical cylinders (side and caps). ``occluders`` block rays and return nothing (the
+  ego body). A hit closer than ``min_range_m`` or farther than ``max_range_m`` gives no return.
+- Range noise (Gaussian, ``range_noise_m``), quantisation (``range_quantum_m``), random dropout.
+- Intensity (0..255): ``255 * reflectivity(material) * (ambient + (1 - ambient) * cos(incidence))``.
+- The sweep uses one pose (no motion distortion within the sweep: the caller passes the pose at the
+  sweep's middle if it wants the average).
+
+Objects are culled per azimuth bin (sensor-frame azimuth intervals of their bounding corners), so a
+ray only tests the few objects in its direction. All per-ray work runs in one numba kernel.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from functools import lru_cache
+from types import MappingProxyType
+
+import numpy as np
+from numba import njit
+
+from r3_ops.sim.scene import REFLECTIVITY, Scene
+
+POINT_DTYPE = np.dtype([
+    ("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"), ("ring", "<u2"), ("time", "<f4"),
+])
+"""One LiDAR return in the sensor frame (the PointCloud2 layout of SPEC section 3)."""
+
+OCCLUDER_MATERIAL = 255
+"""Internal material code of boxes that block rays without returning (never in a :class:`Scene`)."""
+
+_LASER_FIRING_S = 2.304e-6
+"""VLP-16 time between two consecutive lasers of one firing cycle, s."""
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """Velodyne VLP-16 Hi-Res sensor model."""
+
+    elevations_deg: tuple[float, ...] = (
+        -10.00, 0.67, -8.67, 2.00, -7.33, 3.33, -6.00, 4.67,
+        -4.67, 6.00, -3.33, 7.33, -2.00, 8.67, -0.67, 10.00,
+    )
+    """Laser elevations in firing order (index = ring), deg."""
+    azimuth_steps: int = 1800
+    """Firing cycles per revolution (0.2 deg at 10 Hz)."""
+    rate_hz: float = 10.0
+    """Revolutions per second, Hz."""
+    start_azimuth_deg: float = 180.0
+    """Sensor-frame azimuth (ccw from +x) of the sweep's first firing, deg; 180 = cut behind."""
+    max_range_m: float = 100.0
+    """Farthest return, m."""
+    min_range_m: float = 0.5
+    """Nearest return (closer hits block the ray and return nothing), m."""
+    range_noise_m: float = 0.015
+    """Gaussian range noise standard deviation, m."""
+    range_quantum_m: float = 0.002
+    """Range resolution: ranges are rounded to multiples of this, m."""
+    dropout: float = 0.005
+    """Probability that a ray with a hit returns nothing, 0..1."""
+    intensity_ambient: float = 0.2
+    """Share of the intensity independent of the angle of incidence, 0..1."""
+    azimuth_bins: int = 360
+    """Culling bins per revolution (performance only; results do not depend on it)."""
+    ground_block_cells: int = 8
+    """Cells per side of a ground max-height block (performance only)."""
+    version: str = "1"
+
+    def __post_init__(self) -> None:
+        if len(self.elevations_deg) < 1 or self.azimuth_steps < 1 or self.rate_hz <= 0:
+            raise ValueError(f"LidarConfig: need lasers, azimuth_steps >= 1, rate_hz > 0; got {self}")
+        if not 0 < self.min_range_m < self.max_range_m:
+            raise ValueError(f"LidarConfig: need 0 < min_range_m < max_range_m, got {self.min_range_m}, "
+                             f"{self.max_range_m}")
+        if not 0 <= self.dropout < 1:
+            raise ValueError(f"LidarConfig: dropout must be in [0, 1), got {self.dropout}")
+
+    @property
+    def rays_per_sweep(self) -> int:
+        """Lasers x azimuth steps (28,800 for the default)."""
+        return len(self.elevations_deg) * self.azimuth_steps
+
+
+VLP16_HIRES = LidarConfig()
+
+
+def _pose(x: float, y: float, z: float, yaw_deg: float) -> np.ndarray:
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    pose = np.eye(4)
+    pose[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    pose[:3, 3] = (x, y, z)
+    pose.setflags(write=False)
+    return pose
+
+
+@dataclass(frozen=True)
+class SensorRig:
+    """The ego car's body envelope and LiDAR mounts, in base_link.
+
+    base_link: x forward, y left, z up, origin on the ground under the rear-axle centre.
+    """
+
+    body: tuple[float, float, float, float, float, float]
+    """x_min, x_max, y_min, y_max, z_min, z_max of the ego body box, m (z_min below the ground so
+    nothing under the car can be seen)."""
+    mounts: Mapping[str, np.ndarray] = field(default_factory=dict)
+    """Sensor name -> 4x4 ``base_link <- sensor`` transform (sensor x forward, y left, z up)."""
+
+    def __post_init__(self) -> None:
+        x0, x1, y0, y1, _, _ = self.body
+        for name, pose in self.mounts.items():
+            px, py, _ = np.asarray(pose)[:3, 3]
+            if x0 < px < x1 and y0 < py < y1:
+                raise ValueError(f"SensorRig: mount {name!r} at ({px:.2f}, {py:.2f}) is inside the body box")
+
+
+# Hyundai Ioniq: length 4.47 m, width 1.82 m, height 1.45 m, wheelbase 2.70 m, rear overhang 0.80 m.
+# The three VLP-16 sit just outside the body's corners (front) and rear face, 0.55-0.65 m high,
+# yawed outwards: each front sensor sees about 270 degrees, the rear one about 180.
+DEFAULT_RIG = SensorRig(
+    body=(-0.80, 3.67, -0.91, 0.91, -0.20, 1.45),
+    mounts=MappingProxyType({
+        "front_left": _pose(3.72, 0.96, 0.62, 45.0),
+        "front_right": _pose(3.72, -0.96, 0.62, -45.0),
+        "rear": _pose(-0.86, 0.0, 0.58, 180.0),
+    }),
+)
+
+
+def ego_body_box(world_from_base: np.ndarray, rig: SensorRig) -> np.ndarray:
+    """The ego body as a (1, 7) occluder box in the world (cx, cy, z_bottom, length, width, height, yaw).
+
+    Boxes only carry yaw; under pitch or roll the box's vertical extent is widened to enclose the
+    tilted body (its footprint is kept, so the sensors stay outside).
+    """
+    x0, x1, y0, y1, z0, z1 = rig.body
+    pose = np.asarray(world_from_base, dtype=np.float64)
+    corners = np.array([[x, y, z, 1.0] for x in (x0, x1) for y in (y0, y1) for z in (z0, z1)])
+    world = corners @ pose.T
+    centre = pose @ np.array([(x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2, 1.0])
+    yaw = float(np.arctan2(pose[1, 0], pose[0, 0]))
+    z_bottom, z_top = float(world[:, 2].min()), float(world[:, 2].max())
+    return np.array([[centre[0], centre[1], z_bottom, x1 - x0, y1 - y0, z_top - z_bottom, yaw]])
+
+
+@lru_cache(maxsize=8)
+def _ray_table(config: LidarConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Sensor-frame unit directions (n, 3), azimuths (n,), rings (n,), times (n,), azimuth bins (n,)."""
+    steps, lasers = config.azimuth_steps, len(config.elevations_deg)
+    cycle_s = 1.0 / (config.rate_hz * steps)
+    step_rad = 2.0 * np.pi / steps
+    ring = np.tile(np.arange(lasers, dtype=np.uint16), steps)
+    cycle = np.repeat(np.arange(steps, dtype=np.float64), lasers)
+    time = cycle * cycle_s + ring * _LASER_FIRING_S
+    azimuth = np.radians(config.start_azimuth_deg) - step_rad * (time / cycle_s)
+    azimuth = np.mod(azimuth + np.pi, 2.0 * np.pi) - np.pi
+    elevation = np.radians(np.asarray(config.elevations_deg, dtype=np.float64))[ring]
+    direction = np.stack([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth),
+                          np.sin(elevation)], axis=1)
+    bins = _azimuth_bin(azimuth, config.azimuth_bins)
+    for array in (direction, azimuth, ring, time, bins):
+        array.setflags(write=False)
+    return direction, azimuth, ring, time.astype(np.float32), bins
+
+
+def _azimuth_bin(azimuth: np.ndarray, n_bins: int) -> np.ndarray:
+    return np.minimum(((azimuth + np.pi) * (n_bins / (2.0 * np.pi))).astype(np.int64), n_bins - 1)
+
+
+@njit(cache=True)
+def _block_max(height: np.ndarray, block: int) -> np.ndarray:
+    """Max corner height of each block of ``block`` x ``block`` bilinear cells (cells between centres)."""
+    ny, nx = height.shape
+    nby = (ny - 2) // block + 1
+    nbx = (nx - 2) // block + 1
+    out = np.empty((nby, nbx), dtype=np.float32)
+    for bj in range(nby):
+        j_end = min((bj + 1) * block, ny - 1)
+        for bi in range(nbx):
+            i_end = min((bi + 1) * block, nx - 1)
+            m = -np.inf
+            for j in range(bj * block, j_end + 1):
+                for i in range(bi * block, i_end + 1):
+                    if height[j, i] > m:
+                        m = height[j, i]
+            out[bj, bi] = m
+    return out
+
+
+_BLOCK_CACHE: list = [None, 0, None]
+"""Last read-only height array, its block size and its block maxima (three sensors share a ground)."""
+
+
+def _ground_blocks(height: np.ndarray, block: int) -> np.ndarray:
+    """Block maxima of ``height``, cached for read-only arrays (writable ones may change between calls)."""
+    if not height.flags.writeable:
+        cached, cached_block, block_max = _BLOCK_CACHE
+        if cached is height and cached_block == block:
+            return block_max
+        block_max = _block_max(height, block)
+        _BLOCK_CACHE[:] = [height, block, block_max]
+        return block_max
+    return _block_max(height, block)
+
+
+@njit(cache=True)
+def _cull(boxes: np.ndarray, cylinders: np.ndarray, sensor_from_world: np.ndarray, max_range: float,
+          n_bins: int) -> tuple[np.ndarray, np.ndarray]:
+    """CSR lists of object indices per azimuth bin (boxes first, then cylinders offset by N)."""
+    n_box = boxes.shape[0]
+    n_obj = n_box + cylinders.shape[0]
+    lo = np.zeros(n_obj, dtype=np.int64)
+    count = np.zeros(n_obj, dtype=np.int64)  # bins covered, 0 = culled
+    corners = np.empty((8, 3))
+    for k in range(n_obj):
+        if k < n_box:
+            cx, cy, zb, length, width, height, yaw = boxes[k]
+            c, s = np.cos(yaw), np.sin(yaw)
+            hl, hw = 0.5 * length, 0.5 * width
+            m = 0
+            for a in (-1.0, 1.0):
+                for b in (-1.0, 1.0):
+                    for zz in (zb, zb + height):
+                        corners[m, 0] = cx + c * a * hl - s * b * hw
+                        corners[m, 1] = cy + s * a * hl + c * b * hw
+                        corners[m, 2] = zz
+                        m += 1
+            radius = np.sqrt(hl * hl + hw * hw + 0.25 * height * height)
+            cz = zb + 0.5 * height
+        else:
+            cx, cy, zb, r, height = cylinders[k - n_box]
+            m = 0
+            for a in (-1.0, 1.0):
+                for b in (-1.0, 1.0):
+                    for zz in (zb, zb + height):
+                        corners[m, 0] = cx + a * r
+                        corners[m, 1] = cy + b * r
+                        corners[m, 2] = zz
+                        m += 1
+            radius = np.sqrt(2.0 * r * r + 0.25 * height * height)
+            cz = zb + 0.5 * height
+        R = sensor_from_world
+        scx = R[0, 0] * cx + R[0, 1] * cy + R[0, 2] * cz + R[0, 3]
+        scy = R[1, 0] * cx + R[1, 1] * cy + R[1, 2] * cz + R[1, 3]
+        scz = R[2, 0] * cx + R[2, 1] * cy + R[2, 2] * cz + R[2, 3]
+        if np.sqrt(scx * scx + scy * scy + scz * scz) - radius > max_range:
+            continue
+        if np.sqrt(scx * scx + scy * scy) <= radius:
+            lo[k] = 0
+            count[k] = n_bins
+            continue
+        phi_c = np.arctan2(scy, scx)
+        rel_min, rel_max = np.inf, -np.inf
+        for m in range(8):
+            px = R[0, 0] * corners[m, 0] + R[0, 1] * corners[m, 1] + R[0, 2] * corners[m, 2] + R[0, 3]
+            py = R[1, 0] * corners[m, 0] + R[1, 1] * corners[m, 1] + R[1, 2] * corners[m, 2] + R[1, 3]
+            rel = np.arctan2(py, px) - phi_c
+            if rel > np.pi:
+                rel -= 2.0 * np.pi
+            elif rel < -np.pi:
+                rel += 2.0 * np.pi
+            rel_min = min(rel_min, rel)
+            rel_max = max(rel_max, rel)
+        b_lo = int(np.floor((phi_c + rel_min - 1e-6 + np.pi) * n_bins / (2.0 * np.pi)))
+        b_hi = int(np.floor((phi_c + rel_max + 1e-6 + np.pi) * n_bins / (2.0 * np.pi)))
+        lo[k] = b_lo
+        count[k] = min(b_hi - b_lo + 1, n_bins)
+    per_bin = np.zeros(n_bins + 1, dtype=np.int64)
+    for k in range(n_obj):
+        for q in range(count[k]):
+            per_bin[(lo[k] + q) % n_bins + 1] += 1
+    for b in range(n_bins):
+        per_bin[b + 1] += per_bin[b]
+    items = np.empty(per_bin[n_bins], dtype=np.int64)
+    fill = per_bin[:n_bins].copy()
+    for k in range(n_obj):
+        for q in range(count[k]):
+            b = (lo[k] + q) % n_bins
+            items[fill[b]] = k
+            fill[b] += 1
+    return per_bin, items
+
+
+@njit(cache=True)
+def _patch_hit(ox, oy, oz, dx, dy, dz, t0, t1, x0, y0, inv_res, height, result):
+    """First ground crossing of the ray in [t0, t1], walking the bilinear cells it crosses.
+
+    Writes (t, cell u, cell v, i, j) into ``result`` and returns True on a hit.
+    """
+    ny, nx = height.shape
+    u_start = (ox + dx * t0 - x0) * inv_res
+    v_start = (oy + dy * t0 - y0) * inv_res
+    du, dv = dx * inv_res, dy * inv_res
+    i = min(max(int(np.floor(u_start)), 0), nx - 2)
+    j = min(max(int(np.floor(v_start)), 0), ny - 2)
+    step_i = 1 if du > 0 else -1
+    step_j = 1 if dv > 0 else -1
+    if du != 0.0:
+        next_u = (i + (1 if du > 0 else 0) - u_start) / du + t0
+        delta_u = abs(1.0 / du)
+    else:
+        next_u = np.inf
+        delta_u = np.inf
+    if dv != 0.0:
+        next_v = (j + (1 if dv > 0 else 0) - v_start) / dv + t0
+        delta_v = abs(1.0 / dv)
+    else:
+        next_v = np.inf
+        delta_v = np.inf
+    s0 = t0
+    while s0 < t1:
+        s1 = min(next_u, next_v, t1)
+        h00 = height[j, i]
+        h10 = height[j, i + 1]
+        h01 = height[j + 1, i]
+        h11 = height[j + 1, i + 1]
+        z0 = oz + dz * s0
+        z1 = oz + dz * s1
+        top = max(max(h00, h10), max(h01, h11))
+        if min(z0, z1) <= top:
+            pu = (ox + dx * s0 - x0) * inv_res - i
+            pv = (oy + dy * s0 - y0) * inv_res - j
+            a = h10 - h00
+            b = h01 - h00
+            c = h00 - h10 - h01 + h11
+            qa = -c * du * dv
+            qb = dz - (a * du + b * dv + c * (pu * dv + pv * du))
+            qc = z0 - (h00 + a * pu + b * pv + c * pu * pv)
+            length = s1 - s0
+            tau = -1.0
+            if qc <= 0.0:
+                tau = 0.0
+            elif abs(qa) < 1e-12:
+                if qb < 0.0:
+                    tau = -qc / qb
+            else:
+                disc = qb * qb - 4.0 * qa * qc
+                if disc >= 0.0:
+                    sq = np.sqrt(disc)
+                    q = -0.5 * (qb + sq) if qb >= 0.0 else -0.5 * (qb - sq)
+                    r1 = q / qa
+                    r2 = qc / q if q != 0.0 else np.inf
+                    lo_r, hi_r = min(r1, r2), max(r1, r2)
+                    tau = lo_r if lo_r >= 0.0 else hi_r
+            if 0.0 <= tau <= length:
+                result[0] = s0 + tau
+                result[1] = min(max(pu + du * tau, 0.0), 1.0)
+                result[2] = min(max(pv + dv * tau, 0.0), 1.0)
+                result[3] = i
+                result[4] = j
+                return True
+        if s1 >= t1:
+            break
+        if next_u <= next_v:
+            i += step_i
+            next_u += delta_u
+            if i < 0 or i > nx - 2:
+                break
+        else:
+            j += step_j
+            next_v += delta_v
+            if j < 0 or j > ny - 2:
+                break
+        s0 = s1
+    return False
+
+
+@njit(cache=True)
+def _ground_hit(ox, oy, oz, dx, dy, dz, t_max, x0, y0, inv_res, height, block_max, block, g_min, g_max,
+                result):
+    """First ground hit along the ray before ``t_max``: clip to the grid and to the ground's height
+    band, walk max-height blocks, and solve exactly in the cells of blocks the ray dips into."""
+    ny, nx = height.shape
+    t_lo, t_hi = 0.0, t_max
+    u0, v0 = (ox - x0) * inv_res, (oy - y0) * inv_res
+    du, dv = dx * inv_res, dy * inv_res
+    if du != 0.0:
+        ta, tb = -u0 / du, (nx - 1 - u0) / du
+        t_lo, t_hi = max(t_lo, min(ta, tb)), min(t_hi, max(ta, tb))
+    elif u0 < 0.0 or u0 > nx - 1:
+        return False
+    if dv != 0.0:
+        ta, tb = -v0 / dv, (ny - 1 - v0) / dv
+        t_lo, t_hi = max(t_lo, min(ta, tb)), min(t_hi, max(ta, tb))
+    elif v0 < 0.0 or v0 > ny - 1:
+        return False
+    if dz < 0.0:
+        t_lo = max(t_lo, (g_max - oz) / dz)
+        t_hi = min(t_hi, (g_min - oz) / dz + 1e-6)
+    elif dz > 0.0:
+        t_hi = min(t_hi, (g_max - oz) / dz + 1e-6)
+    elif oz > g_max:
+        return False
+    if t_lo >= t_hi:
+        return False
+    # block-level walk (blocks of `block` x `block` cells)
+    nby, nbx = block_max.shape
+    inv_b = 1.0 / block
+    bu0 = (u0 + du * t_lo) * inv_b
+    bv0 = (v0 + dv * t_lo) * inv_b
+    bdu, bdv = du * inv_b, dv * inv_b
+    bi = min(max(int(np.floor(bu0)), 0), nbx - 1)
+    bj = min(max(int(np.floor(bv0)), 0), nby - 1)
+    if bdu != 0.0:
+        next_u = (bi + (1 if bdu > 0 else 0) - bu0) / bdu + t_lo
+        delta_u = abs(1.0 / bdu)
+    else:
+        next_u = np.inf
+        delta_u = np.inf
+    if bdv != 0.0:
+        next_v = (bj + (1 if bdv > 0 else 0) - bv0) / bdv + t_lo
+        delta_v = abs(1.0 / bdv)
+    else:
+        next_v = np.inf
+        delta_v = np.inf
+    s0 = t_lo
+    while s0 < t_hi:
+        s1 = min(next_u, next_v, t_hi)
+        if min(oz + dz * s0, oz + dz * s1) <= block_max[bj, bi]:
+            if _patch_hit(ox, oy, oz, dx, dy, dz, s0, s1, x0, y0, inv_res, height, result):
+                return True
+        if s1 >= t_hi:
+            break
+        if next_u <= next_v:
+            bi += 1 if bdu > 0 else -1
+            next_u += delta_u
+            if bi < 0 or bi >= nbx:
+                break
+        else:
+            bj += 1 if bdv > 0 else -1
+            next_v += delta_v
+            if bj < 0 or bj >= nby:
+                break
+        s0 = s1
+    return False
+
+
+@njit(cache=True)
+def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_material, cylinders,
+          cylinder_material, per_bin, items, x0, y0, resolution, height, ground_material, block_max,
+          block, reflectivity, min_range, max_range, quantum, dropout, ambient,
+          out_x, out_y, out_z, out_intensity, keep):
+    n = directions.shape[0]
+    n_box = boxes.shape[0]
+    R = world_from_sensor
+    ox, oy, oz = R[0, 3], R[1, 3], R[2, 3]
+    inv_res = 1.0 / resolution
+    g_min = height.min()
+    g_max = height.max()
+    ny, nx = height.shape
+    result = np.empty(5)
+    box_c = np.cos(boxes[:, 6])
+    box_s = np.sin(boxes[:, 6])
+    count = 0
+    for r in range(n):
+        sx, sy, sz = directions[r, 0], directions[r, 1], directions[r, 2]
+        dx = R[0, 0] * sx + R[0, 1] * sy + R[0, 2] * sz
+        dy = R[1, 0] * sx + R[1, 1] * sy + R[1, 2] * sz
+        dz = R[2, 0] * sx + R[2, 1] * sy + R[2, 2] * sz
+        t_best = max_range + 1.0
+        nx_w, ny_w, nz_w = 0.0, 0.0, 1.0
+        material = -1
+        b = bins[r]
+        for q in range(per_bin[b], per_bin[b + 1]):
+            k = items[q]
+            if k < n_box:
+                c, s = box_c[k], box_s[k]
+                hl, hw, hh = 0.5 * boxes[k, 3], 0.5 * boxes[k, 4], 0.5 * boxes[k, 5]
+                px, py, pz = ox - boxes[k, 0], oy - boxes[k, 1], oz - (boxes[k, 2] + hh)
+                lo = (c * px + s * py, -s * px + c * py, pz)
+                ld = (c * dx + s * dy, -s * dx + c * dy, dz)
+                half = (hl, hw, hh)
+                t_near, t_far, axis, sign = -np.inf, np.inf, -1, 0.0
+                hit = True
+                for ax in range(3):
+                    if abs(ld[ax]) < 1e-12:
+                        if abs(lo[ax]) > half[ax]:
+                            hit = False
+                            break
+                    else:
+                        ta = (-half[ax] - lo[ax]) / ld[ax]
+                        tb = (half[ax] - lo[ax]) / ld[ax]
+                        if ta > tb:
+                            ta, tb = tb, ta
+                        if ta > t_near:
+                            t_near, axis = ta, ax
+                            sign = -1.0 if ld[ax] > 0 else 1.0
+                        t_far = min(t_far, tb)
+                        if t_near > t_far:
+                            hit = False
+                            break
+                if hit and 0.0 < t_near < t_best:
+                    t_best = t_near
+                    material = box_material[k]
+                    if axis == 0:
+                        nx_w, ny_w, nz_w = sign * c, sign * s, 0.0
+                    elif axis == 1:
+                        nx_w, ny_w, nz_w = -sign * s, sign * c, 0.0
+                    else:
+                        nx_w, ny_w, nz_w = 0.0, 0.0, sign
+            else:
+                m = k - n_box
+                ccx, ccy, zb, rad, hgt = cylinders[m, 0], cylinders[m, 1], cylinders[m, 2], cylinders[m, 3], \
+                    cylinders[m, 4]
+                px, py = ox - ccx, oy - ccy
+                qa = dx * dx + dy * dy
+                qb = 2.0 * (px * dx + py * dy)
+                qc = px * px + py * py - rad * rad
+                if qc > 0.0 and qa > 1e-18:
+                    disc = qb * qb - 4.0 * qa * qc
+                    if disc >= 0.0:
+                        t = (-qb - np.sqrt(disc)) / (2.0 * qa)
+                        z = oz + dz * t
+                        if 0.0 < t < t_best and zb <= z <= zb + hgt:
+                            t_best = t
+                            material = cylinder_material[m]
+                            nx_w, ny_w, nz_w = (px + t * dx) / rad, (py + t * dy) / rad, 0.0
+                for cap_z, cap_n in ((zb, -1.0), (zb + hgt, 1.0)):
+                    if dz != 0.0 and (oz - cap_z) * cap_n > 0.0:
+                        t = (cap_z - oz) / dz
+                        if 0.0 < t < t_best:
+                            ex, ey = px + t * dx, py + t * dy
+                            if ex * ex + ey * ey <= rad * rad:
+                                t_best = t
+                                material = cylinder_material[m]
+                                nx_w, ny_w, nz_w = 0.0, 0.0, cap_n
+        if _ground_hit(ox, oy, oz, dx, dy, dz, min(t_best, max_range), x0, y0, inv_res, height, block_max,
+                       block, g_min, g_max, result):
+            t_best = result[0]
+            fu, fv = result[1], result[2]
+            i, j = int(result[3]), int(result[4])
+            h00, h10, h01, h11 = height[j, i], height[j, i + 1], height[j + 1, i], height[j + 1, i + 1]
+            gx = ((h10 - h00) * (1.0 - fv) + (h11 - h01) * fv) * inv_res
+            gy = ((h01 - h00) * (1.0 - fu) + (h11 - h10) * fu) * inv_res
+            norm = np.sqrt(gx * gx + gy * gy + 1.0)
+            nx_w, ny_w, nz_w = -gx / norm, -gy / norm, 1.0 / norm
+            material = ground_material[min(j + int(fv + 0.5), ny - 1), min(i + int(fu + 0.5), nx - 1)]
+        if material < 0 or material == 255 or t_best < min_range or t_best > max_range:
+            continue
+        if uniform[r] < dropout:
+            continue
+        rng_m = t_best + noise[r]
+        rng_m = np.floor(rng_m / quantum + 0.5) * quantum
+        if rng_m < min_range or rng_m > max_range:
+            continue
+        cos_inc = abs(dx * nx_w + dy * ny_w + dz * nz_w)
+        out_x[count] = rng_m * sx
+        out_y[count] = rng_m * sy
+        out_z[count] = rng_m * sz
+        out_intensity[count] = min(255.0, 255.0 * reflectivity[material] * (ambient + (1.0 - ambient) * cos_inc))
+        keep[count] = r
+        count += 1
+    return count
+
+
+def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig, rng: np.random.Generator,
+               occluders: np.ndarray | None = None) -> np.ndarray:
+    """One full 360-degree sweep of a VLP-16 at ``world_from_sensor`` (4x4, world <- sensor).
+
+    Returns a :data:`POINT_DTYPE` array in the sensor frame, in firing order; ``time`` is s since
+    the sweep start. ``occluders`` are (K, 7) boxes (layout of ``Scene.boxes``) that block rays and
+    return nothing, e.g. :func:`ego_body_box`. Draws exactly two arrays of ``config.rays_per_sweep``
+    numbers from ``rng``, so the result is a function of the scene, pose and rng state.
+    """
+    pose = np.ascontiguousarray(world_from_sensor, dtype=np.float64)
+    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+        raise ValueError(f"cast_sweep: world_from_sensor must be a finite 4x4 matrix, got shape {pose.shape}")
+    boxes = np.ascontiguousarray(scene.boxes, dtype=np.float64)
+    box_material = np.ascontiguousarray(scene.box_material, dtype=np.uint8)
+    if occluders is not None and len(occluders):
+        occluders = np.asarray(occluders, dtype=np.float64)
+        if occluders.ndim != 2 or occluders.shape[1] != 7:
+            raise ValueError(f"cast_sweep: occluders must be (K, 7), got {occluders.shape}")
+        boxes = np.ascontiguousarray(np.concatenate([boxes, occluders]))
+        box_material = np.concatenate([box_material, np.full(len(occluders), OCCLUDER_MATERIAL, np.uint8)])
+    cylinders = np.ascontiguousarray(scene.cylinders, dtype=np.float64)
+    cylinder_material = np.ascontiguousarray(scene.cylinder_material, dtype=np.uint8)
+    for name, codes in (("box_material", scene.box_material), ("cylinder_material", cylinder_material)):
+        if len(codes) and int(np.max(codes)) >= len(REFLECTIVITY):
+            raise ValueError(f"cast_sweep: scene {name} has unknown material code {int(np.max(codes))}")
+    ground = scene.ground
+    height = np.ascontiguousarray(ground.height_m, dtype=np.float32)
+    ground_material = np.ascontiguousarray(ground.material, dtype=np.uint8)
+    if int(ground_material.max()) >= len(REFLECTIVITY):
+        raise ValueError(f"cast_sweep: ground material has unknown code {int(ground_material.max())}")
+
+    directions, _, ring, time, bins = _ray_table(config)
+    n = len(directions)
+    noise = rng.standard_normal(n) * config.range_noise_m
+    uniform = rng.random(n)
+    sensor_from_world = np.linalg.inv(pose)
+    per_bin, items = _cull(boxes, cylinders, sensor_from_world, config.max_range_m, config.azimuth_bins)
+    block = int(config.ground_block_cells)
+    block_max = _ground_blocks(height, block)
+
+    points = np.empty(n, dtype=POINT_DTYPE)
+    keep = np.empty(n, dtype=np.int64)
+    count = _cast(directions, bins, noise, uniform, pose, boxes, box_material, cylinders, cylinder_material,
+                  per_bin, items, float(ground.x0), float(ground.y0), float(ground.resolution_m), height,
+                  ground_material, block_max, block, REFLECTIVITY, config.min_range_m, config.max_range_m,
+                  config.range_quantum_m, config.dropout, config.intensity_ambient,
+                  points["x"], points["y"], points["z"], points["intensity"], keep)
+    points = points[:count]
+    kept = keep[:count]
+    points["ring"] = ring[kept]
+    points["time"] = time[kept]
+    return points
