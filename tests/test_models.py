@@ -1,0 +1,210 @@
+"""Models and scores (SPEC section 7): score definitions, OOD behaviour, reproducibility, storage."""
+
+from __future__ import annotations
+
+import io
+import math
+
+import numpy as np
+import polars as pl
+import pytest
+import torch
+from sklearn.metrics import roc_auc_score
+
+from r3_ops import models, plots, scores
+from r3_ops.categories import CATEGORY_NAMES
+
+FAST = models.TrainingConfig(epochs=3, threads=1, isolation_forest_estimators=50)
+
+
+def synthetic_samples(n: int, n_frames: int, seed: int, shift: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Inputs around ``shift`` (unit scale except a few wide dims) and actions that depend on them."""
+    rng = np.random.default_rng(seed)
+    inputs = rng.normal(shift, 1.0, size=(n, models.INPUT_DIMS[n_frames]))
+    inputs[:, :3] *= (5.0, 2.0, 0.5)                      # unequal scales, as speed / deviation
+    actions = np.stack([0.3 * np.tanh(inputs[:, 0]) + 0.05 * rng.normal(size=n),
+                        0.1 * inputs[:, 1] + 0.02 * rng.normal(size=n)], axis=1)
+    return inputs.astype(np.float32), actions.astype(np.float32)
+
+
+def train_arrays(seed: int = 0, n: int = 1200) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    return {k: synthetic_samples(n, k, seed + k) for k in models.FRAMES}
+
+
+@pytest.fixture(scope="module")
+def trained() -> models.ModelSet:
+    return models.train_on_arrays(train_arrays(), "blocked", FAST)
+
+
+def test_mixture_scores_of_two_symmetric_components_match_the_definitions() -> None:
+    # two equally weighted components at +-1 on the first action dim, variance 0.2 on both dims
+    pi = np.array([[0.5, 0.5]])
+    mu = np.array([[[1.0, 0.0], [-1.0, 0.0]]])
+    variance = np.full((1, 2, 2), 0.2)
+    result = scores.mixture_scores(pi, mu, variance)
+    assert result["mdn_epistemic"][0] == pytest.approx(1.0)        # sum_j pi_j ||mu_j - mean||^2
+    assert result["mdn_aleatoric"][0] == pytest.approx(0.4)        # sum_j pi_j tr(Sigma_j)
+    assert result["mdn_pi_entropy"][0] == pytest.approx(math.log(2))
+
+
+def test_single_component_mixture_has_zero_epistemic_and_zero_entropy() -> None:
+    pi = np.array([[1.0, 0.0, 0.0]])
+    mu = np.random.default_rng(1).normal(size=(1, 3, 2))
+    result = scores.mixture_scores(pi, mu, np.ones((1, 3, 2)))
+    assert result["mdn_epistemic"][0] == pytest.approx(0.0, abs=1e-12)
+    assert result["mdn_pi_entropy"][0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_baseline_scoring_flattens_weights_and_takes_max_of_square_roots_over_action_dims() -> None:
+    pi = np.array([[0.9, 0.1]])
+    mu = np.array([[[2.0, 0.5], [0.0, -0.5]]])
+    variance = np.array([[[0.04, 0.09], [0.16, 0.01]]])
+    flat = np.exp(0.1 * pi[0]) / np.exp(0.1 * pi[0]).sum()
+    mean = flat @ mu[0]
+    epistemic = np.sqrt(flat @ (mu[0] - mean) ** 2).max()
+    aleatoric = np.sqrt(flat @ variance[0]).max()
+    result = scores.mixture_scores(pi, mu, variance, baseline=True)
+    assert result["mdn_epistemic"][0] == pytest.approx(epistemic)
+    assert result["mdn_aleatoric"][0] == pytest.approx(aleatoric)
+    assert result["mdn_pi_entropy"][0] == pytest.approx(-(flat * np.log(flat)).sum())
+
+
+def test_ensemble_disagreement_is_the_spread_of_member_means() -> None:
+    means = np.array([[[1.0, 0.0]], [[-1.0, 0.0]], [[0.0, 3.0]], [[0.0, -3.0]]])   # 4 members, 1 frame
+    assert scores.ensemble_disagreement(means)[0] == pytest.approx((1 + 1 + 9 + 9) / 4)
+    agreeing = np.repeat(means[:1], 4, axis=0)
+    assert scores.ensemble_disagreement(agreeing)[0] == pytest.approx(0.0)
+
+
+def test_rank_fusion_is_the_mean_of_normalised_ranks() -> None:
+    first = np.array([10.0, 0.0, 5.0, 7.0])
+    second = np.array([0.1, 0.4, 0.2, 0.3])
+    fused = scores.rank_fusion(first, second)
+    np.testing.assert_allclose(fused, [(4 + 1) / 8, (1 + 4) / 8, (2 + 2) / 8, (3 + 3) / 8])
+    with pytest.raises(ValueError, match="different lengths"):
+        scores.rank_fusion(first, second[:3])
+
+
+def test_out_of_distribution_inputs_get_higher_epistemic_reconstruction_and_classical_scores(
+        trained: models.ModelSet) -> None:
+    for n_frames in models.FRAMES:
+        inside, _ = synthetic_samples(300, n_frames, seed=100 + n_frames)
+        outside, _ = synthetic_samples(300, n_frames, seed=200 + n_frames, shift=6.0)
+        inside_scores = trained.score_inputs(n_frames, inside)
+        outside_scores = trained.score_inputs(n_frames, outside)
+        labels = np.r_[np.zeros(300), np.ones(300)]
+        for name in ("mdn_epistemic", "vae_reconstruction", "ensemble_disagreement",
+                     "isolation_forest", "knn_distance"):
+            auroc = roc_auc_score(labels, np.r_[inside_scores[name], outside_scores[name]])
+            assert auroc > 0.95, (n_frames, name, auroc)
+            assert np.median(outside_scores[name]) > np.median(inside_scores[name]), (n_frames, name)
+
+
+def test_training_twice_with_the_same_seed_gives_the_same_scores(trained: models.ModelSet) -> None:
+    again = models.train_on_arrays(train_arrays(), "blocked", FAST)
+    probe, _ = synthetic_samples(200, 5, seed=7, shift=1.0)
+    for n_frames, inputs in ((1, probe[:, :33]), (5, probe)):
+        first, second = trained.score_inputs(n_frames, inputs), again.score_inputs(n_frames, inputs)
+        for name in scores.SCORE_NAMES:
+            np.testing.assert_allclose(second[name], first[name], rtol=0, atol=1e-6, err_msg=name)
+    assert again.training_curves == trained.training_curves
+
+
+def test_a_different_seed_gives_different_networks(trained: models.ModelSet) -> None:
+    other = models.train_on_arrays(train_arrays(), "blocked",
+                                   models.TrainingConfig(epochs=1, threads=1, seed=1,
+                                                         isolation_forest_estimators=50))
+    probe, _ = synthetic_samples(50, 1, seed=8)
+    difference = np.abs(other.score_inputs(1, probe)["mdn_epistemic"]
+                        - trained.score_inputs(1, probe)["mdn_epistemic"])
+    assert difference.max() > 1e-4
+
+
+def test_serialisation_round_trip_gives_identical_scores(trained: models.ModelSet) -> None:
+    restored = models.ModelSet.from_bytes(trained.to_bytes())
+    assert restored.config == trained.config
+    assert restored.protocol == "blocked"
+    assert restored.training_curves == trained.training_curves
+    assert restored.training_seconds == trained.training_seconds
+    for n_frames in models.FRAMES:
+        probe, _ = synthetic_samples(100, n_frames, seed=9, shift=2.0)
+        first, second = trained.score_inputs(n_frames, probe), restored.score_inputs(n_frames, probe)
+        for name in scores.SCORE_NAMES:
+            np.testing.assert_array_equal(second[name], first[name], err_msg=name)
+    with pytest.raises(ValueError, match="format"):
+        buffer = io.BytesIO()
+        torch.save({"format": "something-else"}, buffer)
+        models.ModelSet.from_bytes(buffer.getvalue())
+
+
+def test_normalisation_uses_expert_training_inputs_by_default_and_abnormal_on_request() -> None:
+    train = train_arrays(n=400)
+    abnormal = {k: synthetic_samples(200, k, seed=50 + k, shift=3.0) for k in models.FRAMES}
+    config = models.TrainingConfig(epochs=1, threads=1, isolation_forest_estimators=10)
+    plain = models.train_on_arrays(train, "paper", config, abnormal)
+    np.testing.assert_allclose(plain.normalisations[1].input_mean, train[1][0].mean(axis=0), atol=1e-5)
+    np.testing.assert_allclose(plain.normalisations[5].input_std, train[5][0].std(axis=0), rtol=1e-4)
+    np.testing.assert_allclose(plain.normalisations[1].target_mean, train[1][1].mean(axis=0), atol=1e-6)
+    both = models.train_on_arrays(train, "paper", models.TrainingConfig(
+        epochs=1, threads=1, isolation_forest_estimators=10, normalisation="expert_abnormal"), abnormal)
+    combined = np.concatenate([train[1][0], abnormal[1][0]])
+    np.testing.assert_allclose(both.normalisations[1].input_mean, combined.mean(axis=0), atol=1e-5)
+    # the classical detectors' reference set stays the expert training inputs
+    assert len(both.reference_inputs[1]) == len(train[1][0])
+
+
+def test_baseline_options_change_the_networks_and_the_scores() -> None:
+    train = train_arrays(n=400)
+    baseline = models.train_on_arrays(train, "paper", models.TrainingConfig(
+        epochs=1, threads=1, isolation_forest_estimators=10, baseline=True))
+    mdn = baseline.networks["mdn_1f"]
+    assert isinstance(mdn.dropout, torch.nn.Dropout) and mdn.dropout.p == 0.25
+    assert not baseline.networks["vae_1f"].kl
+    probe, _ = synthetic_samples(100, 1, seed=3)
+    pi, mu, variance = (t[0].detach().numpy() for t in mdn(torch.from_numpy(
+        baseline.normalisations[1].inputs(probe)).unsqueeze(0)))
+    assert variance.max() <= 1.0 + 1e-6        # sigma = sig_max * sigmoid(.) with sig_max = 1
+    expected = scores.mixture_scores(pi, mu, variance, baseline=True)["mdn_epistemic"]
+    np.testing.assert_allclose(baseline.score_inputs(1, probe)["mdn_epistemic"], expected, rtol=1e-5)
+
+
+def test_training_curve_has_one_loss_per_epoch_and_decreases(trained: models.ModelSet) -> None:
+    assert set(trained.training_curves) == {f"{k}_{n}f" for k in ("mdn", "vae", "ensemble")
+                                            for n in models.FRAMES}
+    for name, curve in trained.training_curves.items():
+        assert len(curve) == FAST.epochs
+        assert curve[-1] < curve[0], name
+    assert all(seconds > 0 for seconds in trained.training_seconds.values())
+
+
+def test_wrong_input_width_is_rejected_with_the_expected_shape(trained: models.ModelSet) -> None:
+    with pytest.raises(ValueError, match=r"expected \(n >= 1, 173\)"):
+        trained.score_inputs(5, np.zeros((4, 33), dtype=np.float32))
+    with pytest.raises(ValueError, match="mdn_1f: inputs have 34 columns; expected 33"):
+        models.train_network("mdn", 1, np.zeros((10, 34), np.float32), np.zeros((10, 2), np.float32), FAST)
+
+
+def test_scores_table_covers_every_score_and_separates_far_abnormal_frames(trained: models.ModelSet) -> None:
+    n = 200
+    expert_1, _ = synthetic_samples(n, 1, seed=31)
+    expert_5, _ = synthetic_samples(n, 5, seed=32)
+    abnormal_1, _ = synthetic_samples(n, 1, seed=33, shift=5.0)
+    abnormal_5, _ = synthetic_samples(n, 5, seed=34, shift=5.0)
+    index = pl.DataFrame({
+        "scenario": [f"s{i // 50}" for i in range(2 * n)], "frame": list(range(2 * n)),
+        "partition_key": ["fmtc/any/expert"] * n + ["fmtc/straight/near_collision"] * n,
+        "is_expert": [True] * n + [False] * n,
+        **{c: [False] * n + [c == "straight_near_collision"] * n for c in CATEGORY_NAMES},
+    })
+    table = scores.scores_table(trained, index, np.r_[expert_1, abnormal_1], np.r_[expert_5, abnormal_5])
+    assert table.columns == [*scores.INDEX_COLUMNS, *scores.score_columns()]
+    assert table.height == 2 * n
+    labels = ~table["is_expert"].to_numpy()
+    for column in ("mdn_epistemic_5f", "vae_reconstruction_1f", "fusion_5f", "knn_distance_5f"):
+        assert roc_auc_score(labels, table[column].to_numpy()) > 0.99, column
+
+
+def test_training_curves_png_is_a_png_image(trained: models.ModelSet) -> None:
+    png = plots.training_curves_png(trained)
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(png) > 10_000
