@@ -1,0 +1,736 @@
+"""MCAP raw-log ingest (SPEC section 3, issue 3): one log -> per-frame point clouds and ego states.
+
+A **frame** is one sweep of the front-left LiDAR; frames are numbered 1, 2, ... in stamp order.
+At each frame's time ``t`` (the sweep's header stamp):
+
+- the other two LiDARs contribute their sweep nearest to ``t``, if it is within
+  ``max_sensor_offset_s``; otherwise the frame is kept and flagged (``has_front_right`` /
+  ``has_rear`` false);
+- the INS (``/ins/fix``, ``/ins/imu``, ``/ins/odom``) is interpolated linearly between the samples
+  bracketing ``t`` (the heading on the circle); when ``t`` is not bracketed by samples at most
+  ``max_ins_gap_s`` apart, the nearest sample is held and the frame is incomplete;
+- the lane models and the decision are the latest message stamped at or before ``t``;
+- points are transformed into ``base_link`` with the extrinsics from ``/tf_static`` (composed
+  along the frame tree when needed; never hard-coded).
+
+Point clouds may be ``sensor_msgs/msg/PointCloud2`` with any field layout, point step, row step
+and endianness the message declares (fields ``x``, ``y``, ``z`` required, any numeric type;
+``intensity`` and ``ring`` optional, 0 when absent), or ``foxglove.PointCloud`` (protobuf; its
+``pose`` is applied before the extrinsics). Any other schema on a LiDAR topic is an error.
+
+The log is read in one streaming pass in log-time order; a frame is assembled once the stream has
+moved ``max_message_delay_s`` past its time, so at most a few frames and the samples around them
+are buffered, whatever the log's length.
+
+Bad input: errors name the file and the topic or frame (``ValueError``); the repairs below are
+documented and counted in :attr:`LogIngest.stats`:
+
+=============================  =================================================================
+``dropped_nonfinite_points``   points with a NaN/inf coordinate or intensity are dropped
+``empty_sweeps``               sweeps with no (finite) point are kept; the frame is incomplete
+``duplicate_messages``         a message whose header stamp equals its topic's previous one is
+                               dropped (the first is kept)
+``out_of_order_messages``      a message whose header stamp is earlier than its topic's previous
+                               one (in log-time order) is dropped; messages merely *written* out
+                               of log-time order are put back in order by the MCAP reader and
+                               need no repair
+``unused_sweeps``              front-right / rear sweeps no frame was matched with
+``unmatched_ground_truth``     ground-truth messages not within ``max_sensor_offset_s`` of a frame
+=============================  =================================================================
+
+Errors: truncated file (no footer / summary), a chunk failing its CRC or its decompression, a
+missing LiDAR / INS / ``/tf_static`` topic, a LiDAR topic with another schema, a cloud without
+``x``/``y``/``z`` or with a layout its data does not fill, a cloud whose frame has no transform to
+``base_link``, a log without the ``r3.scenario`` metadata.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections import deque
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any, NamedTuple
+
+import numpy as np
+import pyarrow as pa
+import zstandard
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+
+from r3_ops.mcap_log import BASE_FRAME, METADATA_NAME, POINT_FIELD_TYPES
+from r3_ops.schemas import EGO_STATES, GROUND_TRUTH, LANE_COLUMNS, LIDAR_TOPICS, POINT_CLOUDS, SENSORS
+
+MAGIC = b"\x89MCAP0\r\n"
+
+POINT_CLOUD2_SCHEMAS = frozenset({"sensor_msgs/msg/PointCloud2", "sensor_msgs/PointCloud2"})
+FOXGLOVE_SCHEMA = "foxglove.PointCloud"
+
+INS_SCHEMAS: dict[str, frozenset[str]] = {
+    "/ins/fix": frozenset({"sensor_msgs/msg/NavSatFix", "sensor_msgs/NavSatFix"}),
+    "/ins/imu": frozenset({"sensor_msgs/msg/Imu", "sensor_msgs/Imu"}),
+    "/ins/odom": frozenset({"nav_msgs/msg/Odometry", "nav_msgs/Odometry"}),
+}
+OPTIONAL_SCHEMAS: dict[str, frozenset[str]] = {
+    "/mobileye/lanes": frozenset({"r3_msgs/msg/LaneArray"}),
+    "/ego/decision": frozenset({"r3_msgs/msg/Decision"}),
+    "/ground_truth/objects": frozenset({"r3_msgs/msg/ObjectArray"}),
+}
+TF_TOPIC = "/tf_static"
+TF_SCHEMAS = frozenset({"tf2_msgs/msg/TFMessage", "tf2_msgs/TFMessage"})
+
+# foxglove.PackedElementField.NumericType -> numpy type (little-endian)
+FOXGLOVE_TYPES: dict[int, str] = {1: "u1", 2: "i1", 3: "u2", 4: "i2", 5: "u4", 6: "i4", 7: "f4",
+                                  8: "f8"}
+
+INTENSITY_NAMES = ("intensity", "i", "reflectivity")
+RING_NAMES = ("ring", "laser_id", "channel")
+
+STAT_KEYS: tuple[str, ...] = (
+    "frames", "points", "incomplete_frames", "dropped_nonfinite_points", "empty_sweeps",
+    "duplicate_messages", "out_of_order_messages", "frames_without_front_right",
+    "frames_without_rear", "frames_without_lanes", "frames_without_ins", "unused_sweeps",
+    "ground_truth_objects", "unmatched_ground_truth", "messages", "bytes",
+)
+
+
+@dataclass(frozen=True)
+class IngestConfig:
+    """Frame assembly parameters (SPEC section 3)."""
+
+    version: str = "1"
+    """Bumped whenever the ingest's output for the same log changes."""
+    max_sensor_offset_s: float = 0.05
+    """s; largest |stamp difference| between a frame's front-left sweep and the front-right /
+    rear sweep (and ground truth) matched to it."""
+    max_ins_gap_s: float = 0.1
+    """s; largest gap between the two INS samples that bracket a frame time for it to count as
+    covered (interpolated); beyond it the nearest sample is held and the frame is incomplete."""
+    max_message_delay_s: float = 0.3
+    """s; how far past a frame's time the stream must have moved (in log time) before the frame
+    is assembled, i.e. the longest header-stamp-to-log-time delay a message may have and still be
+    used. Bounds the buffered frames to about ``10 Hz x (offset + delay)``."""
+
+    def __post_init__(self) -> None:
+        for name in ("max_sensor_offset_s", "max_ins_gap_s", "max_message_delay_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"IngestConfig.{name} must be > 0, got {getattr(self, name)}")
+
+
+class Sweep(NamedTuple):
+    """One decoded LiDAR sweep in ``base_link``, non-finite points already dropped."""
+
+    stamp_ns: int
+    xyz: np.ndarray        # (n, 3) float32, m, base_link
+    intensity: np.ndarray  # (n,) float32
+    ring: np.ndarray       # (n,) uint16
+
+
+class Cloud(NamedTuple):
+    """A decoded point cloud in its own frame (before the extrinsics)."""
+
+    frame_id: str
+    stamp_ns: int
+    xyz: np.ndarray        # (n, 3) float64, m
+    intensity: np.ndarray  # (n,) float32
+    ring: np.ndarray       # (n,) uint16
+    pose: np.ndarray | None  # 4x4 cloud origin in frame_id (foxglove.PointCloud), else None
+
+
+# --------------------------------------------------------------------------------------- decoding
+def _stamp_ns(stamp: Any) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def quaternion_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
+    """3x3 rotation matrix of a quaternion (normalised first)."""
+    q = np.array([x, y, z, w], dtype=np.float64)
+    norm = np.linalg.norm(q)
+    if not norm > 0 or not np.isfinite(norm):
+        raise ValueError(f"quaternion {q.tolist()} cannot be normalised")
+    x, y, z, w = q / norm
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _transform(translation: Any, rotation: Any) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, :3] = quaternion_matrix(rotation.x, rotation.y, rotation.z, rotation.w)
+    m[:3, 3] = (translation.x, translation.y, translation.z)
+    return m
+
+
+def _fields(data: bytes, n_rows: int, n_cols: int, row_step: int, point_step: int,
+            fields: dict[str, tuple[int, str]], byteorder: str, where: str) -> dict[str, np.ndarray]:
+    """Strided views of the named fields (offset, numpy type) of packed point records."""
+    if point_step <= 0 and n_rows * n_cols > 0:
+        raise ValueError(f"{where}: point step {point_step} must be > 0")
+    for name, (offset, kind) in fields.items():
+        if offset < 0 or offset + np.dtype(kind).itemsize > point_step:
+            raise ValueError(f"{where}: field {name!r} at offset {offset} ({kind}) does not fit "
+                             f"in the point step {point_step}")
+    if n_rows * n_cols == 0:
+        return {name: np.empty(0, dtype=byteorder + kind) for name, (_, kind) in fields.items()}
+    if row_step < n_cols * point_step:
+        raise ValueError(f"{where}: row step {row_step} < width {n_cols} x point step {point_step}")
+    needed = (n_rows - 1) * row_step + n_cols * point_step
+    if len(data) < needed:
+        raise ValueError(f"{where}: data has {len(data)} bytes, the layout needs {needed} "
+                         f"({n_rows} x {n_cols} points, point step {point_step}, row step "
+                         f"{row_step})")
+    buffer = np.frombuffer(data, dtype=np.uint8)
+    out = {}
+    for name, (offset, kind) in fields.items():
+        view = np.ndarray(shape=(n_rows, n_cols), dtype=np.dtype(byteorder + kind), buffer=buffer,
+                          offset=offset, strides=(row_step, point_step))
+        out[name] = view.reshape(-1)
+    return out
+
+
+def _assemble(where: str, frame_id: str, stamp_ns: int, available: dict[str, tuple[int, str]],
+              data: bytes, n_rows: int, n_cols: int, row_step: int, point_step: int,
+              byteorder: str, pose: np.ndarray | None) -> Cloud:
+    missing = [axis for axis in "xyz" if axis not in available]
+    if missing:
+        raise ValueError(f"{where}: point cloud has no field {missing} (fields: "
+                         f"{sorted(available)})")
+    wanted = {axis: available[axis] for axis in "xyz"}
+    intensity_name = next((n for n in INTENSITY_NAMES if n in available), None)
+    ring_name = next((n for n in RING_NAMES if n in available), None)
+    if intensity_name:
+        wanted["intensity"] = available[intensity_name]
+    if ring_name:
+        wanted["ring"] = available[ring_name]
+    views = _fields(data, n_rows, n_cols, row_step, point_step, wanted, byteorder, where)
+    n = n_rows * n_cols
+    xyz = np.empty((n, 3), dtype=np.float64)
+    for k, axis in enumerate("xyz"):
+        xyz[:, k] = views[axis]
+    intensity = (views["intensity"].astype(np.float32) if intensity_name
+                 else np.zeros(n, dtype=np.float32))
+    ring = views["ring"].astype(np.uint16) if ring_name else np.zeros(n, dtype=np.uint16)
+    return Cloud(frame_id, stamp_ns, xyz, intensity, ring, pose)
+
+
+def decode_point_cloud2(message: Any, where: str) -> Cloud:
+    """A decoded ``sensor_msgs/msg/PointCloud2`` (any layout it declares) as a :class:`Cloud`.
+
+    ``where`` names the file and topic in error messages."""
+    available: dict[str, tuple[int, str]] = {}
+    for field in message.fields:
+        kind = POINT_FIELD_TYPES.get(int(field.datatype))
+        if kind is None:
+            raise ValueError(f"{where}: field {field.name!r} has unknown PointField datatype "
+                             f"{field.datatype}")
+        available.setdefault(field.name, (int(field.offset), kind))
+    return _assemble(where, message.header.frame_id, _stamp_ns(message.header.stamp), available,
+                     message.data, int(message.height), int(message.width), int(message.row_step),
+                     int(message.point_step), ">" if message.is_bigendian else "<", None)
+
+
+def decode_foxglove_point_cloud(message: Any, where: str) -> Cloud:
+    """A decoded ``foxglove.PointCloud`` (protobuf) as a :class:`Cloud` (its pose kept)."""
+    available: dict[str, tuple[int, str]] = {}
+    for field in message.fields:
+        kind = FOXGLOVE_TYPES.get(int(field.type))
+        if kind is None:
+            raise ValueError(f"{where}: field {field.name!r} has unknown numeric type {field.type}")
+        available.setdefault(field.name, (int(field.offset), kind))
+    stride = int(message.point_stride)
+    data = message.data
+    if stride <= 0:
+        raise ValueError(f"{where}: point stride {stride} must be > 0")
+    if len(data) % stride:
+        raise ValueError(f"{where}: data length {len(data)} is not a multiple of the point stride "
+                         f"{stride}")
+    n = len(data) // stride
+    pose = None
+    if message.HasField("pose"):
+        pose = _transform(message.pose.position, message.pose.orientation)
+    stamp_ns = int(message.timestamp.seconds) * 1_000_000_000 + int(message.timestamp.nanos)
+    return _assemble(where, message.frame_id, stamp_ns, available, data, 1, n, n * stride, stride,
+                     "<", pose)
+
+
+# --------------------------------------------------------------------------------------- frame tree
+class FrameTree:
+    """Static transforms from ``/tf_static``: ``transform(frame)`` is ``base_link <- frame``."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._parent: dict[str, tuple[str, np.ndarray]] = {}
+        self._cache: dict[str, np.ndarray] = {BASE_FRAME: np.eye(4)}
+
+    def add(self, message: Any) -> None:
+        for t in message.transforms:
+            parent, child = t.header.frame_id.lstrip("/"), t.child_frame_id.lstrip("/")
+            self._parent[child] = (parent, _transform(t.transform.translation,
+                                                      t.transform.rotation))
+
+    def transform(self, frame: str, where: str) -> np.ndarray:
+        frame = frame.lstrip("/")
+        cached = self._cache.get(frame)
+        if cached is not None:
+            return cached
+        chain, node = [], frame
+        while node != BASE_FRAME:
+            if node not in self._parent or len(chain) > len(self._parent):
+                raise ValueError(f"{where}: no transform from frame {frame!r} to {BASE_FRAME!r} "
+                                 f"in {TF_TOPIC} (it has children "
+                                 f"{sorted(self._parent)})")
+            parent, m = self._parent[node]
+            chain.append(m)
+            node = parent
+        result = np.eye(4)
+        for m in reversed(chain):
+            result = result @ m
+        self._cache[frame] = result
+        return result
+
+
+# --------------------------------------------------------------------------------------- ingest
+def _heading_from_quaternion(q: Any) -> float:
+    """Heading clockwise from north in [0, 2 pi) of an ENU orientation quaternion."""
+    yaw_enu = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+    return (math.pi / 2 - yaw_enu) % (2 * math.pi)
+
+
+# INS sample vectors: fix (lat, lon); imu (heading, yaw rate, accel lon, accel lat); odom (speed)
+_INS_COLUMNS = {
+    "/ins/fix": ("latitude_deg", "longitude_deg"),
+    "/ins/imu": ("heading_rad", "yaw_rate_rps", "accel_lon_mps2", "accel_lat_mps2"),
+    "/ins/odom": ("speed_mps",),
+}
+_CIRCULAR = {"heading_rad"}
+_EGO_INS_ORDER = ("latitude_deg", "longitude_deg", "heading_rad", "speed_mps", "accel_lon_mps2",
+                  "accel_lat_mps2", "yaw_rate_rps")  # EGO_STATES column order
+
+
+def _ins_values(topic: str, message: Any) -> tuple[float, ...]:
+    if topic == "/ins/fix":
+        return (float(message.latitude), float(message.longitude))
+    if topic == "/ins/imu":
+        return (_heading_from_quaternion(message.orientation), float(message.angular_velocity.z),
+                float(message.linear_acceleration.x), float(message.linear_acceleration.y))
+    return (float(message.twist.twist.linear.x),)
+
+
+def _interpolate(samples: deque, t: int, max_gap_ns: int, circular: tuple[bool, ...]
+                 ) -> tuple[tuple[float, ...], bool]:
+    """Samples ``(stamp, values)`` at time ``t``: linear interpolation (angles on the circle)
+    when bracketed by samples at most ``max_gap_ns`` apart, else the nearest sample held."""
+    if not samples:
+        return (math.nan,) * len(circular), False
+    before = after = None
+    for stamp, values in samples:
+        if stamp <= t:
+            before = (stamp, values)
+        else:
+            after = (stamp, values)
+            break
+    if before is not None and (before[0] == t):
+        return before[1], True
+    if before is None or after is None:
+        nearest = before if after is None else after
+        return nearest[1], False
+    (t0, v0), (t1, v1) = before, after
+    alpha = (t - t0) / (t1 - t0)
+    out = []
+    for a, b, is_angle in zip(v0, v1, circular):
+        if is_angle:
+            delta = (b - a + math.pi) % (2 * math.pi) - math.pi
+            out.append((a + alpha * delta) % (2 * math.pi))
+        else:
+            out.append(a + alpha * (b - a))
+    return tuple(out), (t1 - t0) <= max_gap_ns
+
+
+def _latest(samples: deque, t: int) -> Any:
+    value = None
+    for stamp, item in samples:
+        if stamp > t:
+            break
+        value = item
+    return value
+
+
+def _prune_keep_last_before(samples: deque, threshold: int) -> None:
+    """Drop samples no future frame (time >= threshold) can need: keep the last one at or before
+    the threshold and everything after it."""
+    while len(samples) >= 2 and samples[1][0] <= threshold:
+        samples.popleft()
+
+
+def _string_column(value: str, n: int) -> pa.Array:
+    encoded = value.encode()
+    offsets = np.arange(n + 1, dtype=np.int32) * len(encoded)
+    return pa.StringArray.from_buffers(n, pa.py_buffer(offsets), pa.py_buffer(encoded * n))
+
+
+class LogIngest:
+    """One MCAP log being ingested; see the module docs for the frame assembly rules.
+
+    ``summary``, ``scenario`` and the extrinsics are read on opening (cheap: metadata, summary and
+    the ``/tf_static`` chunk); :meth:`frames` then streams the log once. ``ego_states``,
+    ``ground_truth`` and ``stats`` are complete after :meth:`frames` is exhausted.
+    """
+
+    def __init__(self, path: str | os.PathLike, config: IngestConfig = IngestConfig()) -> None:
+        self.path = Path(path)
+        self.config = config
+        self._file: IO[bytes] = open(self.path, "rb")
+        try:
+            self._open()
+        except BaseException:
+            self._file.close()
+            raise
+        self.ego_states: pa.Table = EGO_STATES.empty_table()
+        self.ground_truth: pa.Table = GROUND_TRUTH.empty_table()
+        self.stats: dict[str, int] = dict.fromkeys(STAT_KEYS, 0)
+        self._consumed = False
+
+    # ----------------------------------------------------------------------------- opening
+    def _open(self) -> None:
+        path = self.path
+        size = self.path.stat().st_size
+        self._file.seek(0)
+        head = self._file.read(len(MAGIC))
+        if head != MAGIC:
+            raise ValueError(f"{path}: not an MCAP file (bad leading magic {head!r})")
+        self._file.seek(max(0, size - len(MAGIC)))
+        if size < 2 * len(MAGIC) or self._file.read(len(MAGIC)) != MAGIC:
+            raise ValueError(f"{path}: truncated MCAP file ({size} bytes, no closing magic); "
+                             f"the log was not finished")
+        self._file.seek(0)
+        self._reader = SeekingReader(
+            self._file, validate_crcs=True,
+            decoder_factories=[Ros2DecoderFactory(), ProtobufDecoderFactory()])
+        try:
+            summary = self._reader.get_summary()
+        except (McapError, ValueError, EOFError) as error:
+            raise ValueError(f"{path}: corrupt or truncated MCAP summary section: {error}") from error
+        if summary is None or not summary.chunk_indexes:
+            raise ValueError(f"{path}: MCAP file has no summary / chunk index (not written by a "
+                             f"finished chunked writer)")
+        self._summary = summary
+        self.summary: dict[str, str] = self._read_metadata()
+        if "data_name" not in self.summary:
+            raise ValueError(f"{path}: metadata {METADATA_NAME!r} has no 'data_name'")
+        self.scenario: str = self.summary["data_name"]
+
+        topics: dict[str, tuple[str, str]] = {}
+        for channel in summary.channels.values():
+            schema = summary.schemas.get(channel.schema_id)
+            topics[channel.topic] = (schema.name if schema else "", channel.message_encoding)
+        self._cloud_kind: dict[str, str] = {}
+        for sensor in SENSORS:
+            topic = LIDAR_TOPICS[sensor]
+            if topic not in topics:
+                raise ValueError(f"{path}: LiDAR topic {topic!r} is missing (topics: "
+                                 f"{sorted(topics)})")
+            schema_name, encoding = topics[topic]
+            if schema_name in POINT_CLOUD2_SCHEMAS and encoding == "cdr":
+                self._cloud_kind[topic] = "ros2"
+            elif schema_name == FOXGLOVE_SCHEMA and encoding == "protobuf":
+                self._cloud_kind[topic] = "foxglove"
+            else:
+                raise ValueError(f"{path}: topic {topic!r} has schema {schema_name!r} "
+                                 f"(encoding {encoding!r}); expected sensor_msgs/msg/PointCloud2 "
+                                 f"(cdr) or foxglove.PointCloud (protobuf)")
+        for topic, accepted in {**INS_SCHEMAS, TF_TOPIC: TF_SCHEMAS}.items():
+            if topic not in topics:
+                raise ValueError(f"{path}: required topic {topic!r} is missing (topics: "
+                                 f"{sorted(topics)})")
+        for topic, accepted in {**INS_SCHEMAS, TF_TOPIC: TF_SCHEMAS, **OPTIONAL_SCHEMAS}.items():
+            if topic in topics and topics[topic][0] not in accepted:
+                raise ValueError(f"{path}: topic {topic!r} has schema {topics[topic][0]!r}; "
+                                 f"expected {' or '.join(sorted(accepted))}")
+        self._topics = [t for t in (*LIDAR_TOPICS.values(), *INS_SCHEMAS, *OPTIONAL_SCHEMAS)
+                        if t in topics]
+        self.tree = FrameTree(path)
+        n_tf = 0
+        for _, channel, _, message in self._guarded(
+                self._reader.iter_decoded_messages(topics=[TF_TOPIC], log_time_order=False)):
+            self.tree.add(message)
+            n_tf += 1
+        if n_tf == 0:
+            raise ValueError(f"{path}: topic {TF_TOPIC!r} has no message; the LiDAR extrinsics "
+                             f"must come from the log")
+
+    def _read_metadata(self) -> dict[str, str]:
+        try:
+            for record in self._reader.iter_metadata():
+                if record.name == METADATA_NAME:
+                    return dict(record.metadata)
+        except (McapError, ValueError, EOFError) as error:
+            raise ValueError(f"{self.path}: corrupt metadata section: {error}") from error
+        raise ValueError(f"{self.path}: no MCAP metadata record {METADATA_NAME!r} (the scenario "
+                         f"summary)")
+
+    def _guarded(self, iterator: Iterator) -> Iterator:
+        """``iterator`` with reader failures (CRC, decompression, truncation) as ValueErrors
+        naming the file and the last good position."""
+        last = "the start"
+        while True:
+            try:
+                item = next(iterator)
+            except StopIteration:
+                return
+            except (McapError, ValueError, EOFError, zstandard.ZstdError, KeyError,
+                    IndexError) as error:
+                raise ValueError(f"{self.path}: corrupt MCAP data after {last}: "
+                                 f"{type(error).__name__}: {error}") from error
+            last = f"topic {item[1].topic!r} at log time {item[2].log_time} ns"
+            yield item
+
+    # ----------------------------------------------------------------------------- streaming
+    def frames(self) -> Iterator[pa.Table]:
+        """One ``POINT_CLOUDS`` table per frame (front-left, then front-right, then rear points,
+        in ``base_link``), in frame order. Single use: the log is streamed once."""
+        if self._consumed:
+            raise ValueError(f"{self.path}: frames() already iterated; open the log again")
+        self._consumed = True
+        try:
+            yield from self._stream()
+        finally:
+            self._file.close()
+
+    def _stream(self) -> Iterator[pa.Table]:
+        cfg = self.config
+        offset_ns = round(cfg.max_sensor_offset_s * 1e9)
+        delay_ns = round(cfg.max_message_delay_s * 1e9)
+        gap_ns = round(cfg.max_ins_gap_s * 1e9)
+        stats = self.stats
+        fl_topic = LIDAR_TOPICS[SENSORS[0]]
+        other_topics = [LIDAR_TOPICS[s] for s in SENSORS[1:]]
+        pending: deque[Sweep] = deque()
+        others: dict[str, deque[Sweep]] = {t: deque() for t in other_topics}
+        ins: dict[str, deque] = {t: deque() for t in INS_SCHEMAS}
+        lanes: deque = deque()
+        decisions: deque = deque()
+        truth: deque = deque()
+        last_stamp: dict[str, int] = {}
+        used: set[tuple[str, int]] = set()
+        ego_rows: list[tuple] = []
+        gt_parts: list[dict[str, np.ndarray]] = []
+        state = {"frame": 0, "first_ns": None, "last_fl_ns": None}
+        circular = {t: tuple(c in _CIRCULAR for c in cols) for t, cols in _INS_COLUMNS.items()}
+
+        def horizon(now_ns: int) -> int:
+            """Earliest frame time any future or pending frame can have."""
+            if pending:
+                return pending[0].stamp_ns
+            lower = now_ns - delay_ns
+            if state["last_fl_ns"] is not None:
+                lower = max(lower, state["last_fl_ns"] + 1)
+            return lower
+
+        def assemble(sweep: Sweep) -> pa.Table:
+            t = sweep.stamp_ns
+            state["frame"] += 1
+            frame = state["frame"]
+            if state["first_ns"] is None:
+                state["first_ns"] = t
+            parts = [(0, sweep)]
+            has = []
+            for index, topic in enumerate(other_topics, start=1):
+                best = None
+                for candidate in others[topic]:
+                    dt = abs(candidate.stamp_ns - t)
+                    if dt <= offset_ns and (best is None or dt < abs(best.stamp_ns - t)):
+                        best = candidate
+                has.append(best is not None)
+                if best is not None:
+                    used.add((topic, best.stamp_ns))
+                    parts.append((index, best))
+            ins_values: dict[str, float] = {}
+            ins_ok = True
+            for topic, cols in _INS_COLUMNS.items():
+                values, ok = _interpolate(ins[topic], t, gap_ns, circular[topic])
+                ins_values.update(zip(cols, values))
+                ins_ok &= ok
+            lane = _latest(lanes, t)
+            decision = _latest(decisions, t)
+            nonempty = all(len(s.intensity) for _, s in parts)
+            complete = all(has) and lane is not None and ins_ok and nonempty
+            stats["frames_without_front_right"] += not has[0]
+            stats["frames_without_rear"] += not has[1]
+            stats["frames_without_lanes"] += lane is None
+            stats["frames_without_ins"] += not ins_ok
+            stats["incomplete_frames"] += not complete
+            lane_values = lane if lane is not None else (None,) * len(LANE_COLUMNS)
+            deviation = (lane[0] + lane[4]) / 2 if lane is not None else None
+            ego_rows.append((frame, (t - state["first_ns"]) / 1e9,
+                             *(ins_values[c] for c in _EGO_INS_ORDER), *lane_values,
+                             deviation, decision, has[0], has[1], lane is not None, complete))
+
+            nearest_truth = None
+            for stamp_ns, objects in truth:
+                dt = abs(stamp_ns - t)
+                if dt <= offset_ns and (nearest_truth is None or dt < abs(nearest_truth[0] - t)):
+                    nearest_truth = (stamp_ns, objects)
+            if nearest_truth is not None:
+                used.add(("/ground_truth/objects", nearest_truth[0]))
+                objects = nearest_truth[1]
+                gt_parts.append({"frame": np.full(len(objects["id"]), frame, np.int32),
+                                 **objects})
+                stats["ground_truth_objects"] += len(objects["id"])
+
+            n = sum(len(s.intensity) for _, s in parts)
+            stats["points"] += n
+            xyz = np.concatenate([s.xyz for _, s in parts]) if n else np.empty((0, 3), np.float32)
+            columns = [
+                _string_column(self.scenario, n),
+                pa.array(np.full(n, frame, dtype=np.int32)),
+                pa.array(np.concatenate([np.full(len(s.intensity), i, np.uint8)
+                                         for i, s in parts])),
+                pa.array(np.ascontiguousarray(xyz[:, 0])),
+                pa.array(np.ascontiguousarray(xyz[:, 1])),
+                pa.array(np.ascontiguousarray(xyz[:, 2])),
+                pa.array(np.concatenate([s.intensity for _, s in parts])),
+                pa.array(np.concatenate([s.ring for _, s in parts])),
+            ]
+            return pa.Table.from_arrays(columns, schema=POINT_CLOUDS)
+
+        def prune(now_ns: int) -> None:
+            h = horizon(now_ns)
+            for topic, buffer in others.items():
+                while buffer and buffer[0].stamp_ns < h - offset_ns:
+                    if (topic, buffer[0].stamp_ns) not in used:
+                        stats["unused_sweeps"] += 1
+                    used.discard((topic, buffer.popleft().stamp_ns))
+            for buffer in (*ins.values(), lanes, decisions):
+                _prune_keep_last_before(buffer, h)
+            while truth and truth[0][0] < h - offset_ns:
+                key = ("/ground_truth/objects", truth.popleft()[0])
+                if key not in used:
+                    stats["unmatched_ground_truth"] += 1
+                used.discard(key)
+
+        messages = self._reader.iter_decoded_messages(topics=self._topics, log_time_order=True)
+        now_ns = None
+        for _, channel, record, message in self._guarded(messages):
+            topic = channel.topic
+            now_ns = record.log_time
+            stats["messages"] += 1
+            stats["bytes"] += len(record.data)
+            while pending and now_ns - pending[0].stamp_ns > delay_ns:
+                yield assemble(pending.popleft())
+                prune(now_ns)
+            where = f"{self.path}: topic {topic!r} at log time {now_ns} ns"
+            if topic in self._cloud_kind:
+                cloud = (decode_point_cloud2(message, where) if self._cloud_kind[topic] == "ros2"
+                         else decode_foxglove_point_cloud(message, where))
+                stamp_ns = cloud.stamp_ns
+            else:
+                stamp_ns = _stamp_ns(message.header.stamp)
+            previous = last_stamp.get(topic)
+            if previous is not None and stamp_ns <= previous:
+                key = "duplicate_messages" if stamp_ns == previous else "out_of_order_messages"
+                stats[key] += 1
+                continue
+            last_stamp[topic] = stamp_ns
+            if topic in self._cloud_kind:
+                sweep = self._to_base_link(cloud, where)
+                if topic == fl_topic:
+                    pending.append(sweep)
+                    state["last_fl_ns"] = stamp_ns
+                else:
+                    others[topic].append(sweep)
+            elif topic in ins:
+                ins[topic].append((stamp_ns, _ins_values(topic, message)))
+            elif topic == "/mobileye/lanes":
+                if len(message.lanes) != 4:
+                    raise ValueError(f"{where}: lane message has {len(message.lanes)} lanes, "
+                                     f"expected 4")
+                lanes.append((stamp_ns, tuple(float(getattr(lane, f"c{j}"))
+                                              for lane in message.lanes for j in range(4))))
+            elif topic == "/ego/decision":
+                decisions.append((stamp_ns, int(message.code)))
+            elif topic == "/ground_truth/objects":
+                truth.append((stamp_ns, self._objects(message)))
+            prune(now_ns)
+        while pending:
+            yield assemble(pending.popleft())
+            prune(now_ns)
+        for topic, buffer in others.items():
+            stats["unused_sweeps"] += sum((topic, s.stamp_ns) not in used for s in buffer)
+        stats["unmatched_ground_truth"] += sum(("/ground_truth/objects", s) not in used
+                                               for s, _ in truth)
+        stats["frames"] = state["frame"]
+        if stats["frames"] == 0:
+            raise ValueError(f"{self.path}: topic {fl_topic!r} has no sweep; the log has no frame")
+        self.ego_states = self._ego_table(ego_rows)
+        self.ground_truth = self._truth_table(gt_parts)
+
+    def _to_base_link(self, cloud: Cloud, where: str) -> Sweep:
+        m = self.tree.transform(cloud.frame_id, f"{where} (frame_id {cloud.frame_id!r})")
+        if cloud.pose is not None:
+            m = m @ cloud.pose
+        xyz = cloud.xyz @ m[:3, :3].T
+        xyz += m[:3, 3]
+        finite = np.isfinite(xyz).all(axis=1) & np.isfinite(cloud.intensity)
+        n_bad = int(finite.size - np.count_nonzero(finite))
+        if n_bad:
+            self.stats["dropped_nonfinite_points"] += n_bad
+            xyz, intensity, ring = xyz[finite], cloud.intensity[finite], cloud.ring[finite]
+        else:
+            intensity, ring = cloud.intensity, cloud.ring
+        if len(intensity) == 0:
+            self.stats["empty_sweeps"] += 1
+        return Sweep(cloud.stamp_ns, xyz.astype(np.float32), intensity, ring)
+
+    @staticmethod
+    def _objects(message: Any) -> dict[str, np.ndarray]:
+        objects = message.objects
+        columns: dict[str, np.ndarray] = {
+            "id": np.array([o.id for o in objects], dtype=np.int64),
+            "vehicle_class": np.array([o.vehicle_class for o in objects], dtype=object),
+            "parked": np.array([o.parked for o in objects], dtype=bool),
+        }
+        for name in ("x", "y", "z", "theta", "v", "ax", "omega", "l", "w", "h"):
+            columns[name] = np.array([getattr(o, name) for o in objects], dtype=np.float64)
+        return columns
+
+    def _ego_table(self, rows: list[tuple]) -> pa.Table:
+        names = [f.name for f in EGO_STATES if f.name != "scenario"]
+        columns = list(zip(*rows)) if rows else [[] for _ in names]
+        arrays = [pa.array([self.scenario] * len(rows), pa.string())]
+        for name, values in zip(names, columns):
+            arrays.append(pa.array(list(values), type=EGO_STATES.field(name).type))
+        return pa.Table.from_arrays(arrays, schema=EGO_STATES)
+
+    def _truth_table(self, parts: list[dict[str, np.ndarray]]) -> pa.Table:
+        if not parts:
+            return GROUND_TRUTH.empty_table()
+        n = sum(len(p["id"]) for p in parts)
+        arrays = [pa.array([self.scenario] * n, pa.string())]
+        for field in GROUND_TRUTH:
+            if field.name == "scenario":
+                continue
+            values = np.concatenate([p[field.name] for p in parts])
+            arrays.append(pa.array(values.tolist() if values.dtype == object else values,
+                                   type=field.type))
+        return pa.Table.from_arrays(arrays, schema=GROUND_TRUTH)
+
+
+def open_log(path: str | os.PathLike, config: IngestConfig = IngestConfig()) -> LogIngest:
+    """Open an MCAP raw log for ingest: checks the file, reads its summary and extrinsics."""
+    return LogIngest(path, config)
+
+
+def read_log(path: str | os.PathLike, config: IngestConfig = IngestConfig()
+             ) -> tuple[pa.Table, pa.Table, pa.Table, dict[str, int]]:
+    """Ingest a whole log: ``(point_clouds, ego_states, ground_truth, stats)`` (for tests and
+    notebooks; the pipeline streams :meth:`LogIngest.frames` instead)."""
+    log = open_log(path, config)
+    tables = list(log.frames())
+    points = pa.concat_tables(tables) if tables else POINT_CLOUDS.empty_table()
+    return points, log.ego_states, log.ground_truth, dict(log.stats)
