@@ -1,0 +1,122 @@
+"""Ground removal on a polar grid (SPEC section 5, issue 4 step 1).
+
+Method (a polar-grid, per-sector line-fit variant in the spirit of Himmelsbach et al. 2010):
+
+1. Every point falls in a polar cell (azimuth sector x range bin) around the frame origin; the
+   lowest point of each cell is its ground candidate.
+2. Each sector is walked outwards from the origin, starting from the known ground height under
+   the origin (``ground_z_m``). A cell's candidate becomes the new ground estimate when it lies
+   within ``max_slope`` (rise over run since the last accepted ground cell, plus ``tolerance_m``)
+   above the current estimate, or anywhere below it (the ground is the lowest surface). Otherwise
+   (a vehicle or wall filling the cell, or a curb top) the estimate is carried on. This follows
+   slopes and a road crown cell by cell and does not climb onto objects.
+3. A point is ground when it lies less than ``height_threshold_m`` above its cell's estimate.
+   Curbs (about 0.15 m) are lower than the threshold, so a kerb and the pavement behind it are
+   ground; points more than ``max_height_m`` above the ground (tree crowns, sign gantries) are
+   neither ground nor obstacles and are dropped before clustering.
+
+Sensor height and beam layout enter through ``ground_z_m`` (where the ground is in the points'
+frame: 0 in ``base_link``, minus the mounting height in a sensor frame) and through the grid
+resolution (sparser rings of a low or far sensor are bridged by the slope gate, which scales with
+the distance since the last ground observation). Cost: O(N) per frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+
+@dataclass(frozen=True)
+class GroundConfig:
+    """Parameters of the polar-grid ground removal."""
+
+    version: str = "1"
+    ground_z_m: float = 0.0
+    """Ground height under the frame origin, m (0 for ``base_link``; -1.73 for KITTI's Velodyne frame)."""
+    sector_deg: float = 2.0
+    """Azimuth width of a polar cell, degrees."""
+    range_bin_m: float = 1.0
+    """Radial length of a polar cell, m."""
+    max_range_m: float = 100.0
+    """Points farther than this (horizontal range, m) are not ground-tested and count as non-ground."""
+    max_slope: float = 0.08
+    """Largest ground rise per metre of range accepted between two ground cells (8 %)."""
+    tolerance_m: float = 0.05
+    """Extra rise, m, allowed on top of the slope gate (range noise, crown, lane paint)."""
+    height_threshold_m: float = 0.2
+    """Points less than this above the local ground estimate are ground, m (above curb height)."""
+    max_height_m: float = 4.5
+    """Points more than this above the local ground are dropped (foliage, gantries), m."""
+
+
+class GroundSegmentation(NamedTuple):
+    """Per-point result of :func:`segment_ground`."""
+
+    is_ground: np.ndarray
+    """(N,) bool, ground returns."""
+    keep: np.ndarray
+    """(N,) bool, obstacle candidates: not ground and not above ``max_height_m``."""
+    height_above_ground_m: np.ndarray
+    """(N,) float64, z minus the local ground estimate."""
+
+
+@njit(cache=True)
+def _ground_kernel(xyz, n_sectors, n_bins, sector_rad, bin_m, ground_z, max_slope, tolerance):
+    n = xyz.shape[0]
+    cells = n_sectors * n_bins
+    cell = np.empty(n, np.int64)
+    lowest = np.full(cells, np.inf)
+    for i in range(n):
+        x = xyz[i, 0]
+        y = xyz[i, 1]
+        r = math.sqrt(x * x + y * y)
+        b = int(r / bin_m)
+        if b >= n_bins:
+            cell[i] = -1
+            continue
+        s = int((math.atan2(y, x) + math.pi) / sector_rad)
+        if s >= n_sectors:
+            s = n_sectors - 1
+        c = s * n_bins + b
+        cell[i] = c
+        if xyz[i, 2] < lowest[c]:
+            lowest[c] = xyz[i, 2]
+    ground = np.empty(cells)
+    for s in range(n_sectors):
+        g = ground_z
+        r_last = 0.0
+        for b in range(n_bins):
+            c = s * n_bins + b
+            m = lowest[c]
+            r_c = (b + 0.5) * bin_m
+            if m < np.inf and m - g <= max_slope * (r_c - r_last) + tolerance:
+                g = m
+                r_last = r_c
+            ground[c] = g
+    height = np.empty(n)
+    for i in range(n):
+        c = cell[i]
+        height[i] = np.inf if c < 0 else xyz[i, 2] - ground[c]
+    return height
+
+
+def segment_ground(xyz: np.ndarray, config: GroundConfig) -> GroundSegmentation:
+    """Split one frame's points (N x 3, m) into ground and obstacle candidates.
+
+    Points beyond ``max_range_m`` get an infinite height above ground and are dropped.
+    """
+    xyz = np.ascontiguousarray(xyz, dtype=np.float64)
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        raise ValueError(f"segment_ground: expected an (N, 3) array of points, got shape {xyz.shape}")
+    n_sectors = max(1, int(round(360.0 / config.sector_deg)))
+    n_bins = max(1, int(math.ceil(config.max_range_m / config.range_bin_m)))
+    height = _ground_kernel(xyz, n_sectors, n_bins, 2.0 * math.pi / n_sectors, config.range_bin_m,
+                            config.ground_z_m, config.max_slope, config.tolerance_m)
+    is_ground = height < config.height_threshold_m
+    keep = ~is_ground & (height <= config.max_height_m)
+    return GroundSegmentation(is_ground, keep, height)
