@@ -20,6 +20,8 @@ Vehicle order and dummies (``FeatureConfig.dummies``):
   row order of ``tracks`` within a frame), dummies all zero.
 
 With more vehicles than ``n_vehicles`` in a frame, the first ``n_vehicles`` in that order are kept.
+In the R3 release every frame's object list is already sorted nearest first (all 62,755 frames),
+so the two orders agree there; they differ for tracks from the tracking stage.
 The release's object headings are not wrapped (they span about -8.8 .. 9.1 rad); with
 ``wrap_heading`` (default) the relative heading is wrapped to [-pi, pi), so a vehicle driving
 alongside has a heading near 0 whatever its raw value.

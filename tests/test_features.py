@@ -1,0 +1,263 @@
+"""Features on the real R3 release: hand-computed states, dummies, order, windows and splits."""
+
+from __future__ import annotations
+
+import json
+import math
+import tarfile
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+
+from r3_ops.categories import CATEGORY_NAMES, category_membership
+from r3_ops.features import (FeatureConfig, build_features, feature_schema, sample_arrays,
+                             state_columns)
+from r3_ops.release import open_release
+
+RAW = ("expert/scenario_003", "abnormal/scenario_001", "abnormal/scenario_009",
+       "abnormal/scenario_026", "abnormal/scenario_086")
+"""Scenarios whose raw frame JSON the tests read: 0, 1, 2 and up to 7 objects per frame, and an
+object heading beyond pi (abnormal_scenario_086 frame 5)."""
+
+STATES = state_columns(5)
+
+
+@pytest.fixture(scope="module")
+def release_tables(release_archive: Path):
+    """The whole release, imported from the archive: (ego_states, tracks, partition keys)."""
+    with open_release(release_archive) as release:
+        ego_states, tracks = release.read_scenarios()
+        keys = {s.name: s.partition_key for s in release.scenarios()}
+    return pl.from_arrow(ego_states), pl.from_arrow(tracks), keys
+
+
+@pytest.fixture(scope="module")
+def features(release_tables) -> pl.DataFrame:
+    ego_states, tracks, keys = release_tables
+    return build_features(ego_states, tracks, keys, FeatureConfig())
+
+
+@pytest.fixture(scope="module")
+def raw_frames(release_archive: Path) -> dict[tuple[str, int], dict]:
+    """Frame JSON of the RAW scenarios, read straight from the archive with tarfile + json."""
+    frames = {}
+    with tarfile.open(release_archive, "r:gz") as archive:
+        for member in archive:
+            parts = member.name.split("/")
+            if len(parts) == 5 and f"{parts[1]}/{parts[2]}" in RAW and parts[3] == "data":
+                name = f"{parts[1]}_{parts[2]}"
+                frames[name, int(parts[4][:6])] = json.load(archive.extractfile(member))
+    return frames
+
+
+def hand_state(frame: dict, dummies: str = "paper", order: str = "nearest") -> list[float]:
+    """The 33-d state of one frame JSON, written out plainly (SPEC section 6)."""
+    objects = list(frame["objects"])
+    if order == "nearest":
+        objects.sort(key=lambda o: math.hypot(o["x"], o["y"]))
+    state = [frame["v"], frame["deviation"], frame["decision"]]
+    for slot in range(5):
+        if slot < len(objects):
+            o = objects[slot]
+            heading = (o["theta"] + math.pi) % (2 * math.pi) - math.pi
+            state += [o["x"], o["y"], heading, o["v"], o["ax"], o["omega"]]
+        elif dummies == "paper":
+            state += [0.0, 0.0, 0.0, frame["v"], frame["ax"], 0.0]
+        else:
+            state += [0.0] * 6
+    return state
+
+
+def row_of(table: pl.DataFrame, scenario: str, frame: int) -> dict:
+    rows = table.filter((pl.col("scenario") == scenario) & (pl.col("frame") == frame))
+    assert len(rows) == 1
+    return rows.row(0, named=True)
+
+
+CASES = [("abnormal_scenario_001", 5, 0), ("abnormal_scenario_009", 3, 1),
+         ("abnormal_scenario_026", 10, 2), ("abnormal_scenario_086", 5, 2),
+         ("expert_scenario_003", 503, 6), ("expert_scenario_003", 505, 7)]
+
+
+@pytest.mark.parametrize("scenario, frame, n_objects", CASES)
+def test_state_and_action_equal_hand_computed_values(features, raw_frames, scenario, frame,
+                                                     n_objects):
+    raw = raw_frames[scenario, frame]
+    assert len(raw["objects"]) == n_objects
+    row = row_of(features, scenario, frame)
+    expected = np.array(hand_state(raw), dtype=np.float32)
+    np.testing.assert_array_equal(np.array([row[c] for c in STATES], dtype=np.float32), expected)
+    assert (row["a0"], row["a1"]) == (np.float32(raw["ax"]), np.float32(raw["omega"]))
+
+
+def test_dummies_move_with_the_ego_in_paper_mode_and_are_zero_in_baseline(release_tables,
+                                                                         features, raw_frames):
+    raw = raw_frames["abnormal_scenario_009", 3]
+    paper = row_of(features, "abnormal_scenario_009", 3)
+    for slot in range(1, 5):
+        values = [paper[f"s{3 + 6 * slot + i:02d}"] for i in range(6)]
+        assert values == [0.0, 0.0, 0.0, np.float32(raw["v"]), np.float32(raw["ax"]), 0.0]
+    ego_states, tracks, keys = release_tables
+    baseline = build_features(ego_states, tracks, keys, FeatureConfig(dummies="baseline"))
+    row = row_of(baseline, "abnormal_scenario_009", 3)
+    assert [row[c] for c in STATES[9:]] == [0.0] * 24
+    assert [row[c] for c in STATES[:9]] == [paper[c] for c in STATES[:9]]
+
+
+def test_paper_order_is_nearest_first_and_baseline_order_is_list_order(release_tables,
+                                                                      raw_frames):
+    ego_states, tracks, keys = release_tables
+    subset = ["abnormal_scenario_026", "expert_scenario_003"]
+    ego = ego_states.filter(pl.col("scenario").is_in(subset))
+    objects = tracks.filter(pl.col("scenario").is_in(subset))
+    # The release lists objects nearest first already; reverse each frame's list to tell apart.
+    reversed_objects = (objects.with_row_index("position")
+                        .sort("scenario", "frame", "position", descending=[False, False, True])
+                        .drop("position"))
+    paper = build_features(ego, reversed_objects, keys, FeatureConfig())
+    baseline = build_features(ego, reversed_objects, keys, FeatureConfig(dummies="baseline"))
+    for scenario, frame in (("abnormal_scenario_026", 10), ("expert_scenario_003", 505)):
+        raw = dict(raw_frames[scenario, frame])
+        np.testing.assert_array_equal(
+            np.array([row_of(paper, scenario, frame)[c] for c in STATES], dtype=np.float32),
+            np.array(hand_state(raw), dtype=np.float32))
+        raw["objects"] = raw["objects"][::-1]
+        np.testing.assert_array_equal(
+            np.array([row_of(baseline, scenario, frame)[c] for c in STATES], dtype=np.float32),
+            np.array(hand_state(raw, dummies="baseline", order="list"), dtype=np.float32))
+    far_first = row_of(baseline, "abnormal_scenario_026", 10)
+    near_first = row_of(paper, "abnormal_scenario_026", 10)
+    assert math.hypot(far_first["s03"], far_first["s04"]) > math.hypot(near_first["s03"],
+                                                                        near_first["s04"])
+
+
+def test_relative_heading_is_wrapped_into_minus_pi_pi(features, raw_frames):
+    raw = raw_frames["abnormal_scenario_086", 5]
+    thetas = [o["theta"] for o in raw["objects"]]
+    assert max(thetas) > math.pi
+    row = row_of(features, "abnormal_scenario_086", 5)
+    headings = [row["s05"], row["s11"]]
+    assert all(-math.pi <= h < math.pi for h in headings)
+    assert any(h == pytest.approx(t - 2 * math.pi, abs=1e-6) for h in headings for t in thetas)
+
+
+def test_five_frame_window_is_five_states_then_four_actions(features):
+    samples = sample_arrays(features, 5, "paper", "test")
+    assert samples.inputs.shape[1] == 173 and samples.targets.shape[1] == 2
+    position = samples.index.with_row_index("i").filter(
+        (pl.col("scenario") == "abnormal_scenario_026") & (pl.col("frame") == 10))["i"][0]
+    frames = [row_of(features, "abnormal_scenario_026", f) for f in range(6, 11)]
+    states = [f[c] for f in frames for c in STATES]
+    actions = [f[c] for f in frames[:4] for c in ("a0", "a1")]
+    np.testing.assert_array_equal(samples.inputs[position], np.array(states + actions, np.float32))
+    np.testing.assert_array_equal(samples.targets[position], [frames[4]["a0"], frames[4]["a1"]])
+
+
+def test_one_frame_samples_are_the_frame_state_and_action(features):
+    samples = sample_arrays(features, 1, "blocked", "train")
+    assert samples.inputs.shape[1] == 33
+    joined = samples.index.select("scenario", "frame").join(
+        features, on=["scenario", "frame"], how="left", maintain_order="left")
+    np.testing.assert_array_equal(samples.inputs, joined.select(STATES).to_numpy())
+    np.testing.assert_array_equal(samples.targets, joined.select("a0", "a1").to_numpy())
+
+
+@pytest.mark.parametrize("protocol", ["paper", "blocked"])
+def test_windows_never_cross_scenarios_or_blocks(features, protocol):
+    rows = features.with_row_index("row")
+    for split in ("train", "test"):
+        samples = sample_arrays(features, 5, protocol, split)
+        ends = samples.index.select("scenario", "frame").join(
+            rows, on=["scenario", "frame"], how="left", maintain_order="left")
+        starts = ends.select("scenario", pl.col("frame") - 4).join(
+            rows, on=["scenario", "frame"], how="left", maintain_order="left")
+        assert (samples.index["frame"] >= 5).all()
+        assert starts["row"].null_count() == 0
+        np.testing.assert_array_equal(ends["row"] - starts["row"], 4)
+        if protocol == "blocked":
+            np.testing.assert_array_equal(ends["block"], starts["block"])
+        start_state = samples.inputs[:, :33]
+        np.testing.assert_array_equal(start_state, starts.select(STATES).to_numpy())
+    expert = features.filter(pl.col("is_expert"))
+    n_windows = sum(len(sample_arrays(features, 5, protocol, s, expert_only=True).targets)
+                    for s in ("train", "test"))
+    groups = ("scenario", "block") if protocol == "blocked" else ("scenario",)
+    runs = expert.group_by(groups).len()["len"].to_numpy()
+    assert n_windows == int(np.maximum(runs - 4, 0).sum())
+
+
+def test_splits_are_80_20_with_abnormal_always_test(features):
+    expert = features.filter(pl.col("is_expert"))
+    abnormal = features.filter(~pl.col("is_expert"))
+    n_test_paper = (expert["split_paper"] == "test").sum()
+    assert n_test_paper == round(0.2 * len(expert))
+    blocks = expert.group_by("block").agg(pl.col("split_blocked").first(),
+                                          pl.col("split_blocked").n_unique().alias("n"))
+    assert (blocks["n"] == 1).all()
+    assert (blocks["split_blocked"] == "test").sum() == round(0.2 * len(blocks))
+    assert 0.17 < (expert["split_blocked"] == "test").mean() < 0.23
+    assert (abnormal["split_paper"] == "test").all() and (abnormal["split_blocked"] == "test").all()
+    assert (abnormal["block"] == -1).all()
+    for protocol in ("paper", "blocked"):
+        train = sample_arrays(features, 1, protocol, "train")
+        assert train.index["is_expert"].all()
+        test = sample_arrays(features, 1, protocol, "test")
+        assert (~test.index["is_expert"]).sum() == len(abnormal)
+        only = sample_arrays(features, 1, protocol, "test", expert_only=True)
+        assert only.index["is_expert"].all() and len(only.targets) + len(train.targets) == len(
+            expert)
+
+
+def test_blocks_are_contiguous_and_about_30_seconds(features):
+    expert = features.filter(pl.col("is_expert"))
+    sizes = expert.group_by("block").len()["len"]
+    assert 250 <= sizes.min() and sizes.max() <= 350
+    for _, scenario in expert.group_by("scenario"):
+        block = scenario.sort("frame")["block"].to_numpy()
+        assert np.all(np.diff(block) >= 0) and np.all(np.diff(block) <= 1)
+    assert expert["block"].n_unique() == expert["block"].max() + 1
+
+
+def test_labels_follow_the_partition_key(features):
+    assert features.schema == pl.Schema(feature_schema())
+    per_key = features.group_by("partition_key").agg(
+        [pl.col(c).all() for c in CATEGORY_NAMES] + [pl.col(c).any().alias(f"{c}_any")
+                                                     for c in CATEGORY_NAMES]
+        + [pl.col("is_expert").all()])
+    for row in per_key.iter_rows(named=True):
+        membership = category_membership(row["partition_key"])
+        assert {c: row[c] for c in CATEGORY_NAMES} == membership
+        assert {c: row[f"{c}_any"] for c in CATEGORY_NAMES} == membership
+        assert row["is_expert"] == row["partition_key"].endswith("/expert")
+    assert features["straight_near_collision"].sum() == 5_620
+
+
+def test_features_are_deterministic_and_the_seed_moves_the_split(release_tables, features):
+    ego_states, tracks, keys = release_tables
+    shuffled = ego_states.sample(fraction=1.0, shuffle=True, seed=3)
+    again = build_features(shuffled, tracks, keys, FeatureConfig())
+    assert again.equals(features)
+    other = build_features(ego_states, tracks, keys, FeatureConfig(seed=1))
+    assert not other["split_paper"].equals(features["split_paper"])
+    assert not other["split_blocked"].equals(features["split_blocked"])
+    assert other.select(STATES).equals(features.select(STATES))
+
+
+def test_bad_inputs_name_the_scenario_or_frame(release_tables):
+    ego_states, tracks, keys = release_tables
+    ego = ego_states.filter(pl.col("scenario") == "abnormal_scenario_026")
+    objects = tracks.filter(pl.col("scenario") == "abnormal_scenario_026")
+    with pytest.raises(ValueError, match=r"scenarios \['abnormal_scenario_026'\] have no "
+                                         r"partition key"):
+        build_features(ego, objects, {}, FeatureConfig())
+    with pytest.raises(ValueError, match=r"'abnormal_scenario_026' frame 20 has no ego_states"):
+        build_features(ego.filter(pl.col("frame") != 20), objects, keys, FeatureConfig())
+    broken = ego.with_columns(pl.when(pl.col("frame") == 7).then(float("nan"))
+                              .otherwise(pl.col("speed_mps")).alias("speed_mps"))
+    with pytest.raises(ValueError, match=r"'abnormal_scenario_026' frame 7: 'speed_mps' is nan"):
+        build_features(broken, objects, keys, FeatureConfig())
+    with pytest.raises(ValueError, match="frame 3 appears twice"):
+        build_features(pl.concat([ego, ego.filter(pl.col("frame") == 3)]), objects, keys,
+                       FeatureConfig())
