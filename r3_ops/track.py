@@ -93,9 +93,9 @@ class TrackingConfig:
     """m, detected box centre noise per axis."""
     heading_std_rad: float = 0.15
     """rad, detected box heading noise (modulo pi)."""
-    jerk_std_mps3: float = 3.0
+    jerk_std_mps3: float = 1.5
     """m/s^3, process noise: object jerk along its heading."""
-    yaw_acceleration_std_rps2: float = 0.8
+    yaw_acceleration_std_rps2: float = 0.3
     """rad/s^2, process noise: object yaw acceleration."""
     position_process_std_m: float = 0.05
     """m per step, process noise on the object position (unmodelled motion)."""
