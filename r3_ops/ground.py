@@ -46,8 +46,8 @@ class GroundConfig:
     """Points farther than this (horizontal range, m) are not ground-tested and count as non-ground."""
     max_slope: float = 0.08
     """Largest ground rise per metre of range accepted between two ground cells (8 %)."""
-    tolerance_m: float = 0.05
-    """Extra rise, m, allowed on top of the slope gate (range noise, crown, lane paint)."""
+    tolerance_m: float = 0.12
+    """Extra rise, m, allowed on top of the slope gate (range noise, crown, most of a curb step)."""
     height_threshold_m: float = 0.2
     """Points less than this above the local ground estimate are ground, m (above curb height)."""
     max_height_m: float = 4.5
