@@ -48,12 +48,14 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
+import numba
 import numpy as np
 import pyarrow as pa
 import zstandard
@@ -66,6 +68,7 @@ from r3_ops.mcap_log import BASE_FRAME, METADATA_NAME, POINT_FIELD_TYPES
 from r3_ops.schemas import EGO_STATES, GROUND_TRUTH, LANE_COLUMNS, LIDAR_TOPICS, POINT_CLOUDS, SENSORS
 
 MAGIC = b"\x89MCAP0\r\n"
+_NATIVE = "<" if sys.byteorder == "little" else ">"
 
 POINT_CLOUD2_SCHEMAS = frozenset({"sensor_msgs/msg/PointCloud2", "sensor_msgs/PointCloud2"})
 FOXGLOVE_SCHEMA = "foxglove.PointCloud"
@@ -125,20 +128,60 @@ class Sweep(NamedTuple):
     """One decoded LiDAR sweep in ``base_link``, non-finite points already dropped."""
 
     stamp_ns: int
-    xyz: np.ndarray        # (n, 3) float32, m, base_link
+    x: np.ndarray          # (n,) float32, m, base_link
+    y: np.ndarray
+    z: np.ndarray
     intensity: np.ndarray  # (n,) float32
     ring: np.ndarray       # (n,) uint16
 
 
 class Cloud(NamedTuple):
-    """A decoded point cloud in its own frame (before the extrinsics)."""
+    """A decoded point cloud in its own frame (before the extrinsics): strided views into the
+    message's data, native byte order, their declared numeric types."""
 
     frame_id: str
     stamp_ns: int
-    xyz: np.ndarray        # (n, 3) float64, m
-    intensity: np.ndarray  # (n,) float32
-    ring: np.ndarray       # (n,) uint16
+    x: np.ndarray          # (n,) m
+    y: np.ndarray
+    z: np.ndarray
+    intensity: np.ndarray  # (n,), zeros when the cloud has no intensity field
+    ring: np.ndarray       # (n,), zeros when the cloud has no ring field
     pose: np.ndarray | None  # 4x4 cloud origin in frame_id (foxglove.PointCloud), else None
+
+
+def _signature(coordinate: Any) -> Any:
+    """Kernel signature: read-only strided inputs (views into message bytes), writable outputs."""
+    t = numba.types
+
+    def read(dtype: Any) -> Any:
+        return t.Array(dtype, 1, "A", readonly=True)
+
+    out32 = t.Array(t.float32, 1, "C")
+    return t.int64(read(coordinate), read(coordinate), read(coordinate), read(t.float32),
+                   read(t.uint16), t.Array(t.float64, 2, "C", readonly=True), out32, out32,
+                   out32, out32, t.Array(t.uint16, 1, "C"))
+
+
+@numba.njit([_signature(numba.types.float32), _signature(numba.types.float64)], cache=True,
+            nogil=True)
+def _transform_finite(x, y, z, intensity, ring, m, out_x, out_y, out_z, out_i, out_r):  # noqa: PLR0913
+    """Transform points with the 4x4 ``m`` (float64 arithmetic, float32 results), keeping only
+    points whose coordinates and intensity are finite; returns how many were kept."""
+    kept = 0
+    for k in range(x.shape[0]):
+        px, py, pz = np.float64(x[k]), np.float64(y[k]), np.float64(z[k])
+        qx = np.float32(m[0, 0] * px + m[0, 1] * py + m[0, 2] * pz + m[0, 3])
+        qy = np.float32(m[1, 0] * px + m[1, 1] * py + m[1, 2] * pz + m[1, 3])
+        qz = np.float32(m[2, 0] * px + m[2, 1] * py + m[2, 2] * pz + m[2, 3])
+        qi = np.float32(intensity[k])
+        if np.isfinite(qx) and np.isfinite(qy) and np.isfinite(qz) and np.isfinite(qi):
+            out_x[kept] = qx
+            out_y[kept] = qy
+            out_z[kept] = qz
+            out_i[kept] = qi
+            out_r[kept] = np.uint16(ring[k])
+            kept += 1
+    return kept
 
 
 # --------------------------------------------------------------------------------------- decoding
@@ -209,14 +252,24 @@ def _assemble(where: str, frame_id: str, stamp_ns: int, available: dict[str, tup
     if ring_name:
         wanted["ring"] = available[ring_name]
     views = _fields(data, n_rows, n_cols, row_step, point_step, wanted, byteorder, where)
+    if byteorder != _NATIVE:
+        views = {name: view.astype(view.dtype.newbyteorder("=")) for name, view in views.items()}
     n = n_rows * n_cols
-    xyz = np.empty((n, 3), dtype=np.float64)
-    for k, axis in enumerate("xyz"):
-        xyz[:, k] = views[axis]
-    intensity = (views["intensity"].astype(np.float32) if intensity_name
-                 else np.zeros(n, dtype=np.float32))
-    ring = views["ring"].astype(np.uint16) if ring_name else np.zeros(n, dtype=np.uint16)
-    return Cloud(frame_id, stamp_ns, xyz, intensity, ring, pose)
+    coordinate = np.float32 if all(views[a].dtype == np.float32 for a in "xyz") else np.float64
+    xyz = [_readonly(views[a], coordinate) for a in "xyz"]
+    intensity = _readonly(views["intensity"] if intensity_name else np.zeros(n), np.float32)
+    ring = _readonly(views["ring"] if ring_name else np.zeros(n), np.uint16)
+    return Cloud(frame_id, stamp_ns, *xyz, intensity, ring, pose)
+
+
+def _readonly(view: np.ndarray, dtype: Any) -> np.ndarray:
+    """``view`` as ``dtype`` (no copy when it already is), read-only, for the numba kernel."""
+    if view.dtype != dtype:
+        view = view.astype(dtype)
+    if view.flags.writeable:
+        view = view.view()
+        view.flags.writeable = False
+    return view
 
 
 def decode_point_cloud2(message: Any, where: str) -> Cloud:
@@ -396,6 +449,16 @@ class LogIngest:
         self.stats: dict[str, int] = dict.fromkeys(STAT_KEYS, 0)
         self._consumed = False
 
+    def close(self) -> None:
+        """Close the file (done automatically when :meth:`frames` ends)."""
+        self._file.close()
+
+    def __enter__(self) -> LogIngest:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
     # ----------------------------------------------------------------------------- opening
     def _open(self) -> None:
         path = self.path
@@ -500,7 +563,7 @@ class LogIngest:
         try:
             yield from self._stream()
         finally:
-            self._file.close()
+            self.close()
 
     def _stream(self) -> Iterator[pa.Table]:
         cfg = self.config
@@ -522,6 +585,7 @@ class LogIngest:
         gt_parts: list[dict[str, np.ndarray]] = []
         state = {"frame": 0, "first_ns": None, "last_fl_ns": None}
         circular = {t: tuple(c in _CIRCULAR for c in cols) for t, cols in _INS_COLUMNS.items()}
+        scenario_column = [_string_column(self.scenario, 0)]  # grown on demand, sliced per frame
 
         def horizon(now_ns: int) -> int:
             """Earliest frame time any future or pending frame can have."""
@@ -585,17 +649,15 @@ class LogIngest:
 
             n = sum(len(s.intensity) for _, s in parts)
             stats["points"] += n
-            xyz = np.concatenate([s.xyz for _, s in parts]) if n else np.empty((0, 3), np.float32)
+            if n > len(scenario_column[0]):
+                scenario_column[0] = _string_column(self.scenario, 2 * n)
             columns = [
-                _string_column(self.scenario, n),
+                scenario_column[0].slice(0, n),
                 pa.array(np.full(n, frame, dtype=np.int32)),
-                pa.array(np.concatenate([np.full(len(s.intensity), i, np.uint8)
-                                         for i, s in parts])),
-                pa.array(np.ascontiguousarray(xyz[:, 0])),
-                pa.array(np.ascontiguousarray(xyz[:, 1])),
-                pa.array(np.ascontiguousarray(xyz[:, 2])),
-                pa.array(np.concatenate([s.intensity for _, s in parts])),
-                pa.array(np.concatenate([s.ring for _, s in parts])),
+                pa.array(np.repeat(np.array([i for i, _ in parts], np.uint8),
+                                   [len(s.intensity) for _, s in parts])),
+                *(pa.array(np.concatenate([getattr(s, c) for _, s in parts]))
+                  for c in ("x", "y", "z", "intensity", "ring")),
             ]
             return pa.Table.from_arrays(columns, schema=POINT_CLOUDS)
 
@@ -674,18 +736,17 @@ class LogIngest:
         m = self.tree.transform(cloud.frame_id, f"{where} (frame_id {cloud.frame_id!r})")
         if cloud.pose is not None:
             m = m @ cloud.pose
-        xyz = cloud.xyz @ m[:3, :3].T
-        xyz += m[:3, 3]
-        finite = np.isfinite(xyz).all(axis=1) & np.isfinite(cloud.intensity)
-        n_bad = int(finite.size - np.count_nonzero(finite))
-        if n_bad:
-            self.stats["dropped_nonfinite_points"] += n_bad
-            xyz, intensity, ring = xyz[finite], cloud.intensity[finite], cloud.ring[finite]
-        else:
-            intensity, ring = cloud.intensity, cloud.ring
-        if len(intensity) == 0:
+        n = len(cloud.x)
+        out = [np.empty(n, np.float32) for _ in range(4)] + [np.empty(n, np.uint16)]
+        m = np.ascontiguousarray(m, dtype=np.float64)
+        m.flags.writeable = False
+        kept = _transform_finite(cloud.x, cloud.y, cloud.z, cloud.intensity, cloud.ring, m, *out)
+        if kept < n:
+            self.stats["dropped_nonfinite_points"] += n - kept
+            out = [column[:kept] for column in out]
+        if kept == 0:
             self.stats["empty_sweeps"] += 1
-        return Sweep(cloud.stamp_ns, xyz.astype(np.float32), intensity, ring)
+        return Sweep(cloud.stamp_ns, *out)
 
     @staticmethod
     def _objects(message: Any) -> dict[str, np.ndarray]:
