@@ -523,8 +523,12 @@ def _normalise_boxes(det: np.ndarray) -> np.ndarray:
 
 
 def track_scenario(detections: pl.DataFrame, ego_states: pl.DataFrame,
-                   config: TrackingConfig = DEFAULT, scenario: str = "") -> dict[str, np.ndarray]:
+                   config: TrackingConfig = DEFAULT, scenario: str = "",
+                   stats: dict[str, int] | None = None) -> dict[str, np.ndarray]:
     """Track one scenario; returns the TRACKS columns (without ``scenario``) as numpy arrays.
+
+    ``stats``, when given, is incremented with ``track_updates`` (live tracks summed over frames:
+    the EKF predict/update cycles run) and ``frames``.
 
     ``detections``: OBJECT_LISTS rows of this scenario; ``ego_states``: its EGO_STATES rows (every
     frame to track, 10 Hz). Frames come from ``ego_states``; a frame without detections is a frame
@@ -562,7 +566,8 @@ def track_scenario(detections: pl.DataFrame, ego_states: pl.DataFrame,
                           config.initial_yaw_rate_std_rps, config.ego_speed_std_mps,
                           config.ego_acceleration_std_mps2, config.ego_yaw_rate_std_rps])
     tracks = _TrackSet()
-    out_frame, out_id, out_state, out_size, out_age = [], [], [], [], []
+    out_count, out_frame, out_id, out_state, out_size, out_birth = [], [], [], [], [], []
+    updates = 0
     previous = None
     for k, frame in enumerate(frames):
         frame_det = boxes[starts[k]:ends[k]]
@@ -571,26 +576,37 @@ def track_scenario(detections: pl.DataFrame, ego_states: pl.DataFrame,
         tracks.reserve(tracks.n + len(frame_det))
         _frame_step(tracks.x, tracks.p, tracks.size, tracks.hits, tracks.misses, tracks.n,
                     frame_det, ego_values[k], t, prm, tracks.matched)
-        used = np.zeros(len(frame_det), dtype=bool)
-        used[tracks.matched[:tracks.n][tracks.matched[:tracks.n] >= 0]] = True
-        tracks.keep(tracks.misses[:tracks.n] < config.max_missed_frames)
-        tracks.add(frame_det[~used], ego_values[k], frame, prior_std)
         n = tracks.n
+        matched = tracks.matched[:n]
+        births = np.ones(len(frame_det), dtype=bool)
+        births[matched[matched >= 0]] = False
+        alive = tracks.misses[:n] < config.max_missed_frames
+        if not alive.all():
+            tracks.keep(alive)
+        tracks.add(frame_det[births], ego_values[k], frame, prior_std)
+        n = tracks.n
+        updates += n
         report = np.flatnonzero((tracks.hits[:n] >= config.min_hits_to_report)
                                 & (tracks.misses[:n] <= config.report_max_missed))
         if len(report):
-            out_frame.append(np.full(len(report), frame, dtype=np.int32))
+            out_count.append(len(report))
+            out_frame.append(frame)
             out_id.append(tracks.ids[report])
             out_state.append(tracks.x[report, :6])
             out_size.append(tracks.size[report])
-            out_age.append((frame - tracks.birth[report] + 1).astype(np.int32))
+            out_birth.append(tracks.birth[report])
+    if stats is not None:
+        stats["track_updates"] = stats.get("track_updates", 0) + updates
+        stats["frames"] = stats.get("frames", 0) + len(frames)
     if out_frame:
         state = np.concatenate(out_state)
         size = np.concatenate(out_size)
-        columns = {"frame": np.concatenate(out_frame), "id": np.concatenate(out_id),
+        frame_column = np.repeat(np.array(out_frame, dtype=np.int64), out_count)
+        age = frame_column - np.concatenate(out_birth) + 1
+        columns = {"frame": frame_column.astype(np.int32), "id": np.concatenate(out_id),
                    "x": state[:, 0], "y": state[:, 1], "theta": state[:, 2], "v": state[:, 3],
                    "ax": state[:, 4], "omega": state[:, 5], "l": size[:, 0], "w": size[:, 1],
-                   "age": np.concatenate(out_age)}
+                   "age": age.astype(np.int32)}
     else:
         columns = {name: np.zeros(0, dtype=TRACKS.field(name).type.to_pandas_dtype())
                    for name in TRACKS.names if name != "scenario"}

@@ -329,3 +329,77 @@ def scene_from_world(scenario: str, ego: Mapping[str, np.ndarray],
     truth = pa.concat_tables(parts).sort_by([("frame", "ascending"), ("id", "ascending")]) \
         if parts else GROUND_TRUTH.empty_table()
     return ego_states, truth
+
+
+def synthetic_traffic(scenario: str, n_frames: int = 600, seed: int = 0, dt_s: float = 0.1,
+                      mean_gap_m: float = 30.0) -> tuple[pa.Table, pa.Table]:
+    """EGO_STATES and GROUND_TRUTH of a synthetic multi-lane road with known truth.
+
+    A gently curving road (curvature 0.004 sin(s / 150 m) 1/m): the ego in lane 0 at about
+    12 m/s; platoons in the lanes at -3.5 and +3.5 m and oncoming platoons at +7 and +10.5 m, each
+    lane with its own smoothly varying speed (vehicles of a lane share it, so they never overlap,
+    gaps ``mean_gap_m`` +- 40 %); vehicles ahead of and behind the ego in its lane; parked cars on
+    the right shoulder (-6.5 m). Speeds, accelerations and yaw rates over ground are exact (from
+    the curvature and the speed profiles), not differentiated from positions.
+    """
+    rng = np.random.default_rng(seed)
+    t = np.arange(n_frames) * dt_s
+    step = 0.05
+    grid = np.arange(-3000.0, 6000.0, step)
+    curvature = 0.004 * np.sin(grid / 150.0)
+    curvature_rate = 0.004 / 150.0 * np.cos(grid / 150.0)
+    heading = np.concatenate([[0.0], np.cumsum(0.5 * (curvature[1:] + curvature[:-1]) * step)])
+    heading -= np.interp(0.0, grid, heading)
+    cx = np.concatenate([[0.0], np.cumsum(0.5 * (np.cos(heading[1:]) + np.cos(heading[:-1]))
+                                          * step)])
+    cy = np.concatenate([[0.0], np.cumsum(0.5 * (np.sin(heading[1:]) + np.sin(heading[:-1]))
+                                          * step)])
+    cx -= np.interp(0.0, grid, cx)
+    cy -= np.interp(0.0, grid, cy)
+
+    def profile(v0: float, amplitude: float, period: float, phase: float, s0: float, sign: float):
+        w = 2 * np.pi / period
+        s = s0 + sign * (v0 * t - amplitude / w * (np.cos(w * t + phase) - np.cos(phase)))
+        s_dot = sign * (v0 + amplitude * np.sin(w * t + phase))
+        s_ddot = sign * amplitude * w * np.cos(w * t + phase)
+        return s, s_dot, s_ddot
+
+    def vehicle(s, s_dot, s_ddot, offset: float, sign: float) -> dict[str, np.ndarray]:
+        k = np.interp(s, grid, curvature)
+        k_rate = np.interp(s, grid, curvature_rate)
+        psi = np.interp(s, grid, heading)
+        normal = psi + np.pi / 2
+        return {"x": np.interp(s, grid, cx) + offset * np.cos(normal),
+                "y": np.interp(s, grid, cy) + offset * np.sin(normal),
+                "heading": psi + (np.pi if sign < 0 else 0.0),
+                "v": sign * s_dot * (1 - k * offset),
+                "a": sign * (s_ddot * (1 - k * offset) - s_dot ** 2 * k_rate * offset),
+                "omega": k * s_dot}
+
+    ego_profile = (12.0, 1.5, rng.uniform(15, 30), rng.uniform(0, 2 * np.pi))
+    ego = vehicle(*profile(*ego_profile, 0.0, 1.0), 0.0, 1.0)
+    objects: list[dict] = []
+
+    def platoon(offset: float, sign: float, speed: tuple, span: tuple[float, float],
+                parked: bool = False) -> None:
+        position = span[0] + rng.uniform(0, mean_gap_m)
+        while position < span[1]:
+            if not (offset == 0.0 and abs(position) < 15.0):       # keep clear of the ego
+                length = rng.uniform(4.2, 5.2)
+                size = {"l": length, "w": rng.uniform(1.7, 2.0), "h": rng.uniform(1.4, 1.9)}
+                motion = vehicle(*profile(*speed, position, sign), offset, sign)
+                objects.append({**motion, **size, "id": len(objects), "parked": parked,
+                                "vehicle_class": "truck" if length > 5.1 else "car"})
+            position += mean_gap_m * rng.uniform(0.6, 1.4)
+
+    platoon(0.0, 1.0, ego_profile, (-80.0, 150.0))
+    for offset in (-3.5, 3.5):
+        speed = (rng.uniform(9, 16), rng.uniform(0.5, 2.0), rng.uniform(10, 30),
+                 rng.uniform(0, 2 * np.pi))
+        platoon(offset, 1.0, speed, (-300.0, 600.0))
+    for offset in (7.0, 10.5):
+        speed = (rng.uniform(9, 15), rng.uniform(0.5, 2.0), rng.uniform(10, 30),
+                 rng.uniform(0, 2 * np.pi))
+        platoon(offset, -1.0, speed, (0.0, 12.0 * n_frames * dt_s + 900.0))
+    platoon(-6.5, 1.0, (0.0, 0.0, 10.0, 0.0), (0.0, 12.0 * n_frames * dt_s + 60.0), parked=True)
+    return scene_from_world(scenario, ego, objects, dt_s)
