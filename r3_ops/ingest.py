@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 import sys
 from collections import deque
 from collections.abc import Iterator
@@ -507,7 +508,7 @@ class LogIngest:
                 raise ValueError(f"{path}: topic {topic!r} has schema {schema_name!r} "
                                  f"(encoding {encoding!r}); expected sensor_msgs/msg/PointCloud2 "
                                  f"(cdr) or foxglove.PointCloud (protobuf)")
-        for topic, accepted in {**INS_SCHEMAS, TF_TOPIC: TF_SCHEMAS}.items():
+        for topic in (*INS_SCHEMAS, TF_TOPIC):
             if topic not in topics:
                 raise ValueError(f"{path}: required topic {topic!r} is missing (topics: "
                                  f"{sorted(topics)})")
@@ -546,7 +547,7 @@ class LogIngest:
                 item = next(iterator)
             except StopIteration:
                 return
-            except (McapError, ValueError, EOFError, zstandard.ZstdError, KeyError,
+            except (McapError, ValueError, EOFError, zstandard.ZstdError, struct.error, KeyError,
                     IndexError) as error:
                 raise ValueError(f"{self.path}: corrupt MCAP data after {last}: "
                                  f"{type(error).__name__}: {error}") from error
