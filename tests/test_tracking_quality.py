@@ -1,0 +1,171 @@
+"""Tracking quality (issue 5): CLEAR-MOT / identity counts, motion errors, noisy detections,
+synthetic scenes, and the tracker's quality on noisy ground truth of a multi-lane road."""
+
+from __future__ import annotations
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pytest
+
+from r3_ops import track
+from r3_ops.schemas import EGO_STATES, GROUND_TRUTH, OBJECT_LISTS, TRACKS
+from r3_ops.tracking_quality import (COUNT_COLUMNS, NoiseConfig, QualityConfig,
+                                     integrate_motion, noisy_detections, scene_from_world,
+                                     summarize_quality, synthetic_traffic, tracking_quality)
+
+
+def _two_car_truth() -> pa.Table:
+    n = 40
+    ego = integrate_motion(n, 0.0, 0.0, 0.0, 10.0, 0.0, 0.0)
+    cars = [{**integrate_motion(n, 15.0, 0.0, 0.0, 10.0, 0.5, 0.0), "id": 0},
+            {**integrate_motion(n, 10.0, 3.5, 0.0, 12.0, 0.0, 0.05), "id": 1}]
+    return scene_from_world("q", ego, cars)[1]
+
+
+def _as_tracks(truth: pa.Table) -> pl.DataFrame:
+    """Perfect tracks: the truth itself in the TRACKS schema."""
+    df = pl.from_arrow(truth)
+    return df.select("scenario", "frame", "id", "x", "y", "theta", "v", "ax", "omega", "l", "w",
+                     pl.lit(1, pl.Int32).alias("age"))
+
+
+def test_perfect_tracks_score_mota_idf1_one_and_zero_errors():
+    truth = _two_car_truth()
+    row = tracking_quality(_as_tracks(truth), truth).row(0, named=True)
+    assert row["num_objects"] == 80 and row["num_matches"] == 80
+    assert row["mota"] == 1.0 and row["idf1"] == 1.0 and row["motp_m"] == 0.0
+    assert row["speed_rmse_mps"] == 0.0 and row["yaw_rate_rmse_rps"] == 0.0
+
+
+def test_id_swap_counts_switches_and_lowers_mota_and_idf1():
+    truth = _two_car_truth()
+    tracks = _as_tracks(truth).with_columns(
+        pl.when(pl.col("frame") > 20).then(1 - pl.col("id")).otherwise(pl.col("id"))
+        .alias("id"))
+    row = tracking_quality(tracks, truth).row(0, named=True)
+    assert row["num_switches"] == 2
+    assert row["mota"] == pytest.approx(1 - 2 / 80)
+    assert row["idf1"] == pytest.approx(0.5)          # each id right for half of its frames
+
+
+def test_motion_errors_and_offsets_are_measured_and_flipped_headings_compared_reversed():
+    truth = _two_car_truth()
+    tracks = _as_tracks(truth).with_columns(pl.col("x") + 0.3, pl.col("v") + 0.5)
+    row = tracking_quality(tracks, truth).row(0, named=True)
+    assert row["motp_m"] == pytest.approx(0.3)
+    assert row["speed_rmse_mps"] == pytest.approx(0.5)
+    # the same motion described facing the other way (theta + pi, v and ax negated): no error
+    turned = _as_tracks(truth).with_columns((pl.col("theta") + np.pi), -pl.col("v"), -pl.col("ax"))
+    row = tracking_quality(turned, truth).row(0, named=True)
+    assert row["speed_rmse_mps"] == pytest.approx(0.0, abs=1e-12)
+    assert row["accel_rmse_mps2"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_far_and_parked_vehicles_are_distractors_not_false_positives():
+    truth = pl.from_arrow(_two_car_truth())
+    far = truth.filter(pl.col("id") == 0).with_columns(pl.col("x") + 40.0, pl.lit(5, pl.Int64).alias("id"))
+    parked = truth.filter(pl.col("id") == 1).with_columns(pl.col("y") - 10.0, pl.lit(True)
+                                                          .alias("parked"), pl.lit(6, pl.Int64).alias("id"))
+    everything = pl.concat([truth, far, parked])
+    tracks = _as_tracks(everything.to_arrow())        # tracks on the distractors too
+    row = tracking_quality(tracks, everything).row(0, named=True)
+    assert row["num_objects"] == 80 and row["num_false_positives"] == 0 and row["mota"] == 1.0
+    ghost = _as_tracks(truth.to_arrow()).filter(pl.col("id") == 0).with_columns(
+        pl.col("y") + 8.0, pl.lit(9, pl.Int64).alias("id"))     # a track on nothing at all
+    row = tracking_quality(pl.concat([_as_tracks(truth.to_arrow()), ghost]), truth).row(
+        0, named=True)
+    assert row["num_false_positives"] == 40
+    with_parked = tracking_quality(tracks, everything, QualityConfig(include_parked=True))
+    assert with_parked["num_objects"][0] == 120
+
+
+def test_summarize_quality_equals_scoring_all_scenarios_at_once():
+    ego_a, truth_a = synthetic_traffic("a", 150, seed=1)
+    ego_b, truth_b = synthetic_traffic("b", 150, seed=2)
+    det = noisy_detections(pa.concat_tables([truth_a, truth_b]), NoiseConfig(), seed=4)
+    tracks = track.run(det, pa.concat_tables([ego_a, ego_b]))
+    rows = tracking_quality(tracks, pa.concat_tables([truth_a, truth_b]))
+    assert rows["scenario"].to_list() == ["a", "b"]
+    overall = summarize_quality(rows).row(0, named=True)
+    for column in COUNT_COLUMNS:
+        assert overall[column] == pytest.approx(rows[column].sum())
+    idtp, idfp, idfn = (rows[c].sum() for c in ("idtp", "idfp", "idfn"))
+    assert overall["idf1"] == pytest.approx(2 * idtp / (2 * idtp + idfp + idfn))
+    by_scenario = summarize_quality(rows, by=["scenario"])
+    assert by_scenario["mota"].to_list() == pytest.approx(rows["mota"].to_list())
+
+
+def test_noisy_detections_have_the_configured_noise_and_are_deterministic():
+    _, truth = synthetic_traffic("n", 300, seed=3)
+    noise = NoiseConfig(position_std_m=0.25, heading_std_rad=0.04, flip_probability=0.3,
+                        size_std_m=0.1, dropout_probability=0.1, max_range_m=50.0)
+    det = noisy_detections(truth, noise, seed=9)
+    assert det.schema == OBJECT_LISTS
+    assert np.isnan(det["final_loss"].to_numpy()).all()       # no box fit behind these boxes
+    same = noisy_detections(truth, noise, seed=9).drop_columns(["final_loss"])
+    other = noisy_detections(truth, noise, seed=10).drop_columns(["final_loss"])
+    assert det.drop_columns(["final_loss"]).equals(same)
+    assert not det.drop_columns(["final_loss"]).equals(other)
+    truth_df = pl.from_arrow(truth)
+    in_range = truth_df.filter(pl.col("x") ** 2 + pl.col("y") ** 2 <= 50.0 ** 2)
+    assert det.num_rows / in_range.height == pytest.approx(0.9, abs=0.02)
+    # pair each detection with its truth box (nearest in the same frame)
+    det_df = pl.from_arrow(det)
+    pairs = det_df.join(in_range, on=["scenario", "frame"]).with_columns(
+        ((pl.col("cx") - pl.col("x")) ** 2 + (pl.col("cy") - pl.col("y")) ** 2).alias("d2"))
+    pairs = pairs.sort("d2").group_by("scenario", "frame", "object_index").first()
+    assert pairs.height == det.num_rows
+    offsets = np.concatenate([(pairs["cx"] - pairs["x"]).to_numpy(),
+                              (pairs["cy"] - pairs["y"]).to_numpy()])
+    assert offsets.std() == pytest.approx(0.25, rel=0.05)
+    turn = (pairs["yaw"] - pairs["theta"]).to_numpy()
+    flipped = np.abs((turn + np.pi) % (2 * np.pi) - np.pi) > np.pi / 2
+    assert flipped.mean() == pytest.approx(0.3, abs=0.02)
+    heading_noise = (turn + np.pi / 2) % np.pi - np.pi / 2
+    assert heading_noise.std() == pytest.approx(0.04, rel=0.05)
+    assert (pairs["length"] - pairs["l"]).std() == pytest.approx(0.1, rel=0.1)
+
+
+def test_synthetic_traffic_truth_motion_agrees_with_its_positions():
+    ego, truth = synthetic_traffic("m", 200, seed=5)
+    assert ego.schema == EGO_STATES and truth.schema == GROUND_TRUTH
+    ego_df = pl.from_arrow(ego)
+    # world positions from the ego-frame truth and the ego's integrated pose
+    heading = np.pi / 2 - ego_df["heading_rad"].to_numpy()
+    speed = ego_df["speed_mps"].to_numpy()
+    ex = np.concatenate([[0.0], np.cumsum(0.1 * 0.5 * (speed[1:] * np.cos(heading[1:])
+                                                       + speed[:-1] * np.cos(heading[:-1])))])
+    ey = np.concatenate([[0.0], np.cumsum(0.1 * 0.5 * (speed[1:] * np.sin(heading[1:])
+                                                       + speed[:-1] * np.sin(heading[:-1])))])
+    car = pl.from_arrow(truth).filter((pl.col("id") == 3)).sort("frame")
+    f = car["frame"].to_numpy() - 1
+    wx = ex[f] + np.cos(heading[f]) * car["x"].to_numpy() - np.sin(heading[f]) * car["y"]
+    wy = ey[f] + np.sin(heading[f]) * car["x"].to_numpy() + np.cos(heading[f]) * car["y"]
+    speed_from_positions = np.hypot(np.diff(wx), np.diff(wy)) / 0.1
+    mid_speed = 0.5 * (car["v"].to_numpy()[1:] + car["v"].to_numpy()[:-1])
+    assert np.abs(speed_from_positions - np.abs(mid_speed)).max() < 0.05
+    yaw_rate = np.diff(np.unwrap(heading[f] + car["theta"].to_numpy())) / 0.1
+    mid_rate = 0.5 * (car["omega"].to_numpy()[1:] + car["omega"].to_numpy()[:-1])
+    assert np.abs(yaw_rate - mid_rate).max() < 1e-3
+
+
+def test_tracker_on_noisy_ground_truth_of_a_multilane_road_meets_the_targets():
+    """Issue 5 targets on noisy ground truth (default NoiseConfig: 0.2 m, 0.05 rad, half the
+    headings flipped, 5 % dropouts), vehicles within 30 m: MOTA and IDF1 >= 0.85, speed RMSE
+    <= 0.5 m/s."""
+    ego, truth = synthetic_traffic("road", 400, seed=7)
+    tracks = track.run(noisy_detections(truth, NoiseConfig(), seed=7), ego)
+    assert tracks.schema == TRACKS
+    row = tracking_quality(tracks, truth).row(0, named=True)
+    assert row["num_objects"] > 2000
+    assert row["mota"] >= 0.85 and row["idf1"] >= 0.85
+    assert row["speed_rmse_mps"] <= 0.5
+    assert row["yaw_rate_rmse_rps"] <= 0.05
+
+
+def test_tracking_quality_rejects_tracks_of_an_unknown_scenario():
+    truth = _two_car_truth()
+    tracks = _as_tracks(truth).with_columns(pl.lit("other").alias("scenario"))
+    with pytest.raises(ValueError, match="'other' has no ground truth"):
+        tracking_quality(tracks, truth)
