@@ -5,9 +5,10 @@ The release (SPEC section 2) is the ``dataset/`` folder of the public repository
 each with a ``summary.json`` and ``data/000001.json ...`` (one file per frame, 10 Hz, from 1).
 :func:`open_release` takes that folder, its parent, or a tar archive of it (``.tar.gz``).
 
-Reading an archive: the archive is **streamed once** when it is opened (no temporary directory):
-every member's bytes are kept in memory (about 80 MB for the whole release) and each scenario's
-JSON is parsed only when :meth:`Release.read_scenario` asks for it. Members may come in any order.
+Reading an archive: the archive is **read once** when it is opened, with no temporary directory:
+it is decompressed into memory (about 120 MB for the whole release, 13.5 MB compressed), its
+members are indexed (in any order), and each scenario's JSON is parsed only when
+:meth:`Release.read_scenario` asks for it.
 :class:`Release` is a context manager for both inputs; closing it frees the archive bytes.
 
 Validation happens in two places. :func:`open_release` parses and checks every summary (required
@@ -44,10 +45,13 @@ location flags goes to ``fmtc``, the one without any to ``unknown``; see that mo
 
 from __future__ import annotations
 
+import gzip
+import io
 import json
 import os
 import re
 import tarfile
+import zlib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -113,9 +117,10 @@ class _DirectoryStore:
 
     def __init__(self, root: Path) -> None:
         self.root = root
+        self._base = str(root)
 
     def describe(self, folder: str, relative: str) -> str:
-        return str(self.root / folder / relative)
+        return os.path.join(self._base, folder, relative)
 
     def folders(self) -> list[str]:
         found = []
@@ -135,41 +140,35 @@ class _DirectoryStore:
         return sorted(os.listdir(data)) if data.is_dir() else []
 
     def frame(self, folder: str, file_name: str) -> bytes:
-        return (self.root / folder / "data" / file_name).read_bytes()
+        with open(os.path.join(self._base, folder, "data", file_name), "rb") as handle:
+            return handle.read()
 
     def close(self) -> None:
         pass
 
 
 class _ArchiveStore:
-    """Frame and summary bytes from a tar archive, read in one streaming pass."""
+    """Frame and summary bytes from a tar archive, read in one pass (see :func:`_tar_members`)."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._summaries: dict[str, bytes] = {}
-        self._frames: dict[str, dict[str, bytes]] = {}
+        self._summaries: dict[str, bytes | memoryview] = {}
+        self._frames: dict[str, dict[str, bytes | memoryview]] = {}
         self._folders: set[str] = set()
-        try:
-            with tarfile.open(path, mode="r|*") as archive:
-                for member in archive:
-                    match = _MEMBER.search(member.name)
-                    if match is None or not member.isfile():
-                        continue
-                    group, scenario, relative, file_name = match.groups()
-                    folder = f"{group}/{scenario}"
-                    if file_name is not None and file_name.startswith("."):
-                        continue
-                    handle = archive.extractfile(member)
-                    content = handle.read() if handle is not None else b""
-                    self._folders.add(folder)
-                    target = (self._summaries if file_name is None
-                              else self._frames.setdefault(folder, {}))
-                    key = folder if file_name is None else file_name
-                    if key in target:
-                        raise ValueError(f"{path}: member {member.name!r} appears twice")
-                    target[key] = content
-        except (tarfile.TarError, EOFError, OSError) as error:
-            raise ValueError(f"{path}: cannot read the archive ({error})") from error
+        for name, content in _tar_members(path):
+            match = _MEMBER.search(name)
+            if match is None:
+                continue
+            group, scenario, _, file_name = match.groups()
+            if file_name is not None and file_name.startswith("."):
+                continue
+            folder = f"{group}/{scenario}"
+            self._folders.add(folder)
+            target = self._summaries if file_name is None else self._frames.setdefault(folder, {})
+            key = folder if file_name is None else file_name
+            if key in target:
+                raise ValueError(f"{path}: member {name!r} appears twice")
+            target[key] = content
         if not self._folders:
             raise ValueError(f"{path}: no expert/ or abnormal/ scenario folders in the archive")
 
@@ -180,17 +179,92 @@ class _ArchiveStore:
         return sorted(self._folders)
 
     def summary(self, folder: str) -> bytes | None:
-        return self._summaries.get(folder)
+        content = self._summaries.get(folder)
+        return None if content is None else bytes(content)
 
     def frame_files(self, folder: str) -> list[str]:
         return sorted(self._frames.get(folder, {}))
 
     def frame(self, folder: str, file_name: str) -> bytes:
-        return self._frames[folder][file_name]
+        return bytes(self._frames[folder][file_name])
 
     def close(self) -> None:
         self._frames.clear()
         self._summaries.clear()
+
+
+def _tar_members(path: Path) -> list[tuple[str, bytes | memoryview]]:
+    """``(name, content)`` of every regular file of a tar archive (gzip-compressed or plain).
+
+    The archive is decompressed into memory once; plain ustar headers (what GNU tar and Python's
+    tarfile write for short ASCII names, the case of the release) are parsed directly, which is
+    about ten times faster than :mod:`tarfile` on the release's 63,000 small members, and the
+    contents stay zero-copy views into the decompressed bytes. Any other header (pax, GNU long
+    names, links, sparse files) hands the whole archive to :mod:`tarfile`; a ustar header with a
+    bad checksum is an error (gzip's own CRC catches corruption of a ``.tar.gz`` first).
+    """
+    try:
+        data = path.read_bytes()
+        if data[:2] == b"\x1f\x8b":
+            data = gzip.decompress(data)
+        elif data[:3] == b"BZh" or data[:6] == b"\xfd7zXZ\x00":
+            return _tarfile_members(path, data=None)
+    except (EOFError, OSError, zlib.error) as error:
+        raise ValueError(f"{path}: cannot read the archive ({error})") from error
+    members = _ustar_members(path, data)
+    return members if members is not None else _tarfile_members(path, data)
+
+
+def _ustar_members(path: Path, data: bytes) -> list[tuple[str, memoryview]] | None:
+    """Regular files of a plain ustar archive, or None when a header needs :mod:`tarfile`."""
+    view = memoryview(data)
+    members = []
+    offset = 0
+    while True:
+        if offset + 512 > len(data):
+            raise ValueError(f"{path}: cannot read the archive (truncated at byte {offset})")
+        header = data[offset:offset + 512]
+        if header.count(0) == 512:
+            return members
+        magic, kind = header[257:263], header[156:157]
+        if magic not in (b"ustar\x00", b"ustar ") or kind not in (b"0", b"\x00", b"5"):
+            return None
+        try:
+            checksum = int(header[148:156].strip(b"\x00 ") or b"0", 8)
+            size = int(header[124:136].strip(b"\x00 ") or b"0", 8)
+        except ValueError:
+            return None
+        if checksum != sum(header[:148]) + 256 + sum(header[156:]):
+            raise ValueError(f"{path}: cannot read the archive (corrupt header at byte {offset})")
+        name = header[:100].split(b"\x00", 1)[0]
+        prefix = header[345:500].split(b"\x00", 1)[0] if magic == b"ustar\x00" else b""
+        offset += 512
+        if offset + size > len(data):
+            raise ValueError(f"{path}: cannot read the archive (member "
+                             f"{name.decode(errors='replace')!r} is truncated)")
+        if kind != b"5":
+            full = (prefix + b"/" + name) if prefix else name
+            try:
+                members.append((full.decode("utf-8"), view[offset:offset + size]))
+            except UnicodeDecodeError:
+                return None
+        offset += (size + 511) // 512 * 512
+
+
+def _tarfile_members(path: Path, data: bytes | None) -> list[tuple[str, bytes]]:
+    """Regular files of any archive :mod:`tarfile` reads (``data``: the decompressed bytes)."""
+    members = []
+    try:
+        source = tarfile.open(fileobj=io.BytesIO(data), mode="r:") if data is not None \
+            else tarfile.open(path, mode="r:*")
+        with source as archive:
+            for member in archive:
+                if member.isfile():
+                    handle = archive.extractfile(member)
+                    members.append((member.name, handle.read() if handle is not None else b""))
+    except (tarfile.TarError, EOFError, OSError, zlib.error) as error:
+        raise ValueError(f"{path}: cannot read the archive ({error})") from error
+    return members
 
 
 def open_release(path: str | os.PathLike[str], config: ReleaseConfig = ReleaseConfig()) -> Release:
@@ -335,9 +409,15 @@ def _check_frame_files(store: _DirectoryStore | _ArchiveStore, scenario: Release
                          f"({len(extra)} extra frame files)")
 
 
+_NUMBER_TYPES = frozenset((float, int))
+
+
 def _is_number(value: Any) -> bool:
-    kind = type(value)
-    return kind is float or kind is int
+    return type(value) in _NUMBER_TYPES
+
+
+def _all_numbers(values: list[Any]) -> bool:
+    return set(map(type, values)) <= _NUMBER_TYPES
 
 
 def _read_frames(store: _DirectoryStore | _ArchiveStore, scenario: ReleaseScenario,
@@ -362,7 +442,7 @@ def _read_frames(store: _DirectoryStore | _ArchiveStore, scenario: ReleaseScenar
         if missing:
             raise ValueError(f"{where}: frame {frame} is missing keys {missing}")
         values = [data[k] for k in EGO_KEYS]
-        if not all(_is_number(v) for v in values):
+        if not _all_numbers(values):
             bad = [k for k, v in zip(EGO_KEYS, values) if not _is_number(v)]
             raise ValueError(f"{where}: frame {frame}: keys {bad} are not numbers")
         ego[index] = values
@@ -379,7 +459,7 @@ def _read_frames(store: _DirectoryStore | _ArchiveStore, scenario: ReleaseScenar
             except (KeyError, TypeError) as error:
                 raise ValueError(f"{where}: frame {frame}: a lane lacks coefficient "
                                  f"{error} (expected c0..c3)") from error
-            if not all(_is_number(v) for v in coefficients):
+            if not _all_numbers(coefficients):
                 raise ValueError(f"{where}: frame {frame}: lane coefficients are not numbers")
             lanes[index] = coefficients
             has_lanes[index] = True
@@ -392,8 +472,7 @@ def _read_frames(store: _DirectoryStore | _ArchiveStore, scenario: ReleaseScenar
             except (KeyError, TypeError) as error:
                 raise ValueError(f"{where}: frame {frame}: object {number} lacks key "
                                  f"{error}") from error
-            if not all(_is_number(v) for v in row[:-2]) or type(row[-2]) is not int \
-                    or type(row[-1]) is not int:
+            if not _all_numbers(row[:-2]) or type(row[-2]) is not int or type(row[-1]) is not int:
                 raise ValueError(f"{where}: frame {frame}: object {number} has non-numeric "
                                  f"fields (age and id must be integers): {obj!r:.200}")
             object_rows.append(row)

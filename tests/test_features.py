@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-import tarfile
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -40,15 +40,17 @@ def features(release_tables) -> pl.DataFrame:
 
 
 @pytest.fixture(scope="module")
-def raw_frames(release_archive: Path) -> dict[tuple[str, int], dict]:
-    """Frame JSON of the RAW scenarios, read straight from the archive with tarfile + json."""
+def raw_frames(release_archive: Path, tmp_path_factory) -> dict[tuple[str, int], dict]:
+    """Frame JSON of the RAW scenarios, unpacked from the archive with GNU tar and read with
+    json (independently of the importer)."""
+    root = tmp_path_factory.mktemp("raw")
+    subprocess.run(["tar", "-xzf", str(release_archive), "-C", str(root),
+                    *(f"dataset/{folder}" for folder in RAW)], check=True)
     frames = {}
-    with tarfile.open(release_archive, "r:gz") as archive:
-        for member in archive:
-            parts = member.name.split("/")
-            if len(parts) == 5 and f"{parts[1]}/{parts[2]}" in RAW and parts[3] == "data":
-                name = f"{parts[1]}_{parts[2]}"
-                frames[name, int(parts[4][:6])] = json.load(archive.extractfile(member))
+    for folder in RAW:
+        name = folder.replace("/", "_")
+        for path in (root / "dataset" / folder / "data").glob("*.json"):
+            frames[name, int(path.stem)] = json.loads(path.read_text())
     return frames
 
 

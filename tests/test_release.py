@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import gzip
 import json
 import shutil
+import subprocess
 import tarfile
 from collections import Counter
 from pathlib import Path
@@ -32,12 +34,10 @@ def imported(release_archive: Path):
 @pytest.fixture(scope="module")
 def small_source(release_archive: Path, tmp_path_factory) -> Path:
     """A release folder (``<tmp>/dataset/...``) holding only the SMALL scenarios, unpacked from
-    the real archive with tarfile (independently of the importer)."""
+    the real archive with GNU tar (independently of the importer)."""
     root = tmp_path_factory.mktemp("small_release")
-    with tarfile.open(release_archive, "r:gz") as archive:
-        members = [m for m in archive.getmembers()
-                   if any(f"dataset/{folder}/" in m.name for folder in SMALL) and m.isfile()]
-        archive.extractall(root, members=members, filter="data")
+    subprocess.run(["tar", "-xzf", str(release_archive), "-C", str(root),
+                    *(f"dataset/{folder}" for folder in SMALL)], check=True)
     return root
 
 
@@ -134,12 +134,18 @@ def test_frame_json_values_land_in_their_columns(small_source: Path):
         assert {k: got[k] for k in want} == want
 
 
-def test_folder_parent_dataset_folder_and_archive_give_identical_tables(small_source, tmp_path):
-    archive = tmp_path / "small.tar.gz"
-    with tarfile.open(archive, "w:gz") as tar:
-        tar.add(small_source / "dataset", arcname="dataset")
+def test_folder_parent_dataset_folder_and_archives_give_identical_tables(small_source, tmp_path):
+    ustar = {"format": tarfile.USTAR_FORMAT}  # plain ustar headers: the importer's fast path
+    archives = {"plain.tar.gz": ("w:gz", ustar), "plain.tar": ("w", ustar),
+                # a pax global header is outside the fast ustar path: read by tarfile instead
+                "pax.tar.gz": ("w:gz", {"format": tarfile.PAX_FORMAT,
+                                        "pax_headers": {"comment": "r3"}}),
+                "gnu.tar.bz2": ("w:bz2", {"format": tarfile.GNU_FORMAT})}
+    for name, (mode, options) in archives.items():
+        with tarfile.open(tmp_path / name, mode, **options) as tar:
+            tar.add(small_source / "dataset", arcname="dataset")
     results = []
-    for source in (small_source, small_source / "dataset", archive):
+    for source in (small_source, small_source / "dataset", *(tmp_path / n for n in archives)):
         with open_release(source) as release:
             results.append((release.scenarios(), release.read_scenarios()))
     for scenarios, (ego_states, tracks) in results[1:]:
@@ -226,6 +232,25 @@ def test_truncated_archive_is_a_clear_error(release_archive, tmp_path):
     truncated.write_bytes(release_archive.read_bytes()[:200_000])
     with pytest.raises(ValueError, match=r"truncated\.tar\.gz: cannot read the archive"):
         open_release(truncated)
+
+
+def test_corrupt_archive_header_and_gzip_data_are_clear_errors(small_source, tmp_path):
+    plain = tmp_path / "small.tar"
+    with tarfile.open(plain, "w", format=tarfile.USTAR_FORMAT) as tar:
+        tar.add(small_source / "dataset", arcname="dataset")
+    data = bytearray(plain.read_bytes())
+    data[3] ^= 0xFF  # in the name field of the first member's header: its checksum fails
+    corrupt = tmp_path / "corrupt.tar"
+    corrupt.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match=r"corrupt\.tar: cannot read the archive \(corrupt header "
+                                         r"at byte 0\)"):
+        open_release(corrupt)
+    compressed = bytearray(gzip.compress(bytes(plain.read_bytes())))
+    compressed[len(compressed) // 2] ^= 0xFF
+    flipped = tmp_path / "flipped.tar.gz"
+    flipped.write_bytes(bytes(compressed))
+    with pytest.raises(ValueError, match=r"flipped\.tar\.gz: cannot read the archive"):
+        open_release(flipped)
 
 
 def test_not_a_release_folder_is_rejected(tmp_path):
