@@ -178,7 +178,7 @@ def _azimuth_bin(azimuth: np.ndarray, n_bins: int) -> np.ndarray:
     return np.minimum(((azimuth + np.pi) * (n_bins / (2.0 * np.pi))).astype(np.int64), n_bins - 1)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _block_max(height: np.ndarray, block: int) -> np.ndarray:
     """Max corner height of each block of ``block`` x ``block`` bilinear cells (cells between centres)."""
     ny, nx = height.shape
@@ -198,23 +198,30 @@ def _block_max(height: np.ndarray, block: int) -> np.ndarray:
     return out
 
 
-_BLOCK_CACHE: list = [None, 0, None]
-"""Last read-only height array, its block size and its block maxima (three sensors share a ground)."""
+_COARSE = 8
+"""Blocks per side of a coarse ground tile."""
+
+_GROUND_CACHE: list = [None, 0, None]
+"""Last read-only height array, its block size and its :func:`_ground_tiles` (sensors share a ground)."""
 
 
-def _ground_blocks(height: np.ndarray, block: int) -> np.ndarray:
-    """Block maxima of ``height``, cached for read-only arrays (writable ones may change between calls)."""
+def _ground_tiles(height: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Block maxima, coarse-tile maxima, min and max of ``height``; cached for read-only arrays
+    (writable ones may change between calls, so they are recomputed)."""
+    if not height.flags.writeable and _GROUND_CACHE[0] is height and _GROUND_CACHE[1] == block:
+        return _GROUND_CACHE[2]
+    block_max = _block_max(height, block)
+    nby, nbx = block_max.shape
+    pad = np.full((-(-nby // _COARSE) * _COARSE, -(-nbx // _COARSE) * _COARSE), -np.inf, dtype=np.float32)
+    pad[:nby, :nbx] = block_max
+    coarse_max = pad.reshape(pad.shape[0] // _COARSE, _COARSE, pad.shape[1] // _COARSE, _COARSE).max(axis=(1, 3))
+    tiles = (block_max, np.ascontiguousarray(coarse_max), float(height.min()), float(height.max()))
     if not height.flags.writeable:
-        cached, cached_block, block_max = _BLOCK_CACHE
-        if cached is height and cached_block == block:
-            return block_max
-        block_max = _block_max(height, block)
-        _BLOCK_CACHE[:] = [height, block, block_max]
-        return block_max
-    return _block_max(height, block)
+        _GROUND_CACHE[:] = [height, block, tiles]
+    return tiles
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cull(boxes: np.ndarray, cylinders: np.ndarray, sensor_from_world: np.ndarray, max_range: float,
           n_bins: int) -> tuple[np.ndarray, np.ndarray]:
     """CSR lists of object indices per azimuth bin (boxes first, then cylinders offset by N)."""
@@ -292,7 +299,7 @@ def _cull(boxes: np.ndarray, cylinders: np.ndarray, sensor_from_world: np.ndarra
     return per_bin, items
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _patch_hit(ox, oy, oz, dx, dy, dz, t0, t1, x0, y0, inv_res, height, result):
     """First ground crossing of the ray in [t0, t1], walking the bilinear cells it crosses.
 
@@ -376,61 +383,36 @@ def _patch_hit(ox, oy, oz, dx, dy, dz, t0, t1, x0, y0, inv_res, height, result):
     return False
 
 
-@njit(cache=True)
-def _ground_hit(ox, oy, oz, dx, dy, dz, t_max, x0, y0, inv_res, height, block_max, block, g_min, g_max,
-                result):
-    """First ground hit along the ray before ``t_max``: clip to the grid and to the ground's height
-    band, walk max-height blocks, and solve exactly in the cells of blocks the ray dips into."""
-    ny, nx = height.shape
-    t_lo, t_hi = 0.0, t_max
-    u0, v0 = (ox - x0) * inv_res, (oy - y0) * inv_res
-    du, dv = dx * inv_res, dy * inv_res
-    if du != 0.0:
-        ta, tb = -u0 / du, (nx - 1 - u0) / du
-        t_lo, t_hi = max(t_lo, min(ta, tb)), min(t_hi, max(ta, tb))
-    elif u0 < 0.0 or u0 > nx - 1:
-        return False
-    if dv != 0.0:
-        ta, tb = -v0 / dv, (ny - 1 - v0) / dv
-        t_lo, t_hi = max(t_lo, min(ta, tb)), min(t_hi, max(ta, tb))
-    elif v0 < 0.0 or v0 > ny - 1:
-        return False
-    if dz < 0.0:
-        t_lo = max(t_lo, (g_max - oz) / dz)
-        t_hi = min(t_hi, (g_min - oz) / dz + 1e-6)
-    elif dz > 0.0:
-        t_hi = min(t_hi, (g_max - oz) / dz + 1e-6)
-    elif oz > g_max:
-        return False
-    if t_lo >= t_hi:
-        return False
-    # block-level walk (blocks of `block` x `block` cells)
-    nby, nbx = block_max.shape
-    inv_b = 1.0 / block
-    bu0 = (u0 + du * t_lo) * inv_b
-    bv0 = (v0 + dv * t_lo) * inv_b
-    bdu, bdv = du * inv_b, dv * inv_b
+@njit(cache=True, error_model="numpy", inline="always")
+def _walk_blocks(ox, oy, oz, dx, dy, dz, t0, t1, x0, y0, inv_res, height, level_max, cells, result):
+    """Walk the ray over [t0, t1] through square tiles of ``cells`` x ``cells`` cells whose max
+    heights are ``level_max``; solve in the cells of the tiles the ray dips into."""
+    nby, nbx = level_max.shape
+    inv_b = inv_res / cells
+    bu0 = (ox + dx * t0 - x0) * inv_b
+    bv0 = (oy + dy * t0 - y0) * inv_b
+    bdu, bdv = dx * inv_b, dy * inv_b
     bi = min(max(int(np.floor(bu0)), 0), nbx - 1)
     bj = min(max(int(np.floor(bv0)), 0), nby - 1)
     if bdu != 0.0:
-        next_u = (bi + (1 if bdu > 0 else 0) - bu0) / bdu + t_lo
+        next_u = (bi + (1 if bdu > 0 else 0) - bu0) / bdu + t0
         delta_u = abs(1.0 / bdu)
     else:
         next_u = np.inf
         delta_u = np.inf
     if bdv != 0.0:
-        next_v = (bj + (1 if bdv > 0 else 0) - bv0) / bdv + t_lo
+        next_v = (bj + (1 if bdv > 0 else 0) - bv0) / bdv + t0
         delta_v = abs(1.0 / bdv)
     else:
         next_v = np.inf
         delta_v = np.inf
-    s0 = t_lo
-    while s0 < t_hi:
-        s1 = min(next_u, next_v, t_hi)
-        if min(oz + dz * s0, oz + dz * s1) <= block_max[bj, bi]:
+    s0 = t0
+    while s0 < t1:
+        s1 = min(next_u, next_v, t1)
+        if min(oz + dz * s0, oz + dz * s1) <= level_max[bj, bi]:
             if _patch_hit(ox, oy, oz, dx, dy, dz, s0, s1, x0, y0, inv_res, height, result):
                 return True
-        if s1 >= t_hi:
+        if s1 >= t1:
             break
         if next_u <= next_v:
             bi += 1 if bdu > 0 else -1
@@ -446,18 +428,90 @@ def _ground_hit(ox, oy, oz, dx, dy, dz, t_max, x0, y0, inv_res, height, block_ma
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
+def _walk_coarse(ox, oy, oz, dx, dy, dz, t0, t1, x0, y0, inv_res, height, level_max, cells, fine_max,
+                 fine_cells, result):
+    """Walk the ray over [t0, t1] through coarse tiles of ``cells`` x ``cells`` cells whose max
+    heights are ``level_max``; descend into the ``fine_max`` tiles of those the ray dips into."""
+    nby, nbx = level_max.shape
+    inv_b = inv_res / cells
+    bu0 = (ox + dx * t0 - x0) * inv_b
+    bv0 = (oy + dy * t0 - y0) * inv_b
+    bdu, bdv = dx * inv_b, dy * inv_b
+    bi = min(max(int(np.floor(bu0)), 0), nbx - 1)
+    bj = min(max(int(np.floor(bv0)), 0), nby - 1)
+    if bdu != 0.0:
+        next_u = (bi + (1 if bdu > 0 else 0) - bu0) / bdu + t0
+        delta_u = abs(1.0 / bdu)
+    else:
+        next_u = np.inf
+        delta_u = np.inf
+    if bdv != 0.0:
+        next_v = (bj + (1 if bdv > 0 else 0) - bv0) / bdv + t0
+        delta_v = abs(1.0 / bdv)
+    else:
+        next_v = np.inf
+        delta_v = np.inf
+    s0 = t0
+    while s0 < t1:
+        s1 = min(next_u, next_v, t1)
+        if min(oz + dz * s0, oz + dz * s1) <= level_max[bj, bi]:
+            if _walk_blocks(ox, oy, oz, dx, dy, dz, s0, s1, x0, y0, inv_res, height, fine_max, fine_cells,
+                            result):
+                return True
+        if s1 >= t1:
+            break
+        if next_u <= next_v:
+            bi += 1 if bdu > 0 else -1
+            next_u += delta_u
+            if bi < 0 or bi >= nbx:
+                break
+        else:
+            bj += 1 if bdv > 0 else -1
+            next_v += delta_v
+            if bj < 0 or bj >= nby:
+                break
+        s0 = s1
+    return False
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _ground_span(ox, oy, oz, dx, dy, dz, t_max, x0, y0, inv_res, nx, ny, g_min, g_max):
+    """The part [t_lo, t_hi] of the ray over the grid and inside the ground's height band (empty
+    when t_lo >= t_hi): only there can it hit the ground."""
+    t_lo, t_hi = 0.0, t_max
+    u0, v0 = (ox - x0) * inv_res, (oy - y0) * inv_res
+    du, dv = dx * inv_res, dy * inv_res
+    if du != 0.0:
+        ta, tb = -u0 / du, (nx - 1 - u0) / du
+        t_lo, t_hi = max(t_lo, min(ta, tb)), min(t_hi, max(ta, tb))
+    elif u0 < 0.0 or u0 > nx - 1:
+        t_hi = -1.0
+    if dv != 0.0:
+        ta, tb = -v0 / dv, (ny - 1 - v0) / dv
+        t_lo, t_hi = max(t_lo, min(ta, tb)), min(t_hi, max(ta, tb))
+    elif v0 < 0.0 or v0 > ny - 1:
+        t_hi = -1.0
+    if dz < 0.0:
+        t_lo = max(t_lo, (g_max - oz) / dz)
+        t_hi = min(t_hi, (g_min - oz) / dz + 1e-6)
+    elif dz > 0.0:
+        t_hi = min(t_hi, (g_max - oz) / dz + 1e-6)
+    elif oz > g_max:
+        t_hi = -1.0
+    return t_lo, t_hi
+
+
+@njit(cache=True, error_model="numpy")
 def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_material, cylinders,
           cylinder_material, per_bin, items, x0, y0, resolution, height, ground_material, block_max,
-          block, reflectivity, min_range, max_range, quantum, dropout, ambient,
+          block, coarse_max, coarse, g_min, g_max, reflectivity, min_range, max_range, quantum, dropout, ambient,
           out_x, out_y, out_z, out_intensity, keep):
     n = directions.shape[0]
     n_box = boxes.shape[0]
     R = world_from_sensor
     ox, oy, oz = R[0, 3], R[1, 3], R[2, 3]
     inv_res = 1.0 / resolution
-    g_min = height.min()
-    g_max = height.max()
     ny, nx = height.shape
     result = np.empty(5)
     box_c = np.cos(boxes[:, 6])
@@ -535,8 +589,10 @@ def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_materi
                                 t_best = t
                                 material = cylinder_material[m]
                                 nx_w, ny_w, nz_w = 0.0, 0.0, cap_n
-        if _ground_hit(ox, oy, oz, dx, dy, dz, min(t_best, max_range), x0, y0, inv_res, height, block_max,
-                       block, g_min, g_max, result):
+        t_lo, t_hi = _ground_span(ox, oy, oz, dx, dy, dz, min(t_best, max_range), x0, y0, inv_res, nx, ny,
+                                  g_min, g_max)
+        if t_lo < t_hi and _walk_coarse(ox, oy, oz, dx, dy, dz, t_lo, t_hi, x0, y0, inv_res, height, coarse_max,
+                                        block * coarse, block_max, block, result):
             t_best = result[0]
             fu, fv = result[1], result[2]
             i, j = int(result[3]), int(result[4])
@@ -602,13 +658,13 @@ def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
     sensor_from_world = np.linalg.inv(pose)
     per_bin, items = _cull(boxes, cylinders, sensor_from_world, config.max_range_m, config.azimuth_bins)
     block = int(config.ground_block_cells)
-    block_max = _ground_blocks(height, block)
+    block_max, coarse_max, g_min, g_max = _ground_tiles(height, block)
 
     points = np.empty(n, dtype=POINT_DTYPE)
     keep = np.empty(n, dtype=np.int64)
     count = _cast(directions, bins, noise, uniform, pose, boxes, box_material, cylinders, cylinder_material,
                   per_bin, items, float(ground.x0), float(ground.y0), float(ground.resolution_m), height,
-                  ground_material, block_max, block, REFLECTIVITY, config.min_range_m, config.max_range_m,
+                  ground_material, block_max, block, coarse_max, _COARSE, g_min, g_max, REFLECTIVITY, config.min_range_m, config.max_range_m,
                   config.range_quantum_m, config.dropout, config.intensity_ambient,
                   points["x"], points["y"], points["z"], points["intensity"], keep)
     points = points[:count]
