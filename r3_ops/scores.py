@@ -21,7 +21,7 @@ Score definitions (``D`` = 2 action dimensions, ``K`` mixture components, normal
 - ``isolation_forest``: ``-IsolationForest.score_samples`` (scikit-learn), fitted on the normalised
   expert training inputs.
 - ``knn_distance``: mean Euclidean distance to the ``k`` nearest normalised expert training inputs
-  (scikit-learn ``NearestNeighbors``).
+  (scikit-learn ``NearestNeighbors``, exact brute-force search, k = ``TrainingConfig.knn_neighbours``).
 - ``fusion`` (reported with frames = 5): the combination the paper recommends, 5-frame epistemic
   with 1-frame reconstruction. Each of the two scores is replaced by its rank among the scored
   frames, divided by the number of frames (average rank for ties, so values in (0, 1]); the fusion
@@ -139,7 +139,8 @@ class ClassicalDetectors:
                              f"than n_neighbours={self.n_neighbours}")
         self._forest = IsolationForest(n_estimators=self.n_estimators, random_state=self.seed,
                                        n_jobs=1).fit(self.reference)
-        self._neighbours = NearestNeighbors(n_neighbors=self.n_neighbours).fit(self.reference)
+        self._neighbours = NearestNeighbors(n_neighbors=self.n_neighbours, algorithm="brute").fit(
+            self.reference)
 
     def score(self, inputs: np.ndarray) -> dict[str, np.ndarray]:
         """``isolation_forest`` and ``knn_distance`` scores (float64, higher = more anomalous)."""

@@ -208,3 +208,51 @@ def test_training_curves_png_is_a_png_image(trained: models.ModelSet) -> None:
     png = plots.training_curves_png(trained)
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     assert len(png) > 10_000
+
+
+def synthetic_features(seed: int = 0) -> pl.DataFrame:
+    """A features table (FEATURES.md layout): 4 expert scenarios in 50-frame blocks, 2 abnormal ones."""
+    rng = np.random.default_rng(seed)
+    parts = []
+    for index, (key, n) in enumerate([("fmtc/any/expert", 200)] * 4
+                                     + [("fmtc/crossroad/near_collision", 60)] * 2):
+        expert = key.endswith("/expert")
+        inputs, actions = synthetic_samples(n, 1, seed=seed + index, shift=0.0 if expert else 4.0)
+        block = np.arange(n) // 50 + 4 * index if expert else np.full(n, -1)
+        blocked_test = np.isin(block % 4, [1]) if expert else np.ones(n, bool)
+        paper_test = rng.uniform(size=n) < 0.2 if expert else np.ones(n, bool)
+        parts.append(pl.DataFrame({
+            "scenario": [f"{'expert' if expert else 'abnormal'}_scenario_{index:03d}"] * n,
+            "frame": np.arange(1, n + 1, dtype=np.int32), "partition_key": [key] * n,
+            "is_expert": [expert] * n,
+            **{c: [not expert and c == "crossroad_near_collision"] * n for c in CATEGORY_NAMES},
+            **{f"s{i:02d}": inputs[:, i] for i in range(33)},
+            "a0": actions[:, 0], "a1": actions[:, 1], "block": block.astype(np.int32),
+            "split_paper": np.where(paper_test, "test", "train"),
+            "split_blocked": np.where(blocked_test, "test", "train"),
+        }))
+    return pl.concat(parts)
+
+
+def test_train_models_uses_expert_training_frames_only_and_scores_every_test_window() -> None:
+    features = synthetic_features()
+    trained = models.train_models(features, "blocked", FAST)
+    train = features.filter(pl.col("is_expert") & (pl.col("split_blocked") == "train"))
+    states = train.select([f"s{i:02d}" for i in range(33)]).to_numpy()
+    assert len(trained.reference_inputs[1]) == train.height
+    np.testing.assert_allclose(trained.normalisations[1].input_mean, states.mean(axis=0), atol=1e-5)
+
+    table = scores.score_frames(trained, features, "blocked")
+    test = features.filter(pl.col("split_blocked") == "test")
+    # every test frame that ends a five-frame window inside one block (abnormal: inside the scenario)
+    expected = test.filter(((pl.col("frame") - 1) % 50 >= 4) | ~pl.col("is_expert") & (pl.col("frame") >= 5))
+    assert sorted(table.select("scenario", "frame").rows()) == sorted(expected.select("scenario", "frame").rows())
+    # the 1-frame scores are those of the same frame's state
+    frame = table.row(17, named=True)
+    state = features.filter((pl.col("scenario") == frame["scenario"]) & (pl.col("frame") == frame["frame"]))
+    own = trained.score_inputs(1, state.select([f"s{i:02d}" for i in range(33)]).to_numpy())
+    assert frame["knn_distance_1f"] == pytest.approx(own["knn_distance"][0], abs=1e-9)
+    assert frame["mdn_epistemic_1f"] == pytest.approx(own["mdn_epistemic"][0], rel=1e-6)
+    assert roc_auc_score(~table["is_expert"].to_numpy(), table["knn_distance_5f"].to_numpy()) > 0.99
+    with pytest.raises(ValueError, match="trained for protocol 'blocked'"):
+        scores.score_frames(trained, features, "paper")
