@@ -94,7 +94,7 @@ class FeatureConfig:
     """``paper``: nearest-first vehicles, dummies moving with the ego; ``baseline``: list order,
     zero dummies (the public baseline code)."""
     n_vehicles: int = 5
-    """Other vehicles in the state (state size 3 + 6 * n_vehicles)."""
+    """Other vehicles in the state (state size 3 + 6 * n_vehicles), 1..16."""
     wrap_heading: bool = True
     """Wrap the relative heading to [-pi, pi) rad."""
     block_s: float = 30.0
@@ -110,10 +110,12 @@ class FeatureConfig:
         if self.dummies not in ("paper", "baseline"):
             raise ValueError(f"FeatureConfig: dummies {self.dummies!r}; expected 'paper' or "
                              f"'baseline'")
-        if not 1 <= self.n_vehicles <= 32:
-            raise ValueError(f"FeatureConfig: n_vehicles {self.n_vehicles}; expected 1..32")
+        if not 1 <= self.n_vehicles <= 16:
+            raise ValueError(f"FeatureConfig: n_vehicles {self.n_vehicles}; expected 1..16 "
+                             f"(state columns s00 .. s98)")
         if not 0.0 < self.test_fraction < 1.0:
-            raise ValueError(f"FeatureConfig: test_fraction {self.test_fraction}; expected in (0, 1)")
+            raise ValueError(f"FeatureConfig: test_fraction {self.test_fraction}; "
+                             f"expected in (0, 1)")
         if self.block_s <= 0 or self.frame_period_s <= 0:
             raise ValueError(f"FeatureConfig: block_s {self.block_s} s and frame_period_s "
                              f"{self.frame_period_s} s must be positive")
