@@ -180,21 +180,23 @@ def _azimuth_bin(azimuth: np.ndarray, n_bins: int) -> np.ndarray:
 
 @njit(cache=True, error_model="numpy")
 def _block_max(height: np.ndarray, block: int) -> np.ndarray:
-    """Max corner height of each block of ``block`` x ``block`` bilinear cells (cells between centres)."""
+    """Max corner height of each block of ``block`` x ``block`` bilinear cells (cells between centres:
+    block (bj, bi) spans corner rows bj * block .. (bj + 1) * block, the last one shared)."""
     ny, nx = height.shape
     nby = (ny - 2) // block + 1
     nbx = (nx - 2) // block + 1
-    out = np.empty((nby, nbx), dtype=np.float32)
-    for bj in range(nby):
-        j_end = min((bj + 1) * block, ny - 1)
+    out = np.full((nby, nbx), -np.inf, dtype=np.float32)
+    for j in range(ny):
+        first = min(j // block, nby - 1)
+        second = j // block - 1 if j % block == 0 and j > 0 else -1
         for bi in range(nbx):
             i_end = min((bi + 1) * block, nx - 1)
-            m = -np.inf
-            for j in range(bj * block, j_end + 1):
-                for i in range(bi * block, i_end + 1):
-                    if height[j, i] > m:
-                        m = height[j, i]
-            out[bj, bi] = m
+            m = height[j, bi * block]
+            for i in range(bi * block + 1, i_end + 1):
+                m = max(m, height[j, i])
+            out[first, bi] = max(out[first, bi], m)
+            if second >= 0:
+                out[second, bi] = max(out[second, bi], m)
     return out
 
 
@@ -206,8 +208,8 @@ _GROUND_CACHE: list = [None, 0, None]
 
 
 def _ground_tiles(height: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """Block maxima, coarse-tile maxima, min and max of ``height``; cached for read-only arrays
-    (writable ones may change between calls, so they are recomputed)."""
+    """Block maxima, coarse-tile maxima, min and max of ``height``; cached for the last read-only
+    array (a Heightmap's arrays are read-only views; writable ones are recomputed every call)."""
     if not height.flags.writeable and _GROUND_CACHE[0] is height and _GROUND_CACHE[1] == block:
         return _GROUND_CACHE[2]
     block_max = _block_max(height, block)
@@ -300,11 +302,13 @@ def _cull(boxes: np.ndarray, cylinders: np.ndarray, sensor_from_world: np.ndarra
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _patch_hit(ox, oy, oz, dx, dy, dz, t0, t1, x0, y0, inv_res, height, result):
+def _patch_hit(ox, oy, oz, dx, dy, dz, rdx, rdy, t0, t1, x0, y0, inv_res, height, result):
     """First ground crossing of the ray in [t0, t1], walking the bilinear cells it crosses.
 
-    Writes (t, cell u, cell v, i, j) into ``result`` and returns True on a hit.
+    ``rdx``, ``rdy`` are 1 / dx, 1 / dy (unused when zero). Writes (t, cell u, cell v, i, j) into
+    ``result`` and returns True on a hit.
     """
+    res = 1.0 / inv_res
     ny, nx = height.shape
     u_start = (ox + dx * t0 - x0) * inv_res
     v_start = (oy + dy * t0 - y0) * inv_res
@@ -314,14 +318,14 @@ def _patch_hit(ox, oy, oz, dx, dy, dz, t0, t1, x0, y0, inv_res, height, result):
     step_i = 1 if du > 0 else -1
     step_j = 1 if dv > 0 else -1
     if du != 0.0:
-        next_u = (i + (1 if du > 0 else 0) - u_start) / du + t0
-        delta_u = abs(1.0 / du)
+        next_u = (i + (1 if du > 0 else 0) - u_start) * (rdx * res) + t0
+        delta_u = abs(rdx * res)
     else:
         next_u = np.inf
         delta_u = np.inf
     if dv != 0.0:
-        next_v = (j + (1 if dv > 0 else 0) - v_start) / dv + t0
-        delta_v = abs(1.0 / dv)
+        next_v = (j + (1 if dv > 0 else 0) - v_start) * (rdy * res) + t0
+        delta_v = abs(rdy * res)
     else:
         next_v = np.inf
         delta_v = np.inf
@@ -384,7 +388,7 @@ def _patch_hit(ox, oy, oz, dx, dy, dz, t0, t1, x0, y0, inv_res, height, result):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _walk_blocks(ox, oy, oz, dx, dy, dz, t0, t1, x0, y0, inv_res, height, level_max, cells, result):
+def _walk_blocks(ox, oy, oz, dx, dy, dz, rdx, rdy, t0, t1, x0, y0, inv_res, height, level_max, cells, result):
     """Walk the ray over [t0, t1] through square tiles of ``cells`` x ``cells`` cells whose max
     heights are ``level_max``; solve in the cells of the tiles the ray dips into."""
     nby, nbx = level_max.shape
@@ -394,15 +398,16 @@ def _walk_blocks(ox, oy, oz, dx, dy, dz, t0, t1, x0, y0, inv_res, height, level_
     bdu, bdv = dx * inv_b, dy * inv_b
     bi = min(max(int(np.floor(bu0)), 0), nbx - 1)
     bj = min(max(int(np.floor(bv0)), 0), nby - 1)
+    size = cells / inv_res
     if bdu != 0.0:
-        next_u = (bi + (1 if bdu > 0 else 0) - bu0) / bdu + t0
-        delta_u = abs(1.0 / bdu)
+        next_u = (bi + (1 if bdu > 0 else 0) - bu0) * (rdx * size) + t0
+        delta_u = abs(rdx * size)
     else:
         next_u = np.inf
         delta_u = np.inf
     if bdv != 0.0:
-        next_v = (bj + (1 if bdv > 0 else 0) - bv0) / bdv + t0
-        delta_v = abs(1.0 / bdv)
+        next_v = (bj + (1 if bdv > 0 else 0) - bv0) * (rdy * size) + t0
+        delta_v = abs(rdy * size)
     else:
         next_v = np.inf
         delta_v = np.inf
@@ -410,7 +415,7 @@ def _walk_blocks(ox, oy, oz, dx, dy, dz, t0, t1, x0, y0, inv_res, height, level_
     while s0 < t1:
         s1 = min(next_u, next_v, t1)
         if min(oz + dz * s0, oz + dz * s1) <= level_max[bj, bi]:
-            if _patch_hit(ox, oy, oz, dx, dy, dz, s0, s1, x0, y0, inv_res, height, result):
+            if _patch_hit(ox, oy, oz, dx, dy, dz, rdx, rdy, s0, s1, x0, y0, inv_res, height, result):
                 return True
         if s1 >= t1:
             break
@@ -429,7 +434,7 @@ def _walk_blocks(ox, oy, oz, dx, dy, dz, t0, t1, x0, y0, inv_res, height, level_
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _walk_coarse(ox, oy, oz, dx, dy, dz, t0, t1, x0, y0, inv_res, height, level_max, cells, fine_max,
+def _walk_coarse(ox, oy, oz, dx, dy, dz, rdx, rdy, t0, t1, x0, y0, inv_res, height, level_max, cells, fine_max,
                  fine_cells, result):
     """Walk the ray over [t0, t1] through coarse tiles of ``cells`` x ``cells`` cells whose max
     heights are ``level_max``; descend into the ``fine_max`` tiles of those the ray dips into."""
@@ -440,15 +445,16 @@ def _walk_coarse(ox, oy, oz, dx, dy, dz, t0, t1, x0, y0, inv_res, height, level_
     bdu, bdv = dx * inv_b, dy * inv_b
     bi = min(max(int(np.floor(bu0)), 0), nbx - 1)
     bj = min(max(int(np.floor(bv0)), 0), nby - 1)
+    size = cells / inv_res
     if bdu != 0.0:
-        next_u = (bi + (1 if bdu > 0 else 0) - bu0) / bdu + t0
-        delta_u = abs(1.0 / bdu)
+        next_u = (bi + (1 if bdu > 0 else 0) - bu0) * (rdx * size) + t0
+        delta_u = abs(rdx * size)
     else:
         next_u = np.inf
         delta_u = np.inf
     if bdv != 0.0:
-        next_v = (bj + (1 if bdv > 0 else 0) - bv0) / bdv + t0
-        delta_v = abs(1.0 / bdv)
+        next_v = (bj + (1 if bdv > 0 else 0) - bv0) * (rdy * size) + t0
+        delta_v = abs(rdy * size)
     else:
         next_v = np.inf
         delta_v = np.inf
@@ -456,7 +462,7 @@ def _walk_coarse(ox, oy, oz, dx, dy, dz, t0, t1, x0, y0, inv_res, height, level_
     while s0 < t1:
         s1 = min(next_u, next_v, t1)
         if min(oz + dz * s0, oz + dz * s1) <= level_max[bj, bi]:
-            if _walk_blocks(ox, oy, oz, dx, dy, dz, s0, s1, x0, y0, inv_res, height, fine_max, fine_cells,
+            if _walk_blocks(ox, oy, oz, dx, dy, dz, rdx, rdy, s0, s1, x0, y0, inv_res, height, fine_max, fine_cells,
                             result):
                 return True
         if s1 >= t1:
@@ -476,19 +482,19 @@ def _walk_coarse(ox, oy, oz, dx, dy, dz, t0, t1, x0, y0, inv_res, height, level_
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _ground_span(ox, oy, oz, dx, dy, dz, t_max, x0, y0, inv_res, nx, ny, g_min, g_max):
+def _ground_span(ox, oy, oz, dx, dy, dz, rdx, rdy, t_max, x0, y0, inv_res, nx, ny, g_min, g_max):
     """The part [t_lo, t_hi] of the ray over the grid and inside the ground's height band (empty
     when t_lo >= t_hi): only there can it hit the ground."""
     t_lo, t_hi = 0.0, t_max
     u0, v0 = (ox - x0) * inv_res, (oy - y0) * inv_res
     du, dv = dx * inv_res, dy * inv_res
     if du != 0.0:
-        ta, tb = -u0 / du, (nx - 1 - u0) / du
+        ta, tb = -u0 * (rdx / inv_res), (nx - 1 - u0) * (rdx / inv_res)
         t_lo, t_hi = max(t_lo, min(ta, tb)), min(t_hi, max(ta, tb))
     elif u0 < 0.0 or u0 > nx - 1:
         t_hi = -1.0
     if dv != 0.0:
-        ta, tb = -v0 / dv, (ny - 1 - v0) / dv
+        ta, tb = -v0 * (rdy / inv_res), (ny - 1 - v0) * (rdy / inv_res)
         t_lo, t_hi = max(t_lo, min(ta, tb)), min(t_hi, max(ta, tb))
     elif v0 < 0.0 or v0 > ny - 1:
         t_hi = -1.0
@@ -589,9 +595,11 @@ def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_materi
                                 t_best = t
                                 material = cylinder_material[m]
                                 nx_w, ny_w, nz_w = 0.0, 0.0, cap_n
-        t_lo, t_hi = _ground_span(ox, oy, oz, dx, dy, dz, min(t_best, max_range), x0, y0, inv_res, nx, ny,
+        rdx = 1.0 / dx if dx != 0.0 else 0.0
+        rdy = 1.0 / dy if dy != 0.0 else 0.0
+        t_lo, t_hi = _ground_span(ox, oy, oz, dx, dy, dz, rdx, rdy, min(t_best, max_range), x0, y0, inv_res, nx, ny,
                                   g_min, g_max)
-        if t_lo < t_hi and _walk_coarse(ox, oy, oz, dx, dy, dz, t_lo, t_hi, x0, y0, inv_res, height, coarse_max,
+        if t_lo < t_hi and _walk_coarse(ox, oy, oz, dx, dy, dz, rdx, rdy, t_lo, t_hi, x0, y0, inv_res, height, coarse_max,
                                         block * coarse, block_max, block, result):
             t_best = result[0]
             fu, fv = result[1], result[2]
@@ -653,8 +661,8 @@ def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
 
     directions, _, ring, time, bins = _ray_table(config)
     n = len(directions)
-    noise = rng.standard_normal(n) * config.range_noise_m
-    uniform = rng.random(n)
+    noise = rng.standard_normal(n, dtype=np.float32) * np.float32(config.range_noise_m)
+    uniform = rng.random(n, dtype=np.float32)
     sensor_from_world = np.linalg.inv(pose)
     per_bin, items = _cull(boxes, cylinders, sensor_from_world, config.max_range_m, config.azimuth_bins)
     block = int(config.ground_block_cells)

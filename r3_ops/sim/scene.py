@@ -52,19 +52,28 @@ class Heightmap:
     resolution_m: float
     """Cell size (square cells), m."""
     height_m: np.ndarray
-    """(ny, nx) float32 ground height at cell centres, m (row = y index, column = x index)."""
+    """(ny, nx) float32 ground height at cell centres, m (row = y index, column = x index); stored as a
+    read-only view, so do not modify the array passed in afterwards (build a new Heightmap instead)."""
     material: np.ndarray
-    """(ny, nx) uint8 :class:`Material` code per cell."""
+    """(ny, nx) uint8 :class:`Material` code per cell (read-only view, like ``height_m``)."""
 
     def __post_init__(self) -> None:
-        if self.height_m.ndim != 2 or self.height_m.shape[0] < 2 or self.height_m.shape[1] < 2:
-            raise ValueError(f"Heightmap: height_m must be (ny, nx) with ny, nx >= 2, got {self.height_m.shape}")
-        if self.material.shape != self.height_m.shape:
-            raise ValueError(
-                f"Heightmap: material shape {self.material.shape} != height_m shape {self.height_m.shape}"
-            )
+        height = np.ascontiguousarray(self.height_m, dtype=np.float32)
+        material = np.ascontiguousarray(self.material, dtype=np.uint8)
+        if height.ndim != 2 or height.shape[0] < 2 or height.shape[1] < 2:
+            raise ValueError(f"Heightmap: height_m must be (ny, nx) with ny, nx >= 2, got {height.shape}")
+        if material.shape != height.shape:
+            raise ValueError(f"Heightmap: material shape {material.shape} != height_m shape {height.shape}")
         if not self.resolution_m > 0:
             raise ValueError(f"Heightmap: resolution_m must be > 0, got {self.resolution_m}")
+        if not np.all(np.isfinite(height)):
+            raise ValueError("Heightmap: height_m has non-finite values")
+        # Stored as read-only views: the ray caster caches derived data (tile maxima) per heightmap,
+        # so the arrays passed in must not be modified afterwards.
+        for name, array in (("height_m", height), ("material", material)):
+            view = array.view()
+            view.setflags(write=False)
+            object.__setattr__(self, name, view)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -135,7 +144,6 @@ def heightmap_from_function(
 
     ``x``, ``y`` passed to both are (ny, nx) float64 world coordinates of the cell centres; cell
     (0, 0) is at (x0, y0), cell (j, i) at (x0 + i * resolution_m, y0 + j * resolution_m).
-    The returned arrays are read-only, which lets the ray caster cache derived data per heightmap.
     """
     xs = x0 + resolution_m * np.arange(nx, dtype=np.float64)
     ys = y0 + resolution_m * np.arange(ny, dtype=np.float64)
@@ -144,6 +152,4 @@ def heightmap_from_function(
     material = np.broadcast_to(np.asarray(material_fn(gx, gy)), (ny, nx)).astype(np.uint8)
     if not np.all(np.isfinite(height)):
         raise ValueError("heightmap_from_function: height_fn returned non-finite heights")
-    height.setflags(write=False)
-    material.setflags(write=False)
     return Heightmap(float(x0), float(y0), float(resolution_m), height, material)
