@@ -28,16 +28,19 @@ alongside has a heading near 0 whatever its raw value.
 
 Action (``a0``, ``a1``): the ego's longitudinal acceleration (m/s^2) and yaw rate (rad/s).
 
-Splits (SPEC section 8; abnormal frames are always ``"test"`` and have ``block`` -1):
+Splits (SPEC section 8; abnormal frames are always ``"test"`` and have ``block`` -1). Each expert
+scenario is split on its own (stratified by scenario), with ``numpy.random.default_rng([seed,
+protocol, crc32(scenario name)])`` (protocol 0 paper, 1 blocked), so a scenario's split does not
+depend on the other scenarios in the table: features built per partition equal the whole
+release's.
 
-- ``split_paper``: a seeded random ``test_fraction`` of the expert frames is ``"test"``: the
-  ``round(test_fraction * n)`` first frames of a permutation of all expert frames (rows ordered by
-  scenario, frame) drawn with ``numpy.random.default_rng([seed, 0])``.
+- ``split_paper``: in each expert scenario of ``n`` frames, the ``round(test_fraction * n)`` first
+  frames of a seeded permutation are ``"test"``.
 - ``block``: each expert scenario is cut into ``max(1, round(n / (block_s / frame_period_s)))``
-  contiguous blocks of (as nearly as possible) equal frame counts, so about ``block_s`` each; block
-  ids count up over the expert scenarios in name order. ``split_blocked``: the
-  ``round(test_fraction * n_blocks)`` first blocks of a permutation drawn with
-  ``numpy.random.default_rng([seed, 1])`` are ``"test"``, every frame takes its block's split.
+  contiguous blocks of (as nearly as possible) equal frame counts, so about ``block_s`` each;
+  ``block`` is the block's index within its scenario (a block is identified by scenario and
+  block). ``split_blocked``: the ``round(test_fraction * n_blocks)`` first blocks of a seeded
+  permutation of the scenario's blocks are ``"test"``; every frame takes its block's split.
 
 Samples (:func:`sample_arrays`): an ``n_frames`` window ending at frame ``t`` holds the frames
 ``t - n_frames + 1 .. t`` of one scenario, consecutive frame numbers, and in the ``blocked``
@@ -52,6 +55,7 @@ of every frame.
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal
@@ -198,9 +202,7 @@ def build_features(ego_states: pl.DataFrame, tracks: pl.DataFrame,
     keys = [partition_key_by_scenario[name] for name in scenario_names]
     expert_of_scenario = np.array([is_expert(k) for k in keys], dtype=bool)
     expert = expert_of_scenario[ego_scenario]
-    block = _blocks(ego_scenario, expert, config)
-    split_paper = _paper_split(expert, config)
-    split_blocked = _blocked_split(block, expert, config)
+    block, split_paper, split_blocked = _splits(scenario_names, ego_scenario, expert, config)
 
     membership = [category_membership(k) for k in keys]
     schema = feature_schema(config)
@@ -314,38 +316,31 @@ def _assign_vehicles(tracks: pl.DataFrame, scenario_code: Mapping[str, int],
     return (np.stack([sorted_row[keep], slot[keep]], axis=1), values[order[keep]])
 
 
-def _blocks(scenario: np.ndarray, expert: np.ndarray, config: FeatureConfig) -> np.ndarray:
-    """Block id per frame row (rows ordered by scenario, frame): contiguous, about ``block_s``
-    each, counted over the expert scenarios in order; -1 for abnormal frames."""
+def _splits(names: list[str], scenario: np.ndarray, expert: np.ndarray, config: FeatureConfig
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(block, paper_test, blocked_test)`` per frame row (rows ordered by scenario, frame).
+
+    Every expert scenario is handled on its own, with generators seeded by ``(seed, protocol,
+    crc32(scenario name))``, so a scenario's blocks and splits do not depend on which other
+    scenarios are in the table (a partition's features equal its rows of the whole release's).
+    """
     block = np.full(len(scenario), -1, dtype=np.int32)
+    paper_test = ~expert
+    blocked_test = ~expert
     block_frames = config.block_s / config.frame_period_s
     starts = np.flatnonzero(np.r_[True, scenario[1:] != scenario[:-1]])
     stops = np.r_[starts[1:], len(scenario)]
-    next_id = 0
     for start, stop in zip(starts, stops):
         if not expert[start]:
             continue
-        n = stop - start
+        n = int(stop - start)
+        name_seed = zlib.crc32(names[scenario[start]].encode("utf-8"))
+        permutation = np.random.default_rng([config.seed, 0, name_seed]).permutation(n)
+        paper_test[start + permutation[:round(config.test_fraction * n)]] = True
         n_blocks = max(1, round(n / block_frames))
-        block[start:stop] = next_id + (np.arange(n) * n_blocks) // n
-        next_id += n_blocks
-    return block
-
-
-def _paper_split(expert: np.ndarray, config: FeatureConfig) -> np.ndarray:
-    """True for test rows: all abnormal rows and a seeded random ``test_fraction`` of expert
-    rows."""
-    test = ~expert
-    expert_rows = np.flatnonzero(expert)
-    permutation = np.random.default_rng([config.seed, 0]).permutation(len(expert_rows))
-    test[expert_rows[permutation[:round(config.test_fraction * len(expert_rows))]]] = True
-    return test
-
-
-def _blocked_split(block: np.ndarray, expert: np.ndarray, config: FeatureConfig) -> np.ndarray:
-    """True for test rows: all abnormal rows and every row of the seeded test blocks."""
-    n_blocks = int(block.max()) + 1 if expert.any() else 0
-    permutation = np.random.default_rng([config.seed, 1]).permutation(n_blocks)
-    test_blocks = np.zeros(max(n_blocks, 1), dtype=bool)
-    test_blocks[permutation[:round(config.test_fraction * n_blocks)]] = True
-    return ~expert | (test_blocks[np.maximum(block, 0)] & expert)
+        block[start:stop] = (np.arange(n) * n_blocks) // n
+        permutation = np.random.default_rng([config.seed, 1, name_seed]).permutation(n_blocks)
+        test_blocks = np.zeros(n_blocks, dtype=bool)
+        test_blocks[permutation[:round(config.test_fraction * n_blocks)]] = True
+        blocked_test[start:stop] = test_blocks[block[start:stop]]
+    return block, paper_test, blocked_test

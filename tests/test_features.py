@@ -190,15 +190,21 @@ def test_windows_never_cross_scenarios_or_blocks(features, protocol):
     assert n_windows == int(np.maximum(runs - 4, 0).sum())
 
 
-def test_splits_are_80_20_with_abnormal_always_test(features):
+def test_splits_are_80_20_per_expert_scenario_with_abnormal_always_test(features):
     expert = features.filter(pl.col("is_expert"))
     abnormal = features.filter(~pl.col("is_expert"))
-    n_test_paper = (expert["split_paper"] == "test").sum()
-    assert n_test_paper == round(0.2 * len(expert))
-    blocks = expert.group_by("block").agg(pl.col("split_blocked").first(),
-                                          pl.col("split_blocked").n_unique().alias("n"))
+    per_scenario = expert.group_by("scenario").agg(
+        pl.len().alias("frames"), (pl.col("split_paper") == "test").sum().alias("paper_test"),
+        pl.col("block").n_unique().alias("blocks"))
+    for row in per_scenario.iter_rows(named=True):
+        assert row["paper_test"] == round(0.2 * row["frames"])
+    blocks = expert.group_by("scenario", "block").agg(
+        pl.col("split_blocked").first(), pl.col("split_blocked").n_unique().alias("n"))
     assert (blocks["n"] == 1).all()
-    assert (blocks["split_blocked"] == "test").sum() == round(0.2 * len(blocks))
+    test_blocks = blocks.group_by("scenario").agg((pl.col("split_blocked") == "test").sum())
+    for row in test_blocks.join(per_scenario, on="scenario").iter_rows(named=True):
+        assert row["split_blocked"] == round(0.2 * row["blocks"])
+    assert (expert["split_paper"] == "test").mean() == pytest.approx(0.2, abs=0.002)
     assert 0.17 < (expert["split_blocked"] == "test").mean() < 0.23
     assert (abnormal["split_paper"] == "test").all() and (abnormal["split_blocked"] == "test").all()
     assert (abnormal["block"] == -1).all()
@@ -214,12 +220,22 @@ def test_splits_are_80_20_with_abnormal_always_test(features):
 
 def test_blocks_are_contiguous_and_about_30_seconds(features):
     expert = features.filter(pl.col("is_expert"))
-    sizes = expert.group_by("block").len()["len"]
+    sizes = expert.group_by("scenario", "block").len()["len"]
     assert 250 <= sizes.min() and sizes.max() <= 350
     for _, scenario in expert.group_by("scenario"):
         block = scenario.sort("frame")["block"].to_numpy()
-        assert np.all(np.diff(block) >= 0) and np.all(np.diff(block) <= 1)
-    assert expert["block"].n_unique() == expert["block"].max() + 1
+        assert block[0] == 0 and np.all(np.diff(block) >= 0) and np.all(np.diff(block) <= 1)
+
+
+def test_features_built_per_partition_equal_the_whole_release_rows(release_tables, features):
+    ego_states, tracks, keys = release_tables
+    parts = []
+    for key in sorted(set(keys.values())):
+        names = [name for name, k in keys.items() if k == key]
+        parts.append(build_features(ego_states.filter(pl.col("scenario").is_in(names)),
+                                    tracks.filter(pl.col("scenario").is_in(names)),
+                                    {name: key for name in names}, FeatureConfig()))
+    assert pl.concat(parts).sort("scenario", "frame").equals(features)
 
 
 def test_labels_follow_the_partition_key(features):
