@@ -16,8 +16,8 @@ import pyarrow as pa
 
 from r3_ops.schemas import TABLE_SCHEMAS
 from storage.layout import DataRoot
-from storage.parquet import (read_bytes, read_manifest, scan_partitions, write_bytes_atomic,
-                             write_partition, write_table_atomic)
+from storage.parquet import (TableStream, read_bytes, partition_files, scan_partitions,
+                             write_bytes_atomic, write_partition, write_table_atomic)
 
 
 def _source_table(context: dg.OutputContext | dg.InputContext) -> tuple[str, str]:
@@ -61,9 +61,11 @@ class ParquetIOManager(dg.ConfigurableIOManager):
             context.add_output_metadata({"path": dg.MetadataValue.path(root.uri_of(path)),
                                          "rows": dg.MetadataValue.int(rows)})
             return
-        scenarios: tuple[str, ...] = tuple(context.definition_metadata.get("scenarios", ()))
+        scenarios = obj.scenarios if isinstance(obj, TableStream) else ()
         written = write_partition(root, source, table, context.asset_partition_key, obj,
                                   _schema_of(table, obj), scenarios=scenarios)
+        if isinstance(obj, TableStream) and obj.metadata is not None:
+            context.add_output_metadata(obj.metadata())
         context.add_output_metadata({
             "path": dg.MetadataValue.path(written.path),
             "rows": dg.MetadataValue.int(written.rows),
@@ -78,17 +80,34 @@ class ParquetIOManager(dg.ConfigurableIOManager):
             path = root.result_path(source, f"{table}.parquet")
             read_bytes(root, path)  # clear error when missing
             return pl.scan_parquet(root.uri_of(path))
-        keys = context.asset_partition_keys
+        keys = list(context.asset_partition_keys)
+        if context.has_partition_key:
+            present = keys  # one mapped partition: it must exist
+        else:
+            # a fan-in (e.g. models over every partition): use the materialized partitions
+            present = [k for k in keys
+                       if partition_files(root, source, table, k) is not None]
+            missing = sorted(set(keys) - set(present))
+            if missing:
+                context.log.warning(f"{source}/{table}: {len(missing)} partitions not "
+                                    f"materialized, left out: {', '.join(missing)}")
+            if not present:
+                raise FileNotFoundError(f"{source}/{table}: no partition has been "
+                                        f"materialized under {root.uri}")
         schema = TABLE_SCHEMAS.get(table)
         if schema is None:
-            manifest = read_manifest(root, source, table, keys[0])
-            if manifest is None:
-                raise FileNotFoundError(f"{source}/{table} partition {keys[0]!r} has not been "
-                                        f"materialized under {root.uri}")
-            directory = root.partition_dir(source, table, keys[0])
-            schema = pl.scan_parquet(f"{root.uri_of(directory)}/{manifest['files'][0]}") \
-                .collect_schema().to_arrow() if manifest["files"] else pa.schema([])
-        return scan_partitions(root, source, table, keys, schema)
+            schema = pa.schema([])
+            for key in present:
+                names = partition_files(root, source, table, key)
+                if names is None:
+                    raise FileNotFoundError(f"{source}/{table} partition {key!r} has not "
+                                            f"been materialized under {root.uri}")
+                if names:
+                    directory = root.partition_dir(source, table, key)
+                    schema = pl.scan_parquet(f"{root.uri_of(directory)}/{names[0]}") \
+                        .collect_schema().to_arrow()
+                    break
+        return scan_partitions(root, source, table, present, schema)
 
 
 class ArtefactIOManager(dg.ConfigurableIOManager):

@@ -2,7 +2,6 @@
 
     <root>/raw/<location>/<road_type>/<hazards>/<scenario>.mcap      raw logs (+ .summary.json)
     <root>/<source>/<table>/location=../road_type=../hazards=../       one table partition
-        _manifest.json                                                 written last: the partition's files
         scenario=<scenario>/part-0.parquet                             one file per scenario
     <root>/<source>/models/<name>.bin                                  model artefacts
     <root>/<source>/<name>.parquet | .csv | .md | .png                 unpartitioned results

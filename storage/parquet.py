@@ -1,9 +1,10 @@
 """Parquet tables: atomic partition writes and lazy reads.
 
 A partition is written into ``<root>/.staging/<token>/`` first, one file per scenario (row groups
-of whole frames for frame-batched input), with a ``_manifest.json`` written last; the staged
-directory then replaces the old partition by rename. A run killed half way leaves the previous
-good partition in place and only a stale staging folder behind (swept on the next write).
+of whole frames for frame-batched input); the staged directory then replaces the old partition by
+rename. A run killed half way leaves the previous good partition in place and only a stale
+staging folder behind (swept on later writes). The table folders hold nothing but Parquet, so
+``polars.scan_parquet(<table folder>, hive_partitioning=True)`` reads them directly.
 """
 
 from __future__ import annotations
@@ -11,17 +12,17 @@ from __future__ import annotations
 import json
 import time
 import uuid
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
 import polars as pl
 import pyarrow as pa
+import pyarrow.compute  # noqa: F401  (pa.compute)
 import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
 from storage.layout import DataRoot
 
-MANIFEST = "_manifest.json"
 STALE_STAGING_S = 6 * 3600.0
 
 
@@ -42,18 +43,22 @@ def _writer_options(schema: pa.Schema) -> dict:
             "write_statistics": True}
 
 
-def _as_batches(data: pa.Table | pl.DataFrame | Iterable[pa.Table]) -> Iterator[pa.Table]:
-    if isinstance(data, pl.DataFrame):
-        data = data.to_arrow()
-    if isinstance(data, pa.Table):
-        if data.num_rows == 0:
-            return
-        scenarios = data.column("scenario")
-        # split per scenario, keeping the input order of scenarios
-        for name in dict.fromkeys(scenarios.to_pylist()):
-            yield data.filter(pa.compute.equal(scenarios, name))
+def _split_scenarios(table: pa.Table) -> Iterator[pa.Table]:
+    """One table per scenario, in order of first appearance."""
+    scenarios = table.column("scenario")
+    if pa.compute.count_distinct(scenarios).as_py() <= 1:
+        yield table
         return
-    yield from data
+    for name in dict.fromkeys(scenarios.to_pylist()):
+        yield table.filter(pa.compute.equal(scenarios, name))
+
+
+def _as_batches(data: pa.Table | pl.DataFrame | Iterable[pa.Table]) -> Iterator[pa.Table]:
+    items = [data] if isinstance(data, (pa.Table, pl.DataFrame)) else data
+    for item in items:
+        table = item.to_arrow() if isinstance(item, pl.DataFrame) else item
+        if table.num_rows:
+            yield from _split_scenarios(table)
 
 
 def write_partition(root: DataRoot, source: str, table: str, partition_key: str,
@@ -109,11 +114,6 @@ def write_partition(root: DataRoot, source: str, table: str, partition_key: str,
                 pq.write_table(schema.empty_table(), f"{stage}/{files[scenario]}",
                                filesystem=fs, **options)
         size = sum(fs.get_file_info(f"{stage}/{f}").size for f in files.values())
-        manifest = {"source": source, "table": table, "partition_key": partition_key,
-                    "rows": rows, "bytes": size, "files": sorted(files.values()),
-                    "schema": schema.to_string(show_schema_metadata=False)}
-        with fs.open_output_stream(f"{stage}/{MANIFEST}") as out:
-            out.write(json.dumps(manifest, indent=1).encode())
         target = root.partition_dir(source, table, partition_key)
         _replace_dir(fs, stage, target, root.staging_dir(f"{token}-old"))
     except BaseException:
@@ -153,14 +153,17 @@ def _sweep_staging(root: DataRoot) -> None:
             fs.delete_dir(info.path)
 
 
-def read_manifest(root: DataRoot, source: str, table: str, partition_key: str) -> dict | None:
-    """The manifest of a committed partition, or None when it was never written."""
+def partition_files(root: DataRoot, source: str, table: str,
+                    partition_key: str) -> list[str] | None:
+    """The Parquet files of a committed partition (relative to its folder), or None when the
+    partition was never written."""
     fs = root.filesystem
-    path = f"{root.partition_dir(source, table, partition_key)}/{MANIFEST}"
-    if not _exists(fs, path):
+    directory = root.partition_dir(source, table, partition_key)
+    if not _exists(fs, directory):
         return None
-    with fs.open_input_stream(path) as stream:
-        return json.loads(stream.read())
+    infos = fs.get_file_info(pafs.FileSelector(directory, recursive=True))
+    return sorted(i.path[len(directory) + 1:] for i in infos
+                  if i.type == pafs.FileType.File and i.path.endswith(".parquet"))
 
 
 def scan_partitions(root: DataRoot, source: str, table: str, partition_keys: Iterable[str],
@@ -169,12 +172,12 @@ def scan_partitions(root: DataRoot, source: str, table: str, partition_keys: Ite
     hazards added). A partition never written raises ``FileNotFoundError`` naming it."""
     files: list[str] = []
     for key in partition_keys:
-        manifest = read_manifest(root, source, table, key)
-        if manifest is None:
+        names = partition_files(root, source, table, key)
+        if names is None:
             raise FileNotFoundError(f"{source}/{table} partition {key!r} has not been "
                                     f"materialized under {root.uri}")
         directory = root.partition_dir(source, table, key)
-        files += [root.uri_of(f"{directory}/{name}") for name in manifest["files"]]
+        files += [root.uri_of(f"{directory}/{name}") for name in names]
     empty = pl.from_arrow(schema.empty_table())
     if not files:
         return empty.lazy()
@@ -216,3 +219,16 @@ def write_table_atomic(root: DataRoot, path: str, table: pa.Table | pl.DataFrame
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink, **_writer_options(table.schema))
     write_bytes_atomic(root, path, sink.getvalue().to_pybytes())
+
+
+@dataclass
+class TableStream:
+    """A stream of per-frame tables for :func:`write_partition`, with metadata computed once the
+    stream has been consumed (counts that are only known at the end)."""
+
+    batches: Iterable[pa.Table]
+    scenarios: tuple[str, ...] = ()
+    metadata: "Callable[[], dict] | None" = None
+
+    def __iter__(self) -> Iterator[pa.Table]:
+        return iter(self.batches)

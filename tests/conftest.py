@@ -32,3 +32,16 @@ def release_archive() -> Path:
 def real_lidar_dir() -> Path:
     """Real KITTI sweeps with labelled vehicles, ../shared/data/real-lidar."""
     return shared_path("data/real-lidar")
+
+
+@pytest.fixture()
+def dagster_instance(tmp_path, monkeypatch):
+    """A persistent Dagster instance in a temporary $DAGSTER_HOME."""
+    import dagster as dg
+
+    home = tmp_path / "dagster_home"
+    home.mkdir()
+    (home / "dagster.yaml").write_text((REPO / "deploy" / "dagster.yaml").read_text())
+    monkeypatch.setenv("DAGSTER_HOME", str(home))
+    with dg.DagsterInstance.get() as instance:
+        yield instance

@@ -1,0 +1,36 @@
+# r3-pipeline: every target sets itself up (virtual environment in .venv).
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+BIN := $(VENV)/bin
+export DAGSTER_HOME ?= $(CURDIR)/.dagster
+export R3_DATA ?= $(CURDIR)/data
+
+.PHONY: install demo test bench ui clean
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q -e '.[dev]'
+	mkdir -p $(DAGSTER_HOME) && test -f $(DAGSTER_HOME)/dagster.yaml || cp deploy/dagster.yaml $(DAGSTER_HOME)/dagster.yaml
+	touch $@
+
+install: $(VENV)/.installed
+
+demo: install  ## simulate the small preset, materialize everything, print the metric tables
+	$(BIN)/r3 materialize
+	$(BIN)/r3 metrics --source logs
+	$(BIN)/r3 metrics --source release
+	@echo ""
+	@echo "Outputs: tables, models and metric tables under $(R3_DATA); raw logs in $(R3_DATA)/raw;"
+	@echo "run history in $(DAGSTER_HOME). Browse them with: make ui  (http://127.0.0.1:3000)"
+
+test: install  ## the test suite (tiny presets, real Dagster instances, the real release)
+	$(BIN)/pytest -q
+
+bench: install  ## benchmarks, written to bench/results.md
+	$(BIN)/python bench/run.py
+
+ui: install  ## the Dagster UI on 127.0.0.1:3000
+	$(BIN)/dagster dev -h 127.0.0.1 -p 3000 -w workspace.yaml
+
+clean:
+	rm -rf $(VENV) .pytest_cache

@@ -1,0 +1,57 @@
+"""The ``Definitions`` object: every asset, check, schedule, sensor and resource.
+
+``build_definitions(settings)`` makes them for explicit settings (tests use temporary roots);
+``defs`` is built from the environment (``r3_assets.settings``) for the UI and the CLI.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import dagster as dg
+
+from r3_assets import logs, release
+from r3_assets.learning import build_learning_assets, training_config
+from r3_assets.checks import ingest_checks
+from r3_assets.raw import build_raw_logs
+from r3_assets.resources import Dataset, RawLogs, ReleaseSource
+from r3_assets.settings import Settings, load_settings
+from storage.io_managers import ArtefactIOManager, ParquetIOManager
+from storage.layout import DataRoot
+
+
+def build_assets(settings: Settings) -> list:
+    """All asset definitions, in chain order."""
+    training = training_config(settings.training)
+    return [build_raw_logs(settings), logs.logs_ingest, logs.logs_object_lists,
+            logs.logs_detection_quality, logs.logs_tracks, logs.logs_tracking_quality,
+            *build_learning_assets("logs", training),
+            release.release_import, *build_learning_assets("release", training)]
+
+
+def build_checks() -> list:
+    """Every asset check."""
+    return [*ingest_checks()]
+
+
+def build_resources(settings: Settings) -> dict:
+    root = settings.data_root
+    raw_folder = settings.raw_folder or str(Path(DataRoot(root).raw_dir()))
+    return {
+        "io_manager": ParquetIOManager(root=root),
+        "artefact_io_manager": ArtefactIOManager(root=root),
+        "raw": RawLogs(folder=raw_folder, simulate=settings.simulate, preset=settings.preset,
+                       seed=settings.seed),
+        "release_source": ReleaseSource(path=settings.release_path),
+        "dataset": Dataset(root=root),
+    }
+
+
+def build_definitions(settings: Settings | None = None) -> dg.Definitions:
+    """The pipeline's definitions for ``settings`` (default: from the environment)."""
+    settings = settings or load_settings()
+    return dg.Definitions(assets=build_assets(settings), asset_checks=build_checks(),
+                          resources=build_resources(settings))
+
+
+defs = build_definitions()

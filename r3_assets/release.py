@@ -1,0 +1,44 @@
+"""The release chain's import: ``release/ego_states`` and ``release/tracks`` from the R3 light
+release (it enters the pipeline at the tracks level)."""
+
+
+import dagster as dg
+
+from r3_assets.metadata import describe
+from r3_assets.partitions import categories
+from r3_assets.resources import ReleaseSource
+from r3_assets.versions import code_version, parameters
+from r3_ops import release
+from storage.parquet import TableStream
+
+RELEASE = release.ReleaseConfig()
+
+
+@dg.multi_asset(
+    outs={
+        "ego_states": dg.AssetOut(key=["release", "ego_states"], code_version=code_version(RELEASE),
+                                  kinds={"parquet"}, description="Ego state, lanes and decision "
+                                  "per frame of the R3 light release."),
+        "tracks": dg.AssetOut(key=["release", "tracks"], code_version=code_version(RELEASE),
+                              kinds={"parquet"}, description="The release's tracked objects "
+                              "(x, y, theta, v, ax, omega, l, w, age, id) per frame."),
+    },
+    partitions_def=categories, group_name="release",
+)
+def release_import(context: dg.AssetExecutionContext, release_source: ReleaseSource):
+    """Every release scenario of the partition, parsed from its frame JSON."""
+    key = context.partition_key
+    with release.open_release(release_source.path, RELEASE) as opened:
+        chosen = [s for s in opened.scenarios() if s.partition_key == key]
+        ego, tracks = opened.read_scenarios(chosen)
+    names = tuple(s.name for s in chosen)
+    expected = sum(s.n_frames for s in chosen)
+    context.log.info(f"{key}: {len(chosen)} scenarios, {ego.num_rows} frames, "
+                     f"{tracks.num_rows} objects")
+    common = {"summary_frames": dg.MetadataValue.int(expected),
+              "source_path": dg.MetadataValue.path(release_source.path),
+              "parameters": dg.MetadataValue.json(parameters(RELEASE))}
+    yield dg.Output(TableStream([ego], names), output_name="ego_states",
+                    metadata=describe(ego, **common))
+    yield dg.Output(TableStream([tracks], names), output_name="tracks",
+                    metadata=describe(tracks, **common))

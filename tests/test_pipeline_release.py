@@ -1,0 +1,51 @@
+"""End to end on the real release: import, features, models, scores and metric table,
+materialized into a temporary Dagster instance (a subset of partitions, quick training)."""
+
+from __future__ import annotations
+
+import polars as pl
+from sklearn.metrics import roc_auc_score
+
+from r3_assets.definitions import build_definitions
+from r3_assets.materialize import materialize
+from r3_assets.settings import Settings
+from r3_ops.categories import CATEGORY_NAMES
+
+PARTITIONS = ["highway/any/expert", "fmtc/straight/dangerous_lane_changing+near_collision",
+              "fmtc/crossroad/unstable_driving"]
+
+
+def test_release_chain_materializes_to_a_metric_table(tmp_path, release_archive,
+                                                      dagster_instance):
+    settings = Settings(data_root=str(tmp_path / "data"), raw_folder=str(tmp_path / "raw"),
+                        preset="tiny", seed=0, release_path=str(release_archive),
+                        training="quick")
+    defs = build_definitions(settings)
+    lines: list[str] = []
+    assert materialize(defs, dagster_instance, selection="release/*", partitions=PARTITIONS,
+                       echo=lines.append), "\n".join(lines)
+    assert len(lines) == len(PARTITIONS) + 1  # a progress line per partition, then the fan-in
+
+    ego = pl.scan_parquet(tmp_path / "data/release/ego_states", hive_partitioning=True)
+    frames = ego.group_by("hazards").agg(pl.len()).collect()
+    assert dict(frames.iter_rows()) == {"expert": 9000, "dangerous_lane_changing+near_collision": 860,
+                                        "unstable_driving": 1380}
+
+    table = pl.read_parquet(tmp_path / "data/release/metric_table.parquet")
+    assert set(table["protocol"]) == {"blocked", "paper"}
+    csv = pl.read_csv(tmp_path / "data/release/metric_table.csv")
+    assert csv.height == table.height
+    assert (tmp_path / "data/release/roc_blocked.png").read_bytes()[:4] == b"\x89PNG"
+
+    # the stored AUROC equals scikit-learn's on the stored scores
+    scores = pl.read_parquet(tmp_path / "data/release/scores.parquet")
+    chosen = scores.filter(pl.col("protocol") == "blocked")
+    category = "straight_near_collision"
+    rows = chosen.filter(pl.col("is_expert") | pl.col(category))
+    column = "mdn_epistemic_5f"
+    rows = rows.filter(pl.col(column).is_not_null())
+    expected = roc_auc_score(rows[category].cast(int).to_numpy(), rows[column].to_numpy())
+    stored = table.filter((pl.col("protocol") == "blocked") & (pl.col("score") == "mdn_epistemic")
+                          & (pl.col("frames") == 5))
+    assert abs(stored[f"{category}_auroc"][0] - expected) < 1e-12
+    assert all(f"{c}_auroc" in table.columns for c in CATEGORY_NAMES)
