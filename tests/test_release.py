@@ -11,7 +11,7 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
+import pyarrow.compute as pc
 import pytest
 
 from r3_ops.categories import CATEGORY_NAMES, category_membership, partition_key
@@ -118,7 +118,7 @@ def test_frame_json_values_land_in_their_columns(small_source: Path):
     with open_release(small_source) as release:
         (scenario,) = [s for s in release.scenarios() if s.folder == "abnormal/scenario_009"]
         ego_states, tracks = release.read_scenario(scenario)
-    row = ego_states.filter(pa.compute.equal(ego_states["frame"], 3)).to_pylist()[0]
+    row = ego_states.filter(pc.equal(ego_states["frame"], 3)).to_pylist()[0]
     mapping = {"latitude_deg": "x", "longitude_deg": "y", "heading_rad": "theta", "speed_mps": "v",
                "accel_lon_mps2": "ax", "accel_lat_mps2": "ay", "yaw_rate_rps": "omega",
                "lane_deviation_m": "deviation", "decision": "decision"}
@@ -128,7 +128,7 @@ def test_frame_json_values_land_in_their_columns(small_source: Path):
         lane, coefficient = column[4], column[6:]
         assert row[column] == raw["lanes"][int(lane)][coefficient]
     assert row["time_s"] == pytest.approx(0.2) and row["scenario"] == "abnormal_scenario_009"
-    objects = tracks.filter(pa.compute.equal(tracks["frame"], 3)).to_pylist()
+    objects = tracks.filter(pc.equal(tracks["frame"], 3)).to_pylist()
     assert len(objects) == len(raw["objects"]) > 0
     for got, want in zip(objects, raw["objects"]):
         assert {k: got[k] for k in want} == want
