@@ -7,9 +7,9 @@ Model (SPEC section 4):
   from above (as a Velodyne does), starting at ``start_azimuth_deg`` (sensor frame, ccw from +x); a
   point's ``time`` is its firing time since the sweep start, and each laser's azimuth includes its
   in-cycle firing offset.
-- Each ray returns the nearest of: the ground heightmap (bilinear surface between cell centres, solved
-  exactly per cell after a two-level max-height traversal, so curbs' steep steps show), oriented boxes
-  (slab test), vertical cylinders (side and caps). ``occluders`` block rays and return nothing (the
+- Each ray returns the nearest of: the ground heightmap (bilinear surface between cell centres,
+  solved exactly per cell after a coarse-tile / block / cell max-height traversal, so curbs' steep
+  steps show), oriented boxes (slab test), vertical cylinders (side and caps). ``occluders`` block rays and return nothing (the
   ego body). A hit closer than ``min_range_m`` or farther than ``max_range_m`` gives no return.
 - Range noise (Gaussian, ``range_noise_m``), quantisation (``range_quantum_m``), random dropout.
 - Intensity (0..255): ``255 * reflectivity(material) * (ambient + (1 - ambient) * cos(incidence))``.
@@ -216,7 +216,8 @@ def _ground_tiles(height: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarra
     nby, nbx = block_max.shape
     pad = np.full((-(-nby // _COARSE) * _COARSE, -(-nbx // _COARSE) * _COARSE), -np.inf, dtype=np.float32)
     pad[:nby, :nbx] = block_max
-    coarse_max = pad.reshape(pad.shape[0] // _COARSE, _COARSE, pad.shape[1] // _COARSE, _COARSE).max(axis=(1, 3))
+    coarse_max = pad.reshape(pad.shape[0] // _COARSE, _COARSE, pad.shape[1] // _COARSE, _COARSE)
+    coarse_max = coarse_max.max(axis=(1, 3))
     tiles = (block_max, np.ascontiguousarray(coarse_max), float(height.min()), float(height.max()))
     if not height.flags.writeable:
         _GROUND_CACHE[:] = [height, block, tiles]
@@ -434,8 +435,8 @@ def _walk_blocks(ox, oy, oz, dx, dy, dz, rdx, rdy, t0, t1, x0, y0, inv_res, heig
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _walk_coarse(ox, oy, oz, dx, dy, dz, rdx, rdy, t0, t1, x0, y0, inv_res, height, level_max, cells, fine_max,
-                 fine_cells, result):
+def _walk_coarse(ox, oy, oz, dx, dy, dz, rdx, rdy, t0, t1, x0, y0, inv_res, height, level_max, cells,
+                 fine_max, fine_cells, result):
     """Walk the ray over [t0, t1] through coarse tiles of ``cells`` x ``cells`` cells whose max
     heights are ``level_max``; descend into the ``fine_max`` tiles of those the ray dips into."""
     nby, nbx = level_max.shape
@@ -462,8 +463,8 @@ def _walk_coarse(ox, oy, oz, dx, dy, dz, rdx, rdy, t0, t1, x0, y0, inv_res, heig
     while s0 < t1:
         s1 = min(next_u, next_v, t1)
         if min(oz + dz * s0, oz + dz * s1) <= level_max[bj, bi]:
-            if _walk_blocks(ox, oy, oz, dx, dy, dz, rdx, rdy, s0, s1, x0, y0, inv_res, height, fine_max, fine_cells,
-                            result):
+            if _walk_blocks(ox, oy, oz, dx, dy, dz, rdx, rdy, s0, s1, x0, y0, inv_res, height, fine_max,
+                            fine_cells, result):
                 return True
         if s1 >= t1:
             break
@@ -511,7 +512,8 @@ def _ground_span(ox, oy, oz, dx, dy, dz, rdx, rdy, t_max, x0, y0, inv_res, nx, n
 @njit(cache=True, error_model="numpy")
 def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_material, cylinders,
           cylinder_material, per_bin, items, x0, y0, resolution, height, ground_material, block_max,
-          block, coarse_max, coarse, g_min, g_max, reflectivity, min_range, max_range, quantum, dropout, ambient,
+          block, coarse_max, coarse, g_min, g_max, reflectivity, min_range, max_range, quantum, dropout,
+          ambient,
           out_x, out_y, out_z, out_intensity, keep):
     n = directions.shape[0]
     n_box = boxes.shape[0]
@@ -597,10 +599,10 @@ def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_materi
                                 nx_w, ny_w, nz_w = 0.0, 0.0, cap_n
         rdx = 1.0 / dx if dx != 0.0 else 0.0
         rdy = 1.0 / dy if dy != 0.0 else 0.0
-        t_lo, t_hi = _ground_span(ox, oy, oz, dx, dy, dz, rdx, rdy, min(t_best, max_range), x0, y0, inv_res, nx, ny,
-                                  g_min, g_max)
-        if t_lo < t_hi and _walk_coarse(ox, oy, oz, dx, dy, dz, rdx, rdy, t_lo, t_hi, x0, y0, inv_res, height, coarse_max,
-                                        block * coarse, block_max, block, result):
+        t_lo, t_hi = _ground_span(ox, oy, oz, dx, dy, dz, rdx, rdy, min(t_best, max_range), x0, y0, inv_res,
+                                  nx, ny, g_min, g_max)
+        if t_lo < t_hi and _walk_coarse(ox, oy, oz, dx, dy, dz, rdx, rdy, t_lo, t_hi, x0, y0, inv_res, height,
+                                        coarse_max, block * coarse, block_max, block, result):
             t_best = result[0]
             fu, fv = result[1], result[2]
             i, j = int(result[3]), int(result[4])
@@ -610,7 +612,7 @@ def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_materi
             norm = np.sqrt(gx * gx + gy * gy + 1.0)
             nx_w, ny_w, nz_w = -gx / norm, -gy / norm, 1.0 / norm
             material = ground_material[min(j + int(fv + 0.5), ny - 1), min(i + int(fu + 0.5), nx - 1)]
-        if material < 0 or material == 255 or t_best < min_range or t_best > max_range:
+        if material < 0 or material == OCCLUDER_MATERIAL or t_best < min_range or t_best > max_range:
             continue
         if uniform[r] < dropout:
             continue
@@ -622,7 +624,8 @@ def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_materi
         out_x[count] = rng_m * sx
         out_y[count] = rng_m * sy
         out_z[count] = rng_m * sz
-        out_intensity[count] = min(255.0, 255.0 * reflectivity[material] * (ambient + (1.0 - ambient) * cos_inc))
+        out_intensity[count] = min(255.0, 255.0 * reflectivity[material]
+                                   * (ambient + (1.0 - ambient) * cos_inc))
         keep[count] = r
         count += 1
     return count
@@ -640,6 +643,10 @@ def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
     pose = np.ascontiguousarray(world_from_sensor, dtype=np.float64)
     if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
         raise ValueError(f"cast_sweep: world_from_sensor must be a finite 4x4 matrix, got shape {pose.shape}")
+    for name, array in (("scene boxes", scene.boxes), ("scene cylinders", scene.cylinders),
+                        ("occluders", occluders)):
+        if array is not None and not np.all(np.isfinite(array)):
+            raise ValueError(f"cast_sweep: {name} contain non-finite values")
     boxes = np.ascontiguousarray(scene.boxes, dtype=np.float64)
     box_material = np.ascontiguousarray(scene.box_material, dtype=np.uint8)
     if occluders is not None and len(occluders):
@@ -672,8 +679,9 @@ def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
     keep = np.empty(n, dtype=np.int64)
     count = _cast(directions, bins, noise, uniform, pose, boxes, box_material, cylinders, cylinder_material,
                   per_bin, items, float(ground.x0), float(ground.y0), float(ground.resolution_m), height,
-                  ground_material, block_max, block, coarse_max, _COARSE, g_min, g_max, REFLECTIVITY, config.min_range_m, config.max_range_m,
-                  config.range_quantum_m, config.dropout, config.intensity_ambient,
+                  ground_material, block_max, block, coarse_max, _COARSE, g_min, g_max, REFLECTIVITY,
+                  config.min_range_m, config.max_range_m, config.range_quantum_m, config.dropout,
+                  config.intensity_ambient,
                   points["x"], points["y"], points["z"], points["intensity"], keep)
     points = points[:count]
     kept = keep[:count]

@@ -113,7 +113,9 @@ class Scene:
         if self.cylinders.ndim != 2 or self.cylinders.shape[1] != 5:
             raise ValueError(f"Scene: cylinders must be (M, 5), got {self.cylinders.shape}")
         if self.box_material.shape != (self.boxes.shape[0],):
-            raise ValueError(f"Scene: box_material {self.box_material.shape} does not match {len(self.boxes)} boxes")
+            raise ValueError(
+                f"Scene: box_material {self.box_material.shape} does not match {len(self.boxes)} boxes"
+            )
         if self.cylinder_material.shape != (self.cylinders.shape[0],):
             raise ValueError(
                 f"Scene: cylinder_material {self.cylinder_material.shape} does not match "
