@@ -1,0 +1,433 @@
+"""The simulator's driver: one MCAP raw log (SPEC section 3) plus a release-style summary per scenario.
+
+Timing (all stamps from the scenario's start time): frame k at ``k / frame_rate_hz``; the three
+LiDARs sweep at 10 Hz with phase offsets ``lidar_phase_s`` (front-left defines the frame); INS fix,
+IMU and odometry at 50 Hz; lanes at 15 Hz; ground-truth objects at 10 Hz (frame times); the driver
+decision at start, on every change and every ``decision_heartbeat_s``; ``/tf_static`` once.
+
+Each scenario draws from its own random streams seeded by (seed, scenario name), so simulating one
+partition gives the same bytes as simulating the whole preset; the dynamics stream is separate
+from the sensor-noise streams, so :func:`simulate_dynamics` (no LiDAR, no files) sees exactly the
+motion the logs contain.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+import zlib
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from r3_ops.categories import key_parts
+from r3_ops.mcap_log import LogWriter
+from r3_ops.sim.behaviours import Behaviour, make_behaviour
+from r3_ops.sim.lidar import DEFAULT_RIG, VLP16_HIRES, LidarConfig, SensorRig, cast_sweep, ego_body_box
+from r3_ops.sim.presets import ScenarioSpec, preset_scenarios
+from r3_ops.sim.roads import VEHICLE_SIZES, RoadNetwork, Route, build_network
+from r3_ops.sim.scene import Material, Scene
+from r3_ops.sim.traffic import VEHICLE_CLASSES
+from r3_ops.sim.world import EgoConfig, EgoState, World
+
+EARTH_RADIUS_M = 6_378_137.0
+
+
+@dataclass(frozen=True)
+class SimulatorConfig:
+    """Rates, sensor timing and noise of the simulated logs."""
+
+    version: str = "1"
+    frame_rate_hz: float = 10.0
+    """Frame (front-left sweep) rate, Hz; ground truth uses it too."""
+    ins_rate_hz: float = 50.0
+    """INS fix / IMU / odometry rate, Hz (the ego is integrated at this rate)."""
+    lane_rate_hz: float = 15.0
+    """Lane sensor rate, Hz."""
+    decision_heartbeat_s: float = 1.0
+    """Decision messages repeat at least this often, s."""
+    lidar_phase_s: tuple[float, float, float] = (0.0, 0.02, 0.04)
+    """Sweep start offsets of front_left, front_right, rear after the frame time, s (multiples of
+    the INS period)."""
+    ground_truth_range_m: float = 100.0
+    """Vehicles within this distance of base_link are reported, m."""
+    scene_range_m: float = 110.0
+    """Static clutter and vehicles farther than this are left out of the ray casting, m."""
+    window_recentre_m: float = 20.0
+    """The ground window is rebuilt when the ego moves this far from its centre, m."""
+    reference_lat_deg: float = 37.3654
+    reference_lon_deg: float = 126.7246
+    """Latitude / longitude of the world origin (near the FMTC test track), deg."""
+    reference_alt_m: float = 30.0
+    """Altitude of world z = 0, m."""
+    start_epoch_s: int = 1_627_549_200
+    """Stamp of scenario 1's start (2021-07-29T09:00:00Z), s; scenario n starts n - 1 hours later."""
+    position_noise_m: float = 0.02
+    accel_noise_mps2: float = 0.03
+    yaw_rate_noise_rps: float = 0.002
+    lane_noise_m: float = 0.02
+    """Lane offset noise (c0), m."""
+    lane_quantum_m: float = 1.0 / 256.0
+    """The lane sensor reports c0 in steps of 1/256 m (as the release shows)."""
+    lane_fit_range_m: float = 40.0
+    """Lane polynomials are fitted over this distance ahead, m."""
+
+    def __post_init__(self) -> None:
+        ins_period = 1.0 / self.ins_rate_hz
+        steps = self.ins_rate_hz / self.frame_rate_hz
+        if abs(steps - round(steps)) > 1e-9:
+            raise ValueError("SimulatorConfig: ins_rate_hz must be a multiple of frame_rate_hz")
+        for phase in self.lidar_phase_s:
+            if abs(phase / ins_period - round(phase / ins_period)) > 1e-9 or not 0 <= phase < 0.05:
+                raise ValueError(f"SimulatorConfig: lidar phase {phase} s must be a multiple of the INS "
+                                 f"period below 0.05 s")
+
+
+SIMULATOR = SimulatorConfig()
+SENSORS = ("front_left", "front_right", "rear")
+
+
+def scenario_seed(seed: int, name: str) -> np.random.SeedSequence:
+    """The seed sequence of one scenario (independent of which other scenarios are simulated)."""
+    return np.random.SeedSequence([int(seed) & 0xFFFFFFFF, zlib.crc32(name.encode())])
+
+
+@dataclass
+class FrameState:
+    """Everything sampled during one frame (0.1 s) of the dynamics."""
+
+    frame: int
+    time_s: float
+    ego: list[EgoState]
+    """Ego at the frame time and each following INS tick (5 states at 10 / 50 Hz)."""
+    traffic: dict[str, np.ndarray]
+    """Traffic at the frame time: boxes (N, 7) world, v, a, yaw_rate, ids, vehicle_class."""
+    ego_pose: np.ndarray
+    """4x4 world <- base_link at the frame time (with pitch and roll from the ground)."""
+    lanes: list[tuple[float, np.ndarray]] = field(default_factory=list)
+    """(stamp s, (4, 4) coefficients) of the lane messages inside this frame."""
+
+
+def _ego_pose(network: RoadNetwork, e: EgoState, config: EgoConfig) -> np.ndarray:
+    c, s = math.cos(e.yaw), math.sin(e.yaw)
+    L, half_w = config.wheelbase_m, 0.8
+    xs = np.array([e.x, e.x + L * c, e.x + 0.5 * L * c - half_w * s, e.x + 0.5 * L * c + half_w * s])
+    ys = np.array([e.y, e.y + L * s, e.y + 0.5 * L * s + half_w * c, e.y + 0.5 * L * s - half_w * c])
+    z = network.ground_height(xs, ys)
+    pitch = -math.atan2(z[1] - z[0], L)
+    roll = math.atan2(z[2] - z[3], 2 * half_w)
+    cp, sp, cr, sr = math.cos(pitch), math.sin(pitch), math.cos(roll), math.sin(roll)
+    rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    ry = np.array([[cp, 0, sp], [0, 1.0, 0], [-sp, 0, cp]])
+    rx = np.array([[1.0, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    pose = np.eye(4)
+    pose[:3, :3] = rz @ ry @ rx
+    pose[:3, 3] = (e.x, e.y, z[0])
+    return pose
+
+
+def lane_model(route: Route, x: float, y: float, yaw: float, s: float, d: float,
+               fit_range_m: float = 40.0) -> np.ndarray:
+    """Four cubic lane models in the ego frame, (4, 4) rows lane, columns c0..c3 (Z = c3 X^3 +
+    c2 X^2 + c1 X + c0, Z left of the ego X metres ahead): [0] right and [1] left boundary of the
+    ego's lane, [2] the next boundary to the right, [3] the next to the left."""
+    right, left = route.lane_boundaries(d)
+    w = route.lane_width_m
+    offsets = np.array([right, left, right - w, left + w])
+    ahead = s + np.linspace(0.0, fit_range_m, 21)
+    px, py, h = route.path.pose(ahead)
+    c, sn = math.cos(yaw), math.sin(yaw)
+    wx = px[None, :] - offsets[:, None] * np.sin(h)[None, :] - x
+    wy = py[None, :] + offsets[:, None] * np.cos(h)[None, :] - y
+    X = wx * c + wy * sn
+    Z = -wx * sn + wy * c
+    V = X[:, :, None] ** np.arange(4)[None, None, :]          # (4 lanes, samples, 4 powers)
+    scale = np.array([1.0, 1e-1, 1e-2, 1e-3])                 # conditioning: fit in units of 10 m
+    Vs = V * scale
+    # weighted fit: the offset at the ego (X = 0) is pinned, near range counts most (as a camera
+    # lane model is most accurate near the car)
+    weight = 1.0 / (1.0 + (np.linspace(0.0, fit_range_m, 21) / 10.0) ** 2)
+    weight[0] = 1e3
+    normal = np.einsum("lsi,lsj,s->lij", Vs, Vs, weight)
+    rhs = np.einsum("lsi,ls,s->li", Vs, Z, weight)
+    return np.linalg.solve(normal, rhs[:, :, None])[:, :, 0] * scale
+
+
+def run_dynamics(spec: ScenarioSpec, seed: int, config: SimulatorConfig = SIMULATOR,
+                 ego_config: EgoConfig = EgoConfig()) -> tuple[World, Iterator[FrameState]]:
+    """Build the scenario's world and return it with a generator of its frames."""
+    seq = scenario_seed(seed, spec.name)
+    dyn_seq, _ = seq.spawn(2)
+    rng = np.random.default_rng(dyn_seq)
+    duration = spec.n_frames / config.frame_rate_hz
+    behaviour: Behaviour = make_behaviour(spec.behaviour, rng, duration)
+    length = 30.0 * duration + 1500.0
+    network = build_network(behaviour.kind, rng, length)
+    behaviour.prepare(network)
+    network.finish()
+    ego = behaviour.initial_state(network)
+    world = World(network, behaviour.route, ego, rng, duration, ego_config)
+    world.behaviour = behaviour
+    behaviour.setup(world)
+    return world, _frames(world, spec, config, rng)
+
+
+def _frames(world: World, spec: ScenarioSpec, config: SimulatorConfig, rng: np.random.Generator
+            ) -> Iterator[FrameState]:
+    behaviour = world.behaviour
+    dt = 1.0 / config.ins_rate_hz
+    steps = int(round(config.ins_rate_hz / config.frame_rate_hz))
+    lane_period = 1.0 / config.lane_rate_hz
+    next_lane = 0
+    tr = world.traffic
+    for k in range(spec.n_frames):
+        t = k / config.frame_rate_hz
+        boxes = tr.world_boxes((world.ego.x, world.ego.y))
+        snapshot = {"boxes": boxes, "v": tr.v.copy(), "a": tr.a.copy(), "yaw_rate": tr.yaw_rate.copy(),
+                    "ids": tr.ids.copy(), "vehicle_class": tr.vehicle_class.copy()}
+        pose = _ego_pose(world.network, world.ego, world.ego_config)
+        egos: list[EgoState] = []
+        lanes: list[tuple[float, np.ndarray]] = []
+        for j in range(steps):
+            tj = t + j * dt
+            e = world.ego
+            egos.append(EgoState(**vars(e)))
+            while next_lane * lane_period < tj + dt - 1e-9 and next_lane * lane_period < (k + 1) / config.frame_rate_hz - 1e-9:
+                tl = next_lane * lane_period
+                lag = tl - tj
+                if lag < -1e-9:  # belongs to this tick's interval start (only at j == 0)
+                    lag = 0.0
+                yaw = e.yaw + e.yaw_rate * lag
+                x = e.x + e.v * lag * math.cos(e.yaw + 0.5 * e.yaw_rate * lag)
+                y = e.y + e.v * lag * math.sin(e.yaw + 0.5 * e.yaw_rate * lag)
+                lanes.append((tl, lane_model(world.route, x, y, yaw, e.s + e.v * lag, e.d, config.lane_fit_range_m)))
+                next_lane += 1
+            cmd = behaviour.command(world, tj)
+            world.ego_substep(dt, cmd)
+        override = behaviour.traffic_accel(world, t)
+        tr.step(1.0 / config.frame_rate_hz, world.actor(), rng, override)
+        yield FrameState(k, t, egos, snapshot, pose, lanes)
+
+
+@dataclass
+class Dynamics:
+    """Per-frame ego and ground truth of one scenario (no sensors)."""
+
+    spec: ScenarioSpec
+    ego: dict[str, np.ndarray]
+    """time_s, x, y (world m), yaw_rad (ccw from east), speed_mps, accel_lon_mps2, accel_lat_mps2,
+    yaw_rate_rps, lane_deviation_m, decision, ins_accel_lon_mps2 (peak over the frame's 50 Hz ticks)."""
+    ground_truth: dict[str, np.ndarray]
+    """Columns of r3_ops.schemas.GROUND_TRUTH (frame, id, vehicle_class, parked, x, y, z, theta, v,
+    ax, omega, l, w, h), base_link."""
+
+
+def _ground_truth(network: RoadNetwork, snapshot: dict[str, np.ndarray], pose: np.ndarray,
+                  ego: EgoState, range_m: float) -> dict[str, np.ndarray]:
+    boxes = snapshot["boxes"]
+    parked = network.parked
+    allb = np.vstack([boxes, parked]) if len(parked) else boxes
+    n_t = len(boxes)
+    ids = np.concatenate([snapshot["ids"], 1_000_000 + np.arange(len(parked))])
+    classes = [VEHICLE_CLASSES[c] for c in snapshot["vehicle_class"]] + list(network.parked_class)
+    is_parked = np.concatenate([np.zeros(n_t, bool), np.ones(len(parked), bool)])
+    v = np.concatenate([snapshot["v"], np.zeros(len(parked))])
+    a = np.concatenate([snapshot["a"], np.zeros(len(parked))])
+    om = np.concatenate([snapshot["yaw_rate"], np.zeros(len(parked))])
+    centre = np.column_stack([allb[:, 0], allb[:, 1], allb[:, 2] + 0.5 * allb[:, 5], np.ones(len(allb))])
+    base = centre @ np.linalg.inv(pose).T
+    near = np.hypot(base[:, 0], base[:, 1]) <= range_m
+    theta = np.angle(np.exp(1j * (allb[:, 6] - ego.yaw)))
+    sel = np.nonzero(near)[0]
+    return {"id": ids[sel].astype(np.int64), "vehicle_class": np.array([classes[i] for i in sel], dtype=object),
+            "parked": is_parked[sel], "x": base[sel, 0], "y": base[sel, 1], "z": base[sel, 2],
+            "theta": theta[sel], "v": v[sel], "ax": a[sel], "omega": om[sel], "l": allb[sel, 3],
+            "w": allb[sel, 4], "h": allb[sel, 5]}
+
+
+def simulate_dynamics(spec: ScenarioSpec, seed: int, config: SimulatorConfig = SIMULATOR) -> Dynamics:
+    """Run one scenario's dynamics only (no LiDAR, no files): per-frame ego and ground truth."""
+    world, frames = run_dynamics(spec, seed, config)
+    ego_rows, gt_parts = [], []
+    for fs in frames:
+        e = fs.ego[0]
+        lane = fs.lanes[0][1] if fs.lanes and abs(fs.lanes[0][0] - fs.time_s) < 1e-9 else \
+            lane_model(world.route, e.x, e.y, e.yaw, e.s, e.d, config.lane_fit_range_m)
+        ego_rows.append((fs.time_s, e.x, e.y, e.yaw, e.v, e.a, e.v * e.yaw_rate, e.yaw_rate,
+                         0.5 * (lane[0, 0] + lane[1, 0]), e.decision,
+                         max((abs(s.a) for s in fs.ego), default=0.0)))
+        gt = _ground_truth(world.network, fs.traffic, fs.ego_pose, e, config.ground_truth_range_m)
+        gt["frame"] = np.full(len(gt["id"]), fs.frame + 1, np.int32)
+        gt_parts.append(gt)
+    names = ("time_s", "x", "y", "yaw_rad", "speed_mps", "accel_lon_mps2", "accel_lat_mps2", "yaw_rate_rps",
+             "lane_deviation_m", "decision", "ins_peak_abs_accel_mps2")
+    arr = np.array(ego_rows, dtype=np.float64).reshape(-1, len(names))
+    ego = {n: arr[:, i] for i, n in enumerate(names)}
+    ego["decision"] = ego["decision"].astype(np.int8)
+    gt = {k: np.concatenate([p[k] for p in gt_parts]) if gt_parts else np.zeros(0) for k in gt_parts[0]} \
+        if gt_parts else {}
+    return Dynamics(spec, ego, gt)
+
+
+def _summary(spec: ScenarioSpec, preset: str, seed: int, config: SimulatorConfig) -> dict:
+    out = spec.summary()
+    out.update({"source": "r3_ops.sim", "preset": preset, "seed": int(seed), "behaviour": spec.behaviour,
+                "simulator_version": config.version})
+    return out
+
+
+def _geo(x: float, y: float, config: SimulatorConfig) -> tuple[float, float]:
+    lat0 = math.radians(config.reference_lat_deg)
+    lat = config.reference_lat_deg + math.degrees(y / EARTH_RADIUS_M)
+    lon = config.reference_lon_deg + math.degrees(x / (EARTH_RADIUS_M * math.cos(lat0)))
+    return lat, lon
+
+
+@dataclass
+class StepTimes:
+    """Seconds spent per part of the simulation (profiling)."""
+
+    dynamics: float = 0.0
+    scene: float = 0.0
+    casting: float = 0.0
+    writing: float = 0.0
+    frames: int = 0
+
+
+def write_scenario(spec: ScenarioSpec, seed: int, path: Path, preset: str, config: SimulatorConfig = SIMULATOR,
+                   lidar: LidarConfig = VLP16_HIRES, rig: SensorRig = DEFAULT_RIG,
+                   times: StepTimes | None = None) -> Path:
+    """Simulate one scenario and write its MCAP log at ``path`` (atomic) and the summary beside it."""
+    times = times if times is not None else StepTimes()
+    seq = scenario_seed(seed, spec.name)
+    _, sensor_seq = seq.spawn(2)
+    lidar_seqs = sensor_seq.spawn(len(SENSORS) + 1)
+    lidar_rngs = [np.random.default_rng(s) for s in lidar_seqs[:-1]]
+    noise = np.random.default_rng(lidar_seqs[-1])
+    ego_cfg = EgoConfig(body_x_m=(rig.body[0], rig.body[1]), width_m=rig.body[3] - rig.body[2])
+    world, frames = run_dynamics(spec, seed, config, ego_cfg)
+    net = world.network
+    summary = _summary(spec, preset, seed, config)
+    start_ns = int((config.start_epoch_s + 3600 * (int(spec.name.rsplit("_", 1)[1]) - 1)) * 1e9)
+    if spec.data_type == "abnormal":
+        start_ns += 500 * 3600 * 10 ** 9
+    ns = lambda t: start_ns + int(round(t * 1e9))  # noqa: E731
+    dt_ins = 1.0 / config.ins_rate_hz
+    window = None
+    window_centre = (math.inf, math.inf)
+    last_decision, last_decision_t = None, -math.inf
+    phase_steps = [int(round(p / dt_ins)) for p in config.lidar_phase_s]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with LogWriter(path, summary) as log:
+        log.tf_static(ns(0.0), dict(rig.mounts))
+        t0 = time.perf_counter()
+        for fs in frames:
+            t1 = time.perf_counter()
+            times.dynamics += t1 - t0
+            e0 = fs.ego[0]
+            if math.hypot(e0.x - window_centre[0], e0.y - window_centre[1]) > config.window_recentre_m:
+                lead = 0.5 * config.window_recentre_m
+                cx, cy = e0.x + lead * math.cos(e0.yaw), e0.y + lead * math.sin(e0.yaw)
+                window = net.ground_window(cx, cy)
+                window_centre = (cx, cy)
+            sb, sbm, sc, scm = net.clutter_near(e0.x, e0.y, config.scene_range_m)
+            boxes = fs.traffic["boxes"]
+            parked = net.parked
+            pm = np.hypot(parked[:, 0] - e0.x, parked[:, 1] - e0.y) < config.scene_range_m if len(parked) else \
+                np.zeros(0, bool)
+            vm = np.hypot(boxes[:, 0] - e0.x, boxes[:, 1] - e0.y) < config.scene_range_m
+            t2 = time.perf_counter()
+            times.scene += t2 - t1
+            for si, sensor in enumerate(SENSORS):
+                j = phase_steps[si]
+                e = fs.ego[j]
+                offset = j * dt_ins
+                vb = boxes[vm].copy()
+                if offset > 0 and len(vb):
+                    vsel = np.nonzero(vm)[0]
+                    v, a, om = fs.traffic["v"][vsel], fs.traffic["a"][vsel], fs.traffic["yaw_rate"][vsel]
+                    dist = v * offset + 0.5 * a * offset ** 2
+                    mid = vb[:, 6] + 0.5 * om * offset
+                    vb[:, 0] += dist * np.cos(mid)
+                    vb[:, 1] += dist * np.sin(mid)
+                    vb[:, 6] += om * offset
+                scene = Scene(window, np.vstack([sb, vb, parked[pm]]),
+                              np.concatenate([sbm, np.full(len(vb) + int(pm.sum()), int(Material.VEHICLE), np.uint8)]),
+                              sc, scm)
+                pose = fs.ego_pose.copy()
+                if j:  # same ground attitude, the ego's later position and heading
+                    c, s = math.cos(e.yaw - e0.yaw), math.sin(e.yaw - e0.yaw)
+                    pose[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ pose[:3, :3]
+                    pose[0, 3], pose[1, 3] = e.x, e.y
+                t3 = time.perf_counter()
+                points = cast_sweep(scene, pose @ rig.mounts[sensor], lidar, lidar_rngs[si],
+                                    occluders=ego_body_box(pose, rig))
+                t4 = time.perf_counter()
+                times.casting += t4 - t3
+                log.point_cloud(sensor, ns(fs.time_s + offset), points)
+                times.writing += time.perf_counter() - t4
+            t5 = time.perf_counter()
+            for j, e in enumerate(fs.ego):
+                tj = fs.time_s + j * dt_ins
+                lat, lon = _geo(e.x + noise.normal(0, config.position_noise_m),
+                                e.y + noise.normal(0, config.position_noise_m), config)
+                log.fix(ns(tj), lat, lon, config.reference_alt_m + float(fs.ego_pose[2, 3]))
+                heading = (math.pi / 2 - e.yaw) % (2 * math.pi)
+                yaw_rate = e.yaw_rate + noise.normal(0, config.yaw_rate_noise_rps)
+                log.imu(ns(tj), heading, yaw_rate, e.a + noise.normal(0, config.accel_noise_mps2),
+                        e.v * e.yaw_rate + noise.normal(0, config.accel_noise_mps2))
+                log.odom(ns(tj), e.v, 0.0, yaw_rate)
+                if e.decision != last_decision or tj - last_decision_t >= config.decision_heartbeat_s - 1e-9:
+                    log.decision(ns(tj), int(e.decision))
+                    last_decision, last_decision_t = e.decision, tj
+            for tl, coeffs in fs.lanes:
+                c = coeffs.copy()
+                c[:, 0] = np.round((c[:, 0] + noise.normal(0, config.lane_noise_m, 4)) / config.lane_quantum_m) \
+                    * config.lane_quantum_m
+                log.lanes(ns(tl), c)
+            gt = _ground_truth(net, fs.traffic, fs.ego_pose, e0, config.ground_truth_range_m)
+            log.ground_truth(ns(fs.time_s), gt)
+            t0 = time.perf_counter()
+            times.writing += t0 - t5
+            times.frames += 1
+    summary_path = path.with_name(path.name[: -len(".mcap")] + ".summary.json")
+    tmp = summary_path.with_name(f".{summary_path.name}.{os.getpid()}.partial")
+    tmp.write_text(json.dumps(summary, indent=4) + "\n")
+    os.replace(tmp, summary_path)
+    return path
+
+
+def scenario_path(out_dir: str | os.PathLike, spec: ScenarioSpec) -> Path:
+    """``out_dir/<location>/<road_type>/<hazards>/<scenario>.mcap``."""
+    parts = key_parts(spec.partition_key)
+    return Path(out_dir) / parts["location"] / parts["road_type"] / parts["hazards"] / f"{spec.name}.mcap"
+
+
+def simulate(preset: str, seed: int, out_dir: str | os.PathLike, partition_keys: Sequence[str] | None = None,
+             progress: Callable[[str], None] | None = None, config: SimulatorConfig = SIMULATOR) -> list[Path]:
+    """Simulate ``preset`` (``tiny``, ``small``, ``paper``) with ``seed`` into ``out_dir``; only the
+    scenarios of ``partition_keys`` when given. Returns the written MCAP paths."""
+    specs = preset_scenarios(preset)
+    if partition_keys is not None:
+        wanted = set(partition_keys)
+        unknown = wanted - {s.partition_key for s in specs}
+        if unknown:
+            raise ValueError(f"simulate: unknown partition keys {sorted(unknown)}")
+        specs = [s for s in specs if s.partition_key in wanted]
+    written = []
+    for spec in specs:
+        t = time.perf_counter()
+        path = write_scenario(spec, seed, scenario_path(out_dir, spec), preset, config)
+        written.append(path)
+        if progress is not None:
+            progress(f"{spec.partition_key}/{spec.name}: {spec.behaviour}, {spec.n_frames} frames, "
+                     f"{path.stat().st_size / 1e6:.1f} MB, {time.perf_counter() - t:.1f} s")
+    return written
+
+
+__all__ = ["SIMULATOR", "SimulatorConfig", "Dynamics", "ScenarioSpec", "lane_model", "preset_scenarios",
+           "run_dynamics", "scenario_path", "simulate", "simulate_dynamics", "write_scenario", "VEHICLE_SIZES"]
