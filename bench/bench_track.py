@@ -146,7 +146,8 @@ def reference_track(detections: pl.DataFrame, ego_states: pl.DataFrame,
             tr["misses"] = 0
             gain = max(1.0 / tr["hits"], c.size_gain)
             tr["size"] = tr["size"] + gain * (frame_det[j, 3:5] - tr["size"])
-            if tr["ekf"].x[3, 0] < -c.reverse_flip_speed_mps:
+            if (tr["ekf"].x[3, 0] < -c.reverse_flip_speed_mps
+                    and tr["hits"] <= c.reverse_flip_max_hits):
                 flip = np.diag([1, 1, 1, -1, -1, 1, 1, 1, 1.0])
                 tr["ekf"].x = flip @ tr["ekf"].x
                 tr["ekf"].x[2, 0] = (tr["ekf"].x[2, 0] + 2 * np.pi) % (2 * np.pi) - np.pi

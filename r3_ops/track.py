@@ -38,8 +38,10 @@ with ``S`` the EKF innovation covariance (predicted covariance plus measurement 
 admissible only when the centre distance is at most ``max_distance_m`` as well. Wrapping the heading
 difference modulo pi handles the 180-degree ambiguity of detected boxes; a detection whose heading
 is further than ``heading_gate_rad`` from the track's updates the position only. A track whose speed
-becomes clearly negative (``< -reverse_flip_speed_mps``, it was started facing backwards) is turned
-round (theta + pi, v and a negated), so reported speeds are forward speeds over ground.
+becomes clearly negative (``< -reverse_flip_speed_mps``) while it is young (at most
+``reverse_flip_max_hits`` detections: it was started facing backwards) is turned round (theta + pi,
+v and a negated), so reported speeds are forward speeds over ground; an established track keeps its
+direction (a vehicle that really reverses reports a negative v, as the release allows).
 
 Box length and width are not in the EKF: they are running averages of the matched detections (gain
 ``max(1 / hits, size_gain)``). ``age`` is the number of frames since the track's birth, counting the
@@ -93,9 +95,9 @@ class TrackingConfig:
     """m, detected box centre noise per axis."""
     heading_std_rad: float = 0.15
     """rad, detected box heading noise (modulo pi)."""
-    jerk_std_mps3: float = 1.5
+    jerk_std_mps3: float = 3.0
     """m/s^3, process noise: object jerk along its heading."""
-    yaw_acceleration_std_rps2: float = 0.3
+    yaw_acceleration_std_rps2: float = 0.5
     """rad/s^2, process noise: object yaw acceleration."""
     position_process_std_m: float = 0.05
     """m per step, process noise on the object position (unmodelled motion)."""
@@ -118,7 +120,10 @@ class TrackingConfig:
     initial_yaw_rate_std_rps: float = 0.3
     """rad/s, prior spread of a new track's yaw rate (mean 0)."""
     reverse_flip_speed_mps: float = 1.0
-    """m/s; a track slower than minus this is turned round (see module doc)."""
+    """m/s; a young track slower than minus this is turned round (see module doc)."""
+    reverse_flip_max_hits: int = 10
+    """detections; only tracks matched at most this often are turned round (an established track
+    knows its direction from its motion, and a vehicle that really reverses keeps a negative v)."""
 
     def __post_init__(self) -> None:
         if self.dt_s <= 0:
@@ -136,7 +141,7 @@ class TrackingConfig:
 (_DT, _MAX_MISSED, _MIN_HITS, _REPORT_MISSED, _MAX_COST, _MAX_DIST, _HEAD_CAP, _HEAD_GATE,
  _SIZE_W, _SIZE_STD, _SIZE_GAIN, _POS_STD, _HEAD_STD, _JERK, _YAW_ACC, _POS_PROC, _HEAD_PROC,
  _EGO_JERK, _EGO_YAW_ACC, _EGO_V_STD, _EGO_A_STD, _EGO_W_STD, _INIT_V, _INIT_A, _INIT_W,
- _FLIP_V) = range(26)
+ _FLIP_V, _FLIP_HITS) = range(27)
 
 DEFAULT = TrackingConfig()
 
@@ -441,7 +446,7 @@ def _frame_step(x: np.ndarray, p: np.ndarray, size: np.ndarray, hits: np.ndarray
         gain = max(1.0 / hits[i], prm[_SIZE_GAIN])
         size[i, 0] += gain * (det[j, 3] - size[i, 0])
         size[i, 1] += gain * (det[j, 4] - size[i, 1])
-        if x[i, 3] < -prm[_FLIP_V]:          # started facing backwards: turn round
+        if x[i, 3] < -prm[_FLIP_V] and hits[i] <= prm[_FLIP_HITS]:   # started facing backwards
             x[i, 2] = _wrap(x[i, 2] + np.pi)
             x[i, 3] = -x[i, 3]
             x[i, 4] = -x[i, 4]

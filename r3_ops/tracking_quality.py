@@ -191,12 +191,14 @@ def _scenario_quality(tracks: pl.DataFrame, truth: pl.DataFrame, frames: np.ndar
 
 
 def _with_metrics(counts: pl.DataFrame) -> pl.DataFrame:
-    """Add the ratio metrics computed from the additive count columns."""
+    """Add the ratio metrics computed from the additive count columns (null where undefined:
+    MOTA without truth objects, MOTP and RMSEs without matches, IDF1 with nothing at all)."""
     objects = pl.col("num_objects")
     pairs = pl.col("motion_pairs")
     return counts.with_columns(
-        (1.0 - (pl.col("num_misses") + pl.col("num_false_positives") + pl.col("num_switches"))
-         / objects).alias("mota"),
+        pl.when(objects > 0).then(
+            1.0 - (pl.col("num_misses") + pl.col("num_false_positives") + pl.col("num_switches"))
+            / objects).alias("mota"),
         (pl.col("distance_sum_m") / pl.col("num_matches")).alias("motp_m"),
         (2.0 * pl.col("idtp") / (2.0 * pl.col("idtp") + pl.col("idfp") + pl.col("idfn")))
         .alias("idf1"),

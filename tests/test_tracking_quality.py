@@ -80,6 +80,14 @@ def test_far_and_parked_vehicles_are_distractors_not_false_positives():
     assert with_parked["num_objects"][0] == 120
 
 
+def test_scenario_without_evaluated_truth_counts_false_positives_and_leaves_mota_undefined():
+    truth = pl.from_arrow(_two_car_truth()).with_columns(pl.col("x") + 100.0)   # all beyond 30 m
+    ghost = _as_tracks(_two_car_truth()).filter(pl.col("id") == 0)             # 40 track rows
+    row = tracking_quality(ghost, truth).row(0, named=True)
+    assert row["num_objects"] == 0 and row["num_false_positives"] == 40
+    assert row["mota"] is None and row["motp_m"] is None and row["idf1"] == 0.0
+
+
 def test_summarize_quality_equals_scoring_all_scenarios_at_once():
     ego_a, truth_a = synthetic_traffic("a", 150, seed=1)
     ego_b, truth_b = synthetic_traffic("b", 150, seed=2)
