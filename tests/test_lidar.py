@@ -263,11 +263,12 @@ def test_caster_agrees_with_pure_numpy_reference_on_a_cluttered_scene():
     scene, world_from_base = bench.demo_scene()
     pose = world_from_base @ DEFAULT_RIG.mounts["front_right"]
     occluder = ego_body_box(world_from_base, DEFAULT_RIG)
-    ours = bench.numba_ranges(cast_sweep(scene, pose, NOISE_FREE, np.random.default_rng(0), occluder), NOISE_FREE)
-    reference = bench.reference_ranges(scene, pose, NOISE_FREE, occluder)
+    config = LidarConfig(range_noise_m=0.0, range_quantum_m=1e-6, dropout=0.0, azimuth_steps=450)  # 0.8 deg
+    ours = bench.numba_ranges(cast_sweep(scene, pose, config, np.random.default_rng(0), occluder), config)
+    reference = bench.reference_ranges(scene, pose, config, occluder)
     assert np.mean(np.isfinite(ours) == np.isfinite(reference)) > 0.999
     both = np.isfinite(ours) & np.isfinite(reference)
-    assert both.sum() > 0.4 * NOISE_FREE.rays_per_sweep
+    assert both.sum() > 0.4 * config.rays_per_sweep
     assert np.mean(np.abs(ours[both] - reference[both]) < 0.01) > 0.999
 
 

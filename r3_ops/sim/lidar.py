@@ -9,8 +9,8 @@ Model (SPEC section 4):
   in-cycle firing offset.
 - Each ray returns the nearest of: the ground heightmap (bilinear surface between cell centres,
   solved exactly per cell after a coarse-tile / block / cell max-height traversal, so curbs' steep
-  steps show), oriented boxes (slab test), vertical cylinders (side and caps). ``occluders`` block rays and return nothing (the
-  ego body). A hit closer than ``min_range_m`` or farther than ``max_range_m`` gives no return.
+  steps show), oriented boxes (slab test), vertical cylinders (side and caps). ``occluders`` block
+  rays and return nothing (the ego body). A hit closer than ``min_range_m`` or farther than ``max_range_m`` gives no return.
 - Range noise (Gaussian, ``range_noise_m``), quantisation (``range_quantum_m``), random dropout.
 - Intensity (0..255): ``255 * reflectivity(material) * (ambient + (1 - ambient) * cos(incidence))``.
 - The sweep uses one pose (no motion distortion within the sweep: the caller passes the pose at the
