@@ -3,9 +3,9 @@ side by side with a reference built from off-the-shelf parts in the same run: a 
 ``ExtendedKalmanFilter`` per track (same 9-state CTRA model, Jacobian and noise) with
 ``scipy.optimize.linear_sum_assignment`` on the same cost matrix.
 
-Workload: noisy ground truth (``noisy_detections``, default noise) of simulated ``small``-preset
-scenarios when the simulator chain is available, else of ``synthetic_traffic`` scenes with about
-ten detections per frame (the issue's "typical 10 objects per frame"); the heading says which.
+Workloads: noisy ground truth (``noisy_detections``, default noise) of every scenario of the
+simulator's ``small`` preset (its dynamics: ego and traffic, no LiDAR), and ``synthetic_traffic``
+scenes with about ten detections per frame (the issue's "typical 10 objects per frame").
 """
 
 from __future__ import annotations
@@ -26,11 +26,11 @@ from filterpy.kalman import ExtendedKalmanFilter  # noqa: E402
 from scipy.optimize import linear_sum_assignment  # noqa: E402
 
 from r3_ops import track  # noqa: E402
-from r3_ops.schemas import TRACKS  # noqa: E402
+from r3_ops.schemas import GROUND_TRUTH, TRACKS  # noqa: E402
 from r3_ops.tracking_quality import (NoiseConfig, noisy_detections,  # noqa: E402
                                      summarize_quality, synthetic_traffic, tracking_quality)
 
-N_SCENES = 3
+N_SCENES = 2
 N_FRAMES = 600
 
 
@@ -173,14 +173,48 @@ def reference_track(detections: pl.DataFrame, ego_states: pl.DataFrame,
                      for name, col in zip(TRACKS.names, columns)}, schema=TRACKS)
 
 
-def _workload() -> tuple[str, list[tuple[pl.DataFrame, pl.DataFrame, pa.Table]]]:
+def _small_preset() -> list[tuple[pl.DataFrame, pl.DataFrame, pa.Table]]:
+    """Noisy ground truth of every scenario of the simulator's ``small`` preset (seed 0), from the
+    simulated dynamics (ego and traffic; no LiDAR needed for this workload)."""
+    from r3_ops.sim.presets import preset_scenarios
+    from r3_ops.sim.simulate import simulate_dynamics
+
+    scenes = []
+    for spec in preset_scenarios("small"):
+        dynamics = simulate_dynamics(spec, 0)
+        n = len(dynamics.ego["time_s"])
+        ego = pl.DataFrame({"scenario": [spec.name] * n,
+                            "frame": np.arange(1, n + 1, dtype=np.int32),
+                            **{c: dynamics.ego[c] for c in ("speed_mps", "accel_lon_mps2",
+                                                            "yaw_rate_rps")}})
+        gt = dynamics.ground_truth
+        truth = pa.table({f.name: pa.array(np.full(len(gt["id"]), spec.name, dtype=object)
+                                           if f.name == "scenario" else gt[f.name], type=f.type)
+                          for f in GROUND_TRUTH}, schema=GROUND_TRUTH)
+        detections = noisy_detections(truth, NoiseConfig(), seed=0)
+        scenes.append((pl.from_arrow(detections), ego, truth))
+    return scenes
+
+
+def _synthetic() -> list[tuple[pl.DataFrame, pl.DataFrame, pa.Table]]:
     scenes = []
     for seed in range(N_SCENES):
         ego, truth = synthetic_traffic(f"bench_{seed}", N_FRAMES, seed=seed, mean_gap_m=45.0)
         detections = noisy_detections(truth, NoiseConfig(max_range_m=50.0), seed=seed)
         scenes.append((pl.from_arrow(detections), pl.from_arrow(ego), truth))
-    return (f"{N_SCENES} synthetic_traffic scenes x {N_FRAMES} frames, noisy ground truth "
-            "(default NoiseConfig, 50 m detection range)"), scenes
+    return scenes
+
+
+def _workloads() -> list[tuple[str, list[tuple[pl.DataFrame, pl.DataFrame, pa.Table]]]]:
+    workloads = []
+    try:
+        workloads.append(("simulator `small` preset (seed 0), noisy ground truth "
+                          "(default NoiseConfig)", _small_preset()))
+    except ImportError as error:       # the simulator is not part of this checkout
+        workloads.append((f"simulator `small` preset unavailable ({error})", []))
+    workloads.append((f"{N_SCENES} synthetic_traffic scenes x {N_FRAMES} frames, noisy ground "
+                      "truth (default NoiseConfig, 50 m detection range)", _synthetic()))
+    return [w for w in workloads if w[1]]
 
 
 def _time(function, scenes) -> tuple[float, dict[str, int], list[pa.Table]]:
@@ -194,7 +228,6 @@ def _time(function, scenes) -> tuple[float, dict[str, int], list[pa.Table]]:
 
 def main() -> str:
     config = track.DEFAULT
-    label, scenes = _workload()
 
     def ours(detections, ego, stats):
         columns = track.track_scenario(detections, ego, config, ego["scenario"][0], stats)
@@ -205,34 +238,38 @@ def main() -> str:
     def reference(detections, ego, stats):
         return reference_track(detections, ego, config, stats)
 
-    ours(*scenes[0][:2], {})                          # compile / warm the numba kernels
-    results = {}
-    for name, function in (("r3_ops.track (batched numba EKF, greedy)", ours),
-                           ("reference (filterpy EKF per track + linear_sum_assignment)",
-                            reference)):
-        seconds, stats, outputs = _time(function, scenes)
-        truth = pa.concat_tables([s[2] for s in scenes])
-        quality = summarize_quality(tracking_quality(pa.concat_tables(outputs), truth))
-        results[name] = (seconds, stats, quality.row(0, named=True))
-    detections_per_frame = sum(s[0].height for s in scenes) / (N_SCENES * N_FRAMES)
-    lines = [
-        "## Tracking speed (issue 5)", "",
-        f"Workload: {label}; {detections_per_frame:.1f} detections per frame; one core "
-        "(NUMBA_NUM_THREADS=1, OMP_NUM_THREADS=1). Quality columns: vehicles within 30 m.", "",
-        "| implementation | frames/s | tracks updated/s | live tracks/frame | MOTA | IDF1 "
-        "| speed RMSE (m/s) |",
-        "|---|---:|---:|---:|---:|---:|---:|",
-    ]
-    for name, (seconds, stats, q) in results.items():
-        lines.append(f"| {name} | {stats['frames'] / seconds:,.0f} | "
-                     f"{stats['track_updates'] / seconds:,.0f} | "
-                     f"{stats['track_updates'] / stats['frames']:.1f} | {q['mota']:.3f} | "
-                     f"{q['idf1']:.3f} | {q['speed_rmse_mps']:.3f} |")
-    (ours_s, ours_stats, _), (ref_s, ref_stats, _) = results.values()
-    ratio = (ours_stats["frames"] / ours_s) / (ref_stats["frames"] / ref_s)
-    lines += ["", f"Speed-up (frames/s, ours / reference): **{ratio:.1f}x**. "
-              f"Target >= 1,000 frames/s: {'met' if ours_stats['frames'] / ours_s >= 1000 else 'NOT met'}."]
-    return "\n".join(lines)
+    lines = ["## Tracking speed (issue 5)", "",
+             "One core (NUMBA_NUM_THREADS=1, OMP_NUM_THREADS=1), both implementations in the same "
+             "run on the same detections; quality columns: vehicles within 30 m "
+             "(`tracking_quality`).", ""]
+    for label, scenes in _workloads():
+        ours(*scenes[0][:2], {})                      # compile / warm the numba kernels
+        results = {}
+        for name, function in (("r3_ops.track (batched numba EKF, greedy)", ours),
+                               ("reference (filterpy EKF per track + linear_sum_assignment)",
+                                reference)):
+            seconds, stats, outputs = _time(function, scenes)
+            truth = pa.concat_tables([s[2] for s in scenes])
+            quality = summarize_quality(tracking_quality(pa.concat_tables(outputs), truth))
+            results[name] = (seconds, stats, quality.row(0, named=True))
+        n_frames = sum(s[1].height for s in scenes)
+        per_frame = sum(s[0].height for s in scenes) / n_frames
+        lines += [f"Workload: {label}; {len(scenes)} scenarios, {n_frames:,} frames, "
+                  f"{per_frame:.1f} detections per frame.", "",
+                  "| implementation | frames/s | tracks updated/s | live tracks/frame | MOTA "
+                  "| IDF1 | speed RMSE (m/s) |",
+                  "|---|---:|---:|---:|---:|---:|---:|"]
+        for name, (seconds, stats, q) in results.items():
+            lines.append(f"| {name} | {stats['frames'] / seconds:,.0f} | "
+                         f"{stats['track_updates'] / seconds:,.0f} | "
+                         f"{stats['track_updates'] / stats['frames']:.1f} | {q['mota']:.3f} | "
+                         f"{q['idf1']:.3f} | {q['speed_rmse_mps']:.3f} |")
+        (ours_s, ours_stats, _), (ref_s, ref_stats, _) = results.values()
+        fps = ours_stats["frames"] / ours_s
+        ratio = fps / (ref_stats["frames"] / ref_s)
+        lines += ["", f"Speed-up (frames/s, ours / reference): **{ratio:.1f}x**; "
+                  f"target >= 1,000 frames/s {'met' if fps >= 1000 else 'NOT met'}.", ""]
+    return "\n".join(lines).rstrip() + "\n"
 
 
 if __name__ == "__main__":
