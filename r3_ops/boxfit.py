@@ -16,7 +16,9 @@ minimises
   minimum-area rectangle of the hull gives the observed extents; each is raised to at least
   ``expected_length_m`` / ``expected_width_m``. A thin hull (one face seen, "I shape") shorter
   than ``max_face_width_m`` is taken as a front or rear face (its extent is the width, the length
-  is the prior); a longer one is a side.
+  is the prior); a longer one is a side. When both seen faces are shorter than
+  ``max_face_width_m``, the length is put along the more radial axis (the hidden part of a
+  vehicle extends away from the sensor).
 
 Initialisation: among the bounding rectangles aligned with the hull's edges (rotating calipers),
 the one whose outline is closest to the valid vertices (an L-shape criterion; the minimum-area
@@ -258,6 +260,13 @@ def _initial_box(hx, hy, valid, ox, oy, exp_l, exp_w, max_face, thin):
         ea, eb = eb, ea
     c = math.cos(yaw)
     s = math.sin(yaw)
+    tx = cx - ox
+    ty = cy - oy
+    if eb >= thin and ea < max_face and abs(tx * c + ty * s) < abs(-tx * s + ty * c):
+        # two short faces: the hidden length runs away from the origin (the more radial axis)
+        yaw += 0.5 * math.pi
+        c, s = -s, c
+        ea, eb = eb, ea
     if eb < thin and ea < max_face:
         # one short face seen: it is a width face; the length runs away from the origin
         yaw += 0.5 * math.pi
@@ -270,8 +279,6 @@ def _initial_box(hx, hy, valid, ox, oy, exp_l, exp_w, max_face, thin):
         wg = max(eb, exp_w)
         obs_l, obs_w = ea, eb
     # grow towards the far side of each axis
-    tx = cx - ox
-    ty = cy - oy
     along = 1.0 if tx * c + ty * s >= 0 else -1.0
     across = 1.0 if -tx * s + ty * c >= 0 else -1.0
     gl = 0.5 * (lg - obs_l) * along

@@ -102,20 +102,9 @@ def _relabel(parent, n):
 
 
 @njit(cache=True)
-def _euclidean_kernel(xyz, tolerance):
-    n = xyz.shape[0]
-    if n == 0:
-        return np.empty(0, np.int64), 0
-    size = tolerance / math.sqrt(3.0) * (1.0 - 1e-9)
-    keys = np.empty(n, np.int64)
-    for i in range(n):
-        ix = np.int64(math.floor(xyz[i, 0] / size)) + _OFFSET
-        iy = np.int64(math.floor(xyz[i, 1] / size)) + _OFFSET
-        iz = np.int64(math.floor(xyz[i, 2] / size)) + _OFFSET
-        keys[i] = (ix * _AXIS + iy) * _AXIS + iz
-    order = np.argsort(keys, kind="mergesort")
-    sorted_keys = keys[order]
-    pts = xyz[order]
+def _euclidean_kernel(pts, order, sorted_keys, tolerance):
+    """Union-find over voxels; ``pts`` sorted by voxel key (``order`` maps back)."""
+    n = pts.shape[0]
     # voxels: runs of equal keys
     vstart_buf = np.empty(n + 1, np.int64)
     nv = 0
@@ -211,7 +200,14 @@ def euclidean_clusters(xyz: np.ndarray, tolerance_m: float) -> np.ndarray:
         raise ValueError(f"euclidean_clusters: expected an (N, 3) array, got shape {xyz.shape}")
     if not tolerance_m > 0:
         raise ValueError(f"euclidean_clusters: tolerance_m must be positive, got {tolerance_m}")
-    labels, _ = _euclidean_kernel(xyz, float(tolerance_m))
+    if xyz.shape[0] == 0:
+        return np.empty(0, np.int64)
+    size = tolerance_m / math.sqrt(3.0) * (1.0 - 1e-9)
+    ijk = np.floor(xyz / size).astype(np.int64) + _OFFSET
+    keys = (ijk[:, 0] * _AXIS + ijk[:, 1]) * _AXIS + ijk[:, 2]
+    order = np.argsort(keys, kind="stable")
+    labels, _ = _euclidean_kernel(np.ascontiguousarray(xyz[order]), order, keys[order],
+                                  float(tolerance_m))
     return labels
 
 
@@ -221,46 +217,64 @@ def _cross(ox, oy, ax, ay, bx, by):
 
 
 @njit(cache=True)
-def _hull_kernel(xyz, labels, k):
-    n = xyz.shape[0]
-    # sort by (label, x, y)
-    order = np.argsort(labels, kind="mergesort")
+def _group_sorted(xyz, labels, by_x, k):
+    """Points grouped by cluster (counting sort), each group in (x, y) order; ``by_x`` sorts x."""
+    n = labels.size
     start = np.zeros(k + 1, np.int64)
     for i in range(n):
         start[labels[i] + 1] += 1
     for j in range(k):
         start[j + 1] += start[j]
+    fill = start[:-1].copy()
+    px = np.empty(n)
+    py = np.empty(n)
+    pz = np.empty(n)
+    for t in range(n):
+        i = by_x[t]
+        j = labels[i]
+        q = fill[j]
+        fill[j] += 1
+        px[q] = xyz[i, 0]
+        py[q] = xyz[i, 1]
+        pz[q] = xyz[i, 2]
+    # equal x: order by y (insertion sort within each cluster; runs are short)
+    for j in range(k):
+        for t in range(start[j] + 1, start[j + 1]):
+            q = t
+            while q > start[j] and px[q - 1] == px[q] and py[q - 1] > py[q]:
+                px[q - 1], px[q] = px[q], px[q - 1]
+                py[q - 1], py[q] = py[q], py[q - 1]
+                pz[q - 1], pz[q] = pz[q], pz[q - 1]
+                q -= 1
+    return px, py, pz, start
+
+
+@njit(cache=True)
+def _hull_kernel(px, py, pz, start):
+    """Hulls of clusters whose points are contiguous (``start`` offsets), sorted by x then y."""
+    k = start.size - 1
+    n = px.size
     z_min = np.full(k, np.inf)
     z_max = np.full(k, -np.inf)
     count = np.zeros(k, np.int64)
     out = np.empty((n + k, 2))
     hstart = np.zeros(k + 1, np.int64)
+    hx = np.empty(2 * n + 2)
+    hy = np.empty(2 * n + 2)
+    ux = np.empty(n)
+    uy = np.empty(n)
     h = 0
     for j in range(k):
-        idx = order[start[j]: start[j + 1]]
-        m = idx.size
-        count[j] = m
-        xs = np.empty(m)
-        ys = np.empty(m)
-        for t in range(m):
-            xs[t] = xyz[idx[t], 0]
-            ys[t] = xyz[idx[t], 1]
-            z = xyz[idx[t], 2]
+        a = start[j]
+        b = start[j + 1]
+        count[j] = b - a
+        u = 0
+        for t in range(a, b):
+            z = pz[t]
             if z < z_min[j]:
                 z_min[j] = z
             if z > z_max[j]:
                 z_max[j] = z
-        # lexicographic sort by x then y
-        o1 = np.argsort(ys, kind="mergesort")
-        o2 = np.argsort(xs[o1], kind="mergesort")
-        o = o1[o2]
-        px = xs[o]
-        py = ys[o]
-        # deduplicate
-        ux = np.empty(m)
-        uy = np.empty(m)
-        u = 0
-        for t in range(m):
             if u == 0 or px[t] != ux[u - 1] or py[t] != uy[u - 1]:
                 ux[u] = px[t]
                 uy[u] = py[t]
@@ -272,8 +286,6 @@ def _hull_kernel(xyz, labels, k):
                 out[h, 1] = uy[t]
                 h += 1
             continue
-        hx = np.empty(2 * u)
-        hy = np.empty(2 * u)
         s = 0
         for t in range(u):  # lower chain
             while s >= 2 and _cross(hx[s - 2], hy[s - 2], hx[s - 1], hy[s - 1], ux[t], uy[t]) <= 0:
@@ -288,7 +300,7 @@ def _hull_kernel(xyz, labels, k):
             hx[s] = ux[t]
             hy[s] = uy[t]
             s += 1
-        s -= 1  # last point repeats the first
+        s -= 1  # the last point repeats the first
         for t in range(s):
             out[h, 0] = hx[t]
             out[h, 1] = hy[t]
@@ -307,7 +319,8 @@ def cluster_hulls(xyz: np.ndarray, labels: np.ndarray) -> Hulls:
     if labels.shape != (xyz.shape[0],):
         raise ValueError(f"cluster_hulls: {labels.shape[0]} labels for {xyz.shape[0]} points")
     k = int(labels.max()) + 1 if labels.size else 0
-    return Hulls(*_hull_kernel(xyz, labels, k))
+    px, py, pz, start = _group_sorted(xyz, labels, np.argsort(xyz[:, 0]), k)
+    return Hulls(*_hull_kernel(px, py, pz, start))
 
 
 @njit(cache=True)

@@ -14,8 +14,26 @@ these hold (heights are above the local ground estimate of step 1, so slopes do 
 
 - at least ``min_points`` points (a handful of stray returns is not an object);
 - its top between ``min_top_m`` and ``max_top_m`` (kerb stones and low bushes are lower than a car
-  seen by a low sensor at 50 m; trees and buildings are taller than trucks); its bottom below
-  ``max_bottom_m`` (tree crowns and signs float above the road);
+  seen by a low sensor at 30 m; trees and buildings are taller than trucks); its bottom at most
+  ``bottom_margin_m`` above the lowest height a laser can see at the cluster's range (guard rails,
+  tree crowns and signs float above the road). That height comes from the beam layout: at range
+  r the lowest return kept on an object is ``H + r tan(e)`` for the lowest laser elevation e whose
+  ray is still above the ground-removal threshold there (``H``: sensor height above the local ground); for a low
+  VLP-16 it grows to about 0.5 m at 25 m, so a fixed bottom limit would drop far vehicles. Points more than
+  ``GroundConfig.max_height_m`` above the ground never reach clustering: for the project's rig
+  that is 1.95 m, below the lowest tree crowns, so a crown does not join the trunk and cars
+  under it; trucks keep their lower part (their ``z_max`` is then the cut height). A cluster is
+  *tall* when it reaches that ceiling or when at least ``tall_fraction`` of its points lie in
+  ``tall_cell_m`` bird's-eye-view cells that also hold returns above the ceiling (the sparse rings
+  of a far wall may stop below the ceiling). Its top then includes those returns: higher than
+  ``max_top_m`` means a wall, a building or a tree, not a truck. A tall cluster (a truck, or a
+  building whose top the highest laser cannot reach) is fitted with truck priors
+  (``DetectionConfig.tall_boxfit``) and kept only when it looks like a truck: two faces seen and
+  a box of ``min_truck_length_m``..``max_truck_length_m`` x at least ``min_truck_width_m``, or
+  a single front/rear face
+  ``min_truck_width_m``..``max_width_m`` wide. A single long tall face is taken for a building
+  wall (a truck seen exactly side-on only is missed: the price of not reporting facades);
+- the hull's own longer extent at least ``min_observed_m`` (poles and trunks are thinner);
 - the fitted box within vehicle sizes: length ``min_length_m``..``max_length_m`` (cars to
   articulated trucks), width ``min_width_m``..``max_width_m``;
 - the observed hull extent (before completion with the size prior) not longer than
@@ -48,6 +66,14 @@ OBJECT_COLUMNS: tuple[str, ...] = tuple(name for name in OBJECT_LISTS.names
 """Columns of :func:`detect_frame`'s result (OBJECT_LISTS minus scenario and frame)."""
 
 
+VLP16_ELEVATIONS_DEG: tuple[float, ...] = tuple(float(e) for e in np.linspace(-10.0, 10.0, 16))
+"""VLP-16 Hi-Res laser elevations, deg (sorted; 1.33 degrees apart)."""
+
+HDL64E_ELEVATIONS_DEG: tuple[float, ...] = tuple(
+    float(e) for e in np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.33, 32)]))
+"""Velodyne HDL-64E laser elevations, deg (upper block 1/3 degree apart, lower block 1/2)."""
+
+
 @dataclass(frozen=True)
 class VehicleFilter:
     """What a vehicle looks like (module docstring, step 6)."""
@@ -55,12 +81,19 @@ class VehicleFilter:
     version: str = "1"
     min_points: int = 8
     """Fewest points of a reported object."""
-    min_top_m: float = 0.6
-    """Lowest acceptable top of the cluster above the local ground, m."""
-    max_top_m: float = 4.5
-    """Highest acceptable top above the local ground, m."""
-    max_bottom_m: float = 1.0
-    """Highest acceptable bottom above the local ground, m."""
+    min_top_m: float = 0.85
+    """Lowest acceptable top of the cluster above the local ground, m (a car 30 m from a 0.6 m
+    high VLP-16 shows returns up to about 1 m)."""
+    max_top_m: float = 4.0
+    """Highest acceptable top above the local ground, m (trucks are lower; walls and trees taller)."""
+    tall_cell_m: float = 1.0
+    """Bird's-eye-view cell size of the check above the clustering ceiling, m."""
+    tall_fraction: float = 0.5
+    """A cluster with at least this fraction of its points under returns above the ceiling is tall."""
+    bottom_margin_m: float = 0.3
+    """Largest bottom above the lowest visible height at the cluster's range, m."""
+    min_observed_m: float = 1.0
+    """Shortest acceptable longer extent of the hull itself, m (poles, trunks, bollards)."""
     min_length_m: float = 2.0
     """Shortest fitted box, m."""
     max_length_m: float = 16.0
@@ -75,6 +108,12 @@ class VehicleFilter:
     """Longest single seen face allowed for an object lower than ``min_long_side_top_m``, m."""
     min_long_side_top_m: float = 2.0
     """Top above ground a long single-face object must reach (a truck side), m."""
+    min_truck_length_m: float = 5.5
+    """Shortest box of a cluster reaching the clustering ceiling (a truck), m."""
+    max_truck_length_m: float = 11.0
+    """Longest box of a tall cluster seen on two faces, m (a 9.5 m truck; longer is a facade)."""
+    min_truck_width_m: float = 2.0
+    """Narrowest box or seen front/rear face of a cluster reaching the ceiling, m."""
     max_rms_m: float = 0.3
     """Largest RMS distance of the valid hull vertices to the box outline, m."""
 
@@ -87,18 +126,27 @@ class DetectionConfig:
     ground: GroundConfig = field(default_factory=GroundConfig)
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
     boxfit: BoxFitConfig = field(default_factory=BoxFitConfig)
+    tall_boxfit: BoxFitConfig = field(default_factory=lambda: BoxFitConfig(
+        expected_length_m=8.0, expected_width_m=2.4, max_face_width_m=3.2))
+    """Box fitting of clusters reaching the clustering ceiling (truck priors)."""
     vehicle: VehicleFilter = field(default_factory=VehicleFilter)
     origin_xy: tuple[float, float] = (0.0, 0.0)
     """Ego origin O in the points' frame (x, y), m: the viewpoint of the occlusion rule."""
+    sensor_z_m: float = 0.6
+    """Height of the LiDARs in the points' frame, m (0.6 in base_link; 0 in a sensor frame)."""
+    elevations_deg: tuple[float, ...] = VLP16_ELEVATIONS_DEG
+    """Laser elevations of the sensor, deg (the beam layout; order irrelevant)."""
 
 
-DEFAULT = DetectionConfig()
+DEFAULT = DetectionConfig(ground=GroundConfig(max_height_m=1.95))
 """The project's rig: three VLP-16 Hi-Res about 0.6 m high, points in ``base_link`` (ground at z 0)."""
 
 KITTI_HDL64E = DetectionConfig(
-    ground=GroundConfig(ground_z_m=-1.73, sector_deg=1.0, range_bin_m=0.5, max_height_m=3.5),
-    cluster=ClusterConfig(tolerance_m=0.5, merge_distance_m=0.5),
+    ground=GroundConfig(ground_z_m=-1.73, sector_deg=1.0, range_bin_m=0.5, max_height_m=2.3),
+    cluster=ClusterConfig(tolerance_m=0.35, merge_distance_m=0.3),
     vehicle=VehicleFilter(min_points=20, min_top_m=0.8),
+    sensor_z_m=0.0,
+    elevations_deg=HDL64E_ELEVATIONS_DEG,
 )
 """KITTI's roof HDL-64E (64 lasers, 1.73 m high), points in its Velodyne frame (ground at -1.73 m).
 Denser rings allow a finer polar grid."""
@@ -161,19 +209,40 @@ def _observed_extents(start, xy, yaw):
     return along, across
 
 
+def lowest_visible_height(range_m: np.ndarray, sensor_height_m: np.ndarray,
+                          elevations_deg: tuple[float, ...], above_m: float = 0.0) -> np.ndarray:
+    """Lowest height above the ground, m, at which a laser ray can hit an object ``range_m`` away
+    and leave a return higher than ``above_m`` (the ground-removal threshold).
+
+    ``sensor_height_m``: the sensor above the local ground there, m. Lower rays have hit the
+    ground before reaching the range, or hit the object below ``above_m``.
+    """
+    r = np.asarray(range_m, dtype=np.float64)[:, None]
+    heights = np.asarray(sensor_height_m, dtype=np.float64)[:, None] \
+        + r * np.tan(np.radians(np.asarray(elevations_deg, dtype=np.float64)))[None, :]
+    return np.where(heights >= above_m, heights, np.inf).min(axis=1)
+
+
 def filter_vehicles(fit: BoxFit, hulls: Hulls, bottom_m: np.ndarray, top_m: np.ndarray,
-                    config: VehicleFilter) -> np.ndarray:
+                    lowest_visible_m: np.ndarray, tall: np.ndarray, config: VehicleFilter) -> np.ndarray:
     """Boolean mask (K,) of the fitted boxes that pass the vehicle filter (module docstring).
 
     ``hulls`` are the fitted clusters' hulls; ``bottom_m`` / ``top_m`` their lowest and highest
-    point above the local ground, m.
+    point above the local ground, m; ``lowest_visible_m`` the lowest visible height at their
+    range (:func:`lowest_visible_height`), m; ``tall`` whether they reach the clustering ceiling.
     """
     along, across = _observed_extents(hulls.start, hulls.xy, fit.yaw)
     observed_long = np.maximum(along, across)
     single_face = np.minimum(along, across) < config.thin_m
+    truck_like = np.where(single_face,
+                          (observed_long >= config.min_truck_width_m) & (observed_long <= config.max_width_m),
+                          (fit.length >= config.min_truck_length_m) & (fit.length <= config.max_truck_length_m)
+                          & (fit.width >= config.min_truck_width_m))
     return ((hulls.point_count >= config.min_points)
+            & (~tall | truck_like)
+            & (observed_long >= config.min_observed_m)
             & (top_m >= config.min_top_m) & (top_m <= config.max_top_m)
-            & (bottom_m <= config.max_bottom_m)
+            & (bottom_m <= lowest_visible_m + config.bottom_margin_m)
             & (fit.length >= config.min_length_m) & (fit.length <= config.max_length_m)
             & (fit.width >= config.min_width_m) & (fit.width <= config.max_width_m)
             & (observed_long <= config.max_length_m)
@@ -188,11 +257,14 @@ def _empty_objects() -> dict[str, np.ndarray]:
 
 
 def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
-                 timings: dict[str, float] | None = None) -> dict[str, np.ndarray]:
+                 timings: dict[str, float] | None = None,
+                 diagnostics: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
     """Detected vehicles of one frame (points N x 3, m) as OBJECT_LISTS columns minus scenario/frame.
 
     Objects are numbered by increasing distance from ``config.origin_xy``. ``timings``, when
-    given, accumulates seconds per step (keys ground, cluster, boxfit, filter).
+    given, accumulates seconds per step (keys ground, cluster, boxfit, filter). ``diagnostics``,
+    when given, receives per fitted cluster (before the vehicle filter) its box, heights,
+    observed extents, tall flag and ``kept`` (for tuning and inspection).
     """
     import time
 
@@ -217,17 +289,39 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
                 timings[key] = timings.get(key, 0.0) + dt
         return _empty_objects()
     bottom, top = _cluster_extremes(labels, height, k)
+    ground_z, _ = _cluster_extremes(labels, obstacles[:, 2] - height, k)
+    above = np.isfinite(ground.height_above_ground_m) & ~ground.keep & ~ground.is_ground
+    covered, high_top = _above_ceiling(obstacles, labels, k, xyz[above],
+                                       ground.height_above_ground_m[above], config.vehicle.tall_cell_m)
+    tall = (top >= config.ground.max_height_m - 0.05) | (covered >= config.vehicle.tall_fraction)
+    top = np.where(tall, np.maximum(top, high_top), top)
     vf = config.vehicle
     ext = _hull_diameter_bound(hulls)
     candidate = np.flatnonzero((hulls.point_count >= vf.min_points) & (top >= vf.min_top_m)
-                               & (top <= vf.max_top_m) & (bottom <= vf.max_bottom_m)
+                               & (top <= vf.max_top_m)
                                & (ext <= vf.max_length_m * math.sqrt(2.0)))
     start, xy = _subset_hulls(hulls.start, hulls.xy, candidate)
     chosen = Hulls(start, xy, hulls.z_min[candidate], hulls.z_max[candidate],
                    hulls.point_count[candidate])
     fit = fit_boxes(start, xy, config.boxfit, origin=config.origin_xy)
+    tall_chosen = tall[candidate]
+    if tall_chosen.any():
+        rows = np.flatnonzero(tall_chosen)
+        tall_start, tall_xy = _subset_hulls(start, xy, rows)
+        tall_fit = fit_boxes(tall_start, tall_xy, config.tall_boxfit, origin=config.origin_xy)
+        fit = BoxFit(*[_put(a, rows, b) for a, b in zip(fit, tall_fit)])
     t3 = clock()
-    keep = filter_vehicles(fit, chosen, bottom[candidate], top[candidate], vf)
+    near = _nearest_range(start, xy, config.origin_xy)
+    lowest = lowest_visible_height(near, config.sensor_z_m - ground_z[candidate], config.elevations_deg,
+                                   config.ground.height_threshold_m)
+    keep = filter_vehicles(fit, chosen, bottom[candidate], top[candidate], lowest, tall_chosen, vf)
+    if diagnostics is not None:
+        along, across = _observed_extents(start, xy, fit.yaw)
+        diagnostics.update(
+            cx=fit.cx, cy=fit.cy, yaw=fit.yaw, length=fit.length, width=fit.width, rms_m=fit.rms_m,
+            point_count=chosen.point_count, bottom_m=bottom[candidate], top_m=top[candidate],
+            lowest_visible_m=lowest, range_m=near, observed_along_m=along,
+            observed_across_m=across, tall=tall_chosen, kept=keep)
     idx = np.flatnonzero(keep)
     distance = np.hypot(fit.cx[idx] - config.origin_xy[0], fit.cy[idx] - config.origin_xy[1])
     idx = idx[np.argsort(distance, kind="stable")]
@@ -245,6 +339,45 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
                         ("filter", t4 - t3)):
             timings[key] = timings.get(key, 0.0) + dt
     return result
+
+
+def _put(values: np.ndarray, rows: np.ndarray, replacement: np.ndarray) -> np.ndarray:
+    out = values.copy()
+    out[rows] = replacement
+    return out
+
+
+def _cell_keys(xy: np.ndarray, cell_m: float) -> np.ndarray:
+    ij = np.floor(xy / cell_m).astype(np.int64) + (1 << 20)
+    return ij[:, 0] * (1 << 21) + ij[:, 1]
+
+
+def _above_ceiling(points: np.ndarray, labels: np.ndarray, k: int, high: np.ndarray,
+                   high_height: np.ndarray, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per cluster: the fraction of its points whose bird's-eye-view cell also holds points above
+    the clustering ceiling, and the highest of those points (m above ground, -inf if none)."""
+    if high.shape[0] == 0 or k == 0:
+        return np.zeros(k), np.full(k, -np.inf)
+    keys = _cell_keys(high[:, :2], cell_m)
+    order = np.argsort(keys, kind="stable")
+    keys = keys[order]
+    first = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+    cell_top = np.maximum.reduceat(high_height[order], first)
+    cell_key = keys[first]
+    point_keys = _cell_keys(points[:, :2], cell_m)
+    j = np.minimum(np.searchsorted(cell_key, point_keys), cell_key.size - 1)
+    found = cell_key[j] == point_keys
+    values = np.where(found, cell_top[j], -np.inf)
+    fraction = np.bincount(labels, weights=found, minlength=k) / np.maximum(
+        np.bincount(labels, minlength=k), 1)
+    return fraction, _cluster_extremes(labels, values, k)[1]
+
+
+def _nearest_range(start: np.ndarray, xy: np.ndarray, origin: tuple[float, float]) -> np.ndarray:
+    """Horizontal distance from the origin to each hull's nearest vertex, m."""
+    k = start.size - 1
+    r = np.hypot(xy[:, 0] - origin[0], xy[:, 1] - origin[1])
+    return _cluster_extremes(np.repeat(np.arange(k), np.diff(start)), r, k)[0]
 
 
 def _hull_diameter_bound(hulls: Hulls) -> np.ndarray:
@@ -283,6 +416,7 @@ def detect(point_clouds: pa.Table | pl.DataFrame, config: DetectionConfig = DEFA
             parts[name].append(objects[name])
     columns = []
     for name in OBJECT_LISTS.names:
-        values = np.concatenate(parts[name]) if parts[name] else np.empty(0)
-        columns.append(pa.array(values, type=OBJECT_LISTS.field(name).type))
+        kind = OBJECT_LISTS.field(name).type
+        columns.append(pa.array(np.concatenate(parts[name]), type=kind) if parts[name]
+                       else pa.array([], type=kind))
     return pa.Table.from_arrays(columns, schema=OBJECT_LISTS)

@@ -5,11 +5,15 @@ Method (a polar-grid, per-sector line-fit variant in the spirit of Himmelsbach e
 1. Every point falls in a polar cell (azimuth sector x range bin) around the frame origin; the
    lowest point of each cell is its ground candidate.
 2. Each sector is walked outwards from the origin, starting from the known ground height under
-   the origin (``ground_z_m``). A cell's candidate becomes the new ground estimate when it lies
-   within ``max_slope`` (rise over run since the last accepted ground cell, plus ``tolerance_m``)
-   above the current estimate, or anywhere below it (the ground is the lowest surface). Otherwise
-   (a vehicle or wall filling the cell, or a curb top) the estimate is carried on. This follows
-   slopes and a road crown cell by cell and does not climb onto objects.
+   the origin (``ground_z_m``), with a ground line: the last accepted ground height and a slope
+   (smoothed over accepted cells, clamped to ``max_slope``). A cell's candidate becomes the new
+   ground when it lies at most ``max_slope`` x (run since the last accepted cell) +
+   ``tolerance_m`` above the line, or at most ``max_drop`` times that below it (the ground is the
+   lowest surface, but a stray low return must not drag the line under the road). Cells below
+   the line keep their points as ground (negative height).
+   Otherwise (a vehicle or wall filling the cell) the line is extrapolated through the cell. This
+   follows slopes and a road crown cell by cell, keeps the grade under a vehicle that hides the
+   ground, and does not climb onto objects.
 3. A point is ground when it lies less than ``height_threshold_m`` above its cell's estimate.
    Curbs (about 0.15 m) are lower than the threshold, so a kerb and the pavement behind it are
    ground; points more than ``max_height_m`` above the ground (tree crowns, sign gantries) are
@@ -48,6 +52,9 @@ class GroundConfig:
     """Largest ground rise per metre of range accepted between two ground cells (8 %)."""
     tolerance_m: float = 0.12
     """Extra rise, m, allowed on top of the slope gate (range noise, crown, most of a curb step)."""
+    max_drop: float = 3.0
+    """A cell may drop below the ground line by up to this multiple of the rise gate (embankments
+    and ditches are followed; isolated low outliers, e.g. multipath returns, are not)."""
     height_threshold_m: float = 0.2
     """Points less than this above the local ground estimate are ground, m (above curb height)."""
     max_height_m: float = 4.5
@@ -66,7 +73,7 @@ class GroundSegmentation(NamedTuple):
 
 
 @njit(cache=True)
-def _ground_kernel(xyz, n_sectors, n_bins, sector_rad, bin_m, ground_z, max_slope, tolerance):
+def _ground_kernel(xyz, n_sectors, n_bins, sector_rad, bin_m, ground_z, max_slope, tolerance, max_drop):
     n = xyz.shape[0]
     cells = n_sectors * n_bins
     cell = np.empty(n, np.int64)
@@ -90,14 +97,23 @@ def _ground_kernel(xyz, n_sectors, n_bins, sector_rad, bin_m, ground_z, max_slop
     for s in range(n_sectors):
         g = ground_z
         r_last = 0.0
+        slope = 0.0
         for b in range(n_bins):
             c = s * n_bins + b
             m = lowest[c]
             r_c = (b + 0.5) * bin_m
-            if m < np.inf and m - g <= max_slope * (r_c - r_last) + tolerance:
+            run = r_c - r_last
+            predicted = g + slope * run
+            gate = max_slope * run + tolerance
+            if m < np.inf and -max_drop * gate <= m - predicted <= gate:
+                if r_last > 0.0:
+                    step = (m - g) / run
+                    slope = 0.7 * slope + 0.3 * min(max(step, -max_slope), max_slope)
                 g = m
                 r_last = r_c
-            ground[c] = g
+                ground[c] = m
+            else:
+                ground[c] = predicted
     height = np.empty(n)
     for i in range(n):
         c = cell[i]
@@ -116,7 +132,8 @@ def segment_ground(xyz: np.ndarray, config: GroundConfig) -> GroundSegmentation:
     n_sectors = max(1, int(round(360.0 / config.sector_deg)))
     n_bins = max(1, int(math.ceil(config.max_range_m / config.range_bin_m)))
     height = _ground_kernel(xyz, n_sectors, n_bins, 2.0 * math.pi / n_sectors, config.range_bin_m,
-                            config.ground_z_m, config.max_slope, config.tolerance_m)
+                            config.ground_z_m, config.max_slope, config.tolerance_m,
+                            config.max_drop)
     is_ground = height < config.height_threshold_m
     keep = ~is_ground & (height <= config.max_height_m)
     return GroundSegmentation(is_ground, keep, height)

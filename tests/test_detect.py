@@ -1,0 +1,209 @@
+"""Detection end to end (r3_ops.detect) and its scoring (r3_ops.detection_quality).
+
+Simulated: the crowned, sloped road of test_ground with cars, a parked car, a truck and clutter.
+Real: KITTI sweeps with labelled vehicles (HDL-64E parameters), via the ``real_lidar_dir`` fixture.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pytest
+from test_ground import VEHICLES, road_frame, road_height
+
+from r3_ops.detect import DEFAULT, KITTI_HDL64E, OBJECT_COLUMNS, detect, detect_frame
+from r3_ops.detection_quality import (QualityConfig, bev_iou, bev_png, box_polygons, detection_counts,
+                                      returns_in_boxes, summarize_quality)
+from r3_ops.schemas import GROUND_TRUTH, OBJECT_LISTS, POINT_CLOUDS
+
+CLASSES = ["car", "car", "car", "car", "truck", "car"]
+PARKED = [False, False, False, True, False, False]
+
+
+@pytest.fixture(scope="module")
+def frame() -> np.ndarray:
+    return road_frame(seed=2)
+
+
+def _ground_truth(scenario: str = "s", frame_number: int = 1) -> pl.DataFrame:
+    z = road_height(VEHICLES[:, 0], VEHICLES[:, 1]) + VEHICLES[:, 4] / 2
+    n = len(VEHICLES)
+    return pl.DataFrame({
+        "scenario": [scenario] * n, "frame": [frame_number] * n, "id": list(range(n)),
+        "vehicle_class": CLASSES, "parked": PARKED,
+        "x": VEHICLES[:, 0], "y": VEHICLES[:, 1], "z": z, "theta": VEHICLES[:, 5],
+        "v": [0.0] * n, "ax": [0.0] * n, "omega": [0.0] * n,
+        "l": VEHICLES[:, 2], "w": VEHICLES[:, 3], "h": VEHICLES[:, 4],
+    }, schema=pl.Schema(GROUND_TRUTH))
+
+
+def _point_table(xyz: np.ndarray, scenario: str = "s", frame_number: int = 1) -> pl.DataFrame:
+    n = len(xyz)
+    return pl.DataFrame({
+        "scenario": [scenario] * n, "frame": np.full(n, frame_number, np.int32),
+        "sensor": np.zeros(n, np.uint8), "x": xyz[:, 0].astype(np.float32),
+        "y": xyz[:, 1].astype(np.float32), "z": xyz[:, 2].astype(np.float32),
+        "intensity": np.zeros(n, np.float32), "ring": np.zeros(n, np.uint16),
+    }, schema=pl.Schema(POINT_CLOUDS))
+
+
+def test_every_visible_vehicle_is_found_and_clutter_is_not(frame):
+    objects = detect_frame(frame, DEFAULT)
+    assert set(objects) == set(OBJECT_COLUMNS)
+    gt = _ground_truth()
+    returns = returns_in_boxes(gt, _point_table(frame))
+    # the truck 35 m ahead hides behind the car at 14 m but for a corner: a partial box on it
+    visible = (returns >= 100) & (np.array(CLASSES) == "car")
+    assert visible.sum() == 5
+    iou = bev_iou(box_polygons(objects["cx"], objects["cy"], objects["yaw"], objects["length"],
+                               objects["width"]),
+                  box_polygons(gt["x"], gt["y"], gt["theta"], gt["l"], gt["w"]))
+    assert np.all(iou[:, visible].max(axis=0) >= 0.5)
+    # guard rail, wall, poles and trees give no detection: every detection lies on a vehicle
+    assert np.all(iou.max(axis=1) > 0.1)
+    assert np.all(np.diff(np.hypot(objects["cx"], objects["cy"])) >= 0)
+    assert objects["object_index"].tolist() == list(range(len(objects["cx"])))
+    assert np.all(objects["length"] >= objects["width"])
+    assert np.all(objects["z_max"] > objects["z_min"])
+
+
+def test_detect_table_has_object_lists_schema_sorted_by_frame(frame):
+    other = road_frame(seed=3)
+    points = pl.concat([_point_table(other, "b", 2), _point_table(frame, "a", 7),
+                        _point_table(frame, "b", 1)])
+    table = detect(points.to_arrow(), DEFAULT)
+    assert table.schema == OBJECT_LISTS
+    out = pl.from_arrow(table)
+    keys = out.select("scenario", "frame", "object_index").rows()
+    assert keys == sorted(keys)
+    single = detect_frame(frame, DEFAULT)
+    a7 = out.filter((pl.col("scenario") == "a") & (pl.col("frame") == 7))
+    assert np.allclose(a7["cx"].to_numpy(), single["cx"])  # same frame, same objects
+    assert set(out["frame"].unique().to_list()) == {1, 2, 7}
+    assert detect(points.head(0), DEFAULT).num_rows == 0
+
+
+def test_detect_rejects_tables_without_coordinates():
+    with pytest.raises(ValueError, match="lacks columns"):
+        detect(pa.table({"scenario": ["a"], "frame": [1], "x": [0.0]}), DEFAULT)
+
+
+def test_quality_counts_on_the_simulated_frame(frame):
+    points = _point_table(frame)
+    objects = pl.from_arrow(detect(points, DEFAULT))
+    gt = _ground_truth()
+    counts = detection_counts(objects, gt, points, QualityConfig())
+    summary = summarize_quality(counts).filter(pl.col("range_bin") == "all")
+    counted = int((returns_in_boxes(gt, points) >= 20).sum())
+    for row in summary.iter_rows(named=True):
+        # every counted vehicle, the truck behind a car (a partial view) perhaps excepted
+        assert row["tp"] + row["fn"] == counted and row["fn"] <= 1 and row["fp"] <= 1
+        assert row["mean_heading_error_deg"] < 3.0 and row["mean_centre_error_m"] < 0.5
+
+
+def test_quality_counts_known_cases():
+    """One exact, one shifted 2 m (FP + FN), one 0.7 m off (centre match only), one too few returns."""
+    gt = _ground_truth().head(4).with_columns(
+        pl.Series("x", [10.0, 20.0, -12.0, 40.0]), pl.Series("y", [0.0, 0.0, 0.0, 0.0]),
+        pl.Series("theta", [0.0, 0.0, 0.0, 0.0]), pl.Series("l", [4.0] * 4),
+        pl.Series("w", [2.0] * 4), pl.Series("z", [0.75] * 4), pl.Series("h", [1.5] * 4))
+    # 30 points inside each box except the last (5 points)
+    rng = np.random.default_rng(0)
+    pts = np.concatenate([np.column_stack([rng.uniform(x - 1.9, x + 1.9, n), rng.uniform(-0.9, 0.9, n),
+                                           rng.uniform(0.1, 1.4, n)])
+                          for x, n in ((10.0, 30), (20.0, 30), (-12.0, 30), (40.0, 5))])
+    det = pl.DataFrame({"scenario": ["s"] * 3, "frame": [1] * 3, "object_index": [0, 1, 2],
+                        "cx": [10.0, 22.0, -12.0], "cy": [0.0, 0.0, 0.7], "yaw": [0.02, 0.0, 0.0],
+                        "length": [4.2, 4.0, 4.0], "width": [2.0, 2.0, 2.0], "z_min": [0.0] * 3,
+                        "z_max": [1.5] * 3, "point_count": [30] * 3, "final_loss": [0.0] * 3,
+                        "iterations": [1] * 3}, schema=pl.Schema(OBJECT_LISTS))
+    counts = detection_counts(det, gt, _point_table(pts), QualityConfig())
+    total = counts.group_by("matching").agg(pl.col("tp", "fp", "fn").sum()).sort("matching")
+    assert total.rows() == [("centre", 2, 1, 1), ("iou", 1, 2, 2)]
+    first = counts.filter((pl.col("matching") == "iou") & (pl.col("range_bin") == "0-15")).row(0, named=True)
+    assert first["tp"] == 1 and abs(first["length_error_sum_m"] - 0.2) < 1e-9
+    assert abs(first["heading_error_sum_rad"] - 0.02) < 1e-9
+    # partitions add up: scoring twice the same data doubles the counts
+    doubled = summarize_quality(pl.concat([counts, counts]))
+    single = summarize_quality(counts)
+    assert doubled["tp"].to_list() == [2 * v for v in single["tp"].to_list()]
+    assert doubled["precision"].to_list() == single["precision"].to_list()
+
+
+def test_bev_png_is_a_png_image(frame):
+    points = _point_table(frame)
+    png = bev_png(frame, detect_frame(frame, DEFAULT), _ground_truth())
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    import matplotlib.image
+
+    image = matplotlib.image.imread(io.BytesIO(png), format="png")
+    assert image.shape[0] >= 400 and image.shape[1] >= 400
+    assert len(bev_png(points, pl.from_arrow(detect(points, DEFAULT)), _ground_truth())) > 1000
+
+
+# --- real data: KITTI -------------------------------------------------------------------------
+
+VEHICLE_TYPES = ("Car", "Truck", "Van")
+
+
+def _kitti_frames(root: Path):
+    """(name, points N x 3 in the Velodyne frame, vehicle labels as rows) for every labelled sweep."""
+    for velodyne in sorted(root.glob("*/velodyne/*.bin")):
+        base = velodyne.parent.parent
+        stem = velodyne.stem
+        points = np.fromfile(velodyne, np.float32).reshape(-1, 4)[:, :3].astype(np.float64)
+        calib = {}
+        for line in (base / "calib" / f"{stem}.txt").read_text().splitlines():
+            if ":" in line:
+                key, values = line.split(":", 1)
+                calib[key] = np.array(values.split(), float)
+        r0 = np.eye(4)
+        r0[:3, :3] = calib["R0_rect"].reshape(3, 3)
+        velo_to_cam = np.eye(4)
+        velo_to_cam[:3, :] = calib["Tr_velo_to_cam"].reshape(3, 4)
+        rect_to_velo = np.linalg.inv(r0 @ velo_to_cam)
+        labels = []
+        for line in (base / "label_2" / f"{stem}.txt").read_text().splitlines():
+            f = line.split()
+            if f[0] not in VEHICLE_TYPES:
+                continue
+            h, w, length, x, y, z, rotation_y = map(float, f[8:15])
+            centre = rect_to_velo @ np.array([x, y - h / 2, z, 1.0])
+            labels.append(dict(type=f[0], occluded=int(f[2]), truncated=float(f[1]), x=centre[0],
+                               y=centre[1], z=centre[2], theta=-rotation_y - np.pi / 2, l=length,
+                               w=w, h=h))
+        yield f"{base.name}/{stem}", points, labels
+
+
+def test_kitti_vehicles_within_30m_are_detected(real_lidar_dir):
+    found, total, clearly_visible_missed, report = 0, 0, [], []
+    for name, points, labels in _kitti_frames(real_lidar_dir):
+        objects = detect_frame(points, KITTI_HDL64E)
+        for label in labels:
+            distance = np.hypot(label["x"], label["y"])
+            if distance > 30.0:
+                continue
+            # returns inside the labelled box (grown 0.1 m): what the sensor actually saw
+            c, s = np.cos(label["theta"]), np.sin(label["theta"])
+            dx, dy = points[:, 0] - label["x"], points[:, 1] - label["y"]
+            inside = ((np.abs(c * dx + s * dy) <= label["l"] / 2 + 0.1)
+                      & (np.abs(-s * dx + c * dy) <= label["w"] / 2 + 0.1)
+                      & (np.abs(points[:, 2] - label["z"]) <= label["h"] / 2 + 0.1))
+            centre = np.hypot(objects["cx"] - label["x"], objects["cy"] - label["y"])
+            hit = bool(centre.size) and centre.min() <= 1.0
+            total += 1
+            found += hit
+            report.append(f"{name} {label['type']} {distance:.1f} m occluded={label['occluded']} "
+                          f"returns={int(inside.sum())} found={hit}")
+            if label["occluded"] == 0 and inside.sum() >= 100 and not hit:
+                clearly_visible_missed.append(report[-1])
+    recall = found / total
+    print(f"KITTI recall of cars/trucks within 30 m (centre within 1 m): {found}/{total} = {recall:.2f}")
+    print("\n".join(report))
+    assert total >= 6
+    assert not clearly_visible_missed, clearly_visible_missed
+    assert recall >= 0.6
