@@ -117,6 +117,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from r3_ops.mcap_log import POINT_DTYPE
 start = time.perf_counter()
+cpu0 = sum(resource.getrusage(resource.RUSAGE_SELF)[:2])
 clouds = points = 0
 with open(sys.argv[1], "rb") as f:
     reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
@@ -125,7 +126,9 @@ with open(sys.argv[1], "rb") as f:
             points += len(np.frombuffer(ros.data, POINT_DTYPE))
             clouds += 1
 seconds = time.perf_counter() - start
-print(json.dumps({"seconds": seconds, "clouds": clouds, "points": points,
+usage = resource.getrusage(resource.RUSAGE_SELF)
+print(json.dumps({"seconds": seconds, "cpu_seconds": usage.ru_utime + usage.ru_stime - cpu0,
+                  "clouds": clouds, "points": points,
                   "rss_kib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
 """
 
@@ -133,12 +136,15 @@ _INGEST = r"""
 import json, resource, sys, time
 from r3_ops.ingest import open_log
 start = time.perf_counter()
+cpu0 = sum(resource.getrusage(resource.RUSAGE_SELF)[:2])
 log = open_log(sys.argv[1])
 rows = 0
 for table in log.frames():
     rows += table.num_rows
 seconds = time.perf_counter() - start
-print(json.dumps({"seconds": seconds, "rows": rows, "stats": log.stats,
+usage = resource.getrusage(resource.RUSAGE_SELF)
+print(json.dumps({"seconds": seconds, "cpu_seconds": usage.ru_utime + usage.ru_stime - cpu0,
+                  "rows": rows, "stats": log.stats,
                   "ego_rows": log.ego_states.num_rows,
                   "rss_kib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
 """
@@ -180,6 +186,8 @@ def main() -> str:
     if stats["frames"] != FRAMES or ingest["ego_rows"] != FRAMES:
         raise RuntimeError(f"{path}: ingest produced {stats['frames']} frames, expected {FRAMES}")
     ratio = ingest["seconds"] / bare["seconds"]
+    cpu_ratio = ingest["cpu_seconds"] / bare["cpu_seconds"]
+    load = os.getloadavg()[0]
     rss_mib = ingest["rss_kib"] / 1024
     lines = [
         "## Ingest (MCAP log -> point_clouds + ego_states)",
@@ -189,17 +197,19 @@ def main() -> str:
         + (f", written in {write_seconds:,.0f} s." if write_seconds else " (reused)."),
         "One core per pass (separate subprocesses, NUMBA/OMP threads = 1).",
         "",
-        "| pass | seconds | frames/s | MB/s of MCAP | points/s | peak RSS (MiB) |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| pass | seconds | CPU seconds | frames/s | MB/s of MCAP | points/s | peak RSS (MiB) |",
+        "|---|---:|---:|---:|---:|---:|---:|",
         f"| bare `mcap` reader, decode every message (floor) | {bare['seconds']:.1f} | "
+        f"{bare['cpu_seconds']:.1f} | "
         f"{FRAMES / bare['seconds']:,.0f} | {size_mb / bare['seconds']:,.0f} | "
         f"{bare['points'] / bare['seconds'] / 1e6:,.1f} M | {bare['rss_kib'] / 1024:,.0f} |",
-        f"| `r3_ops.ingest` frames() | {ingest['seconds']:.1f} | "
+        f"| `r3_ops.ingest` frames() | {ingest['seconds']:.1f} | {ingest['cpu_seconds']:.1f} | "
         f"{FRAMES / ingest['seconds']:,.0f} | {size_mb / ingest['seconds']:,.0f} | "
         f"{ingest['rows'] / ingest['seconds'] / 1e6:,.1f} M | {rss_mib:,.0f} |",
         "",
-        f"Ratio ingest / bare read: **{ratio:.2f}x** (target <= 3x: "
-        f"{'met' if ratio <= 3 else 'NOT met'}). Ingest peak RSS **{rss_mib:,.0f} MiB** "
+        f"Ratio ingest / bare read: **{ratio:.2f}x** wall clock, {cpu_ratio:.2f}x CPU time "
+        f"(target <= 3x: {'met' if max(ratio, cpu_ratio) <= 3 else 'NOT met'}; machine load "
+        f"average {load:.1f} at the end, so wall-clock rates are a lower bound). Ingest peak RSS **{rss_mib:,.0f} MiB** "
         f"(target < 1024 MiB: {'met' if rss_mib < 1024 else 'NOT met'}). "
         f"Ingest output: {ingest['rows']:,} points, {stats['incomplete_frames']} incomplete "
         f"frames, {stats['unused_sweeps']} unused edge sweeps.",
