@@ -125,3 +125,65 @@ def ingest_checks() -> list[dg.AssetChecksDefinition]:
         frame_count_check(["logs", "ego_states"], _log_frames, "raw"),
         frame_count_check(["release", "ego_states"], _release_frames, "release_source"),
     ]
+
+
+def rows_match_check(key: list[str], upstream: list[str], name: str,
+                     description: str) -> dg.AssetChecksDefinition:
+    """Frames (distinct scenario, frame) of a table equal those of its upstream table."""
+
+    @dg.asset_check(asset=dg.AssetKey(key), name=name, partitions_def=categories,
+                    additional_ins={"upstream": dg.AssetIn(upstream)}, description=description)
+    def rows_match(table: pl.LazyFrame, upstream: pl.LazyFrame) -> dg.AssetCheckResult:
+        mine = table.select(pl.struct("scenario", "frame").n_unique()).collect().item()
+        theirs = upstream.select(pl.struct("scenario", "frame").n_unique()).collect().item()
+        return dg.AssetCheckResult(passed=mine == theirs,
+                                   metadata={"frames": mine, "upstream_frames": theirs})
+    return rows_match
+
+
+def learning_checks(source: str) -> list[dg.AssetChecksDefinition]:
+    """Checks of features, models and metric tables of one source."""
+    from r3_assets.learning import unpack_models
+
+    @dg.asset_check(asset=dg.AssetKey([source, "models"]), name="training_loss_decreased",
+                    description="Every network's last-epoch training loss is below its first.")
+    def training_loss_decreased(models: bytes) -> dg.AssetCheckResult:
+        curves = {f"{protocol}/{name}": curve for protocol, model_set in
+                  unpack_models(models).items()
+                  for name, curve in model_set.training_curves.items() if len(curve) > 1}
+        worse = sorted(name for name, curve in curves.items() if not curve[-1] < curve[0])
+        return dg.AssetCheckResult(passed=bool(curves) and not worse, metadata={
+            "networks": len(curves), "not_decreased": ", ".join(worse) or "none"})
+
+    @dg.asset_check(asset=dg.AssetKey([source, "metric_table"]), name="auroc_above_chance",
+                    description="The MDN's 1-frame epistemic score separates all abnormal test "
+                                "frames from expert test frames better than chance (AUROC > 0.5) "
+                                "in every protocol.")
+    def auroc_above_chance(metric_table: pl.LazyFrame) -> dg.AssetCheckResult:
+        rows = metric_table.filter((pl.col("score") == "mdn_epistemic") & (pl.col("frames") == 1)) \
+            .select("protocol", "all_abnormal_auroc").collect()
+        values = dict(rows.iter_rows())
+        return dg.AssetCheckResult(passed=bool(values) and all(v > 0.5 for v in values.values()),
+                                   metadata={"auroc": dg.MetadataValue.json(values)})
+
+    return [
+        *table_checks([source, "features"], None),
+        rows_match_check([source, "features"], [source, "ego_states"], "frames_match_ego_states",
+                         "One feature row per ego-state frame."),
+        training_loss_decreased,
+        auroc_above_chance,
+        *table_checks([source, "scores"], None, partitioned=False),
+    ]
+
+
+def perception_checks() -> list[dg.AssetChecksDefinition]:
+    """Checks of the logs chain's object lists and tracks."""
+    from r3_ops.schemas import OBJECT_LISTS, TRACKS
+
+    return [
+        *table_checks(["logs", "object_lists"], OBJECT_LISTS,
+                      {"length": (0.0, 30.0), "width": (0.0, 10.0)}, must_have_rows=False),
+        *table_checks(["logs", "tracks"], TRACKS, {"v": (-60.0, 60.0)}, must_have_rows=False),
+        rows_match_check(["logs", "point_clouds"], ["logs", "ego_states"],
+                         "frames_match_ego_states", "Every frame of ego states has points."),
+    ]

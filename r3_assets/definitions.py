@@ -6,13 +6,15 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import dagster as dg
 
 from r3_assets import logs, release
 from r3_assets.learning import build_learning_assets, training_config
-from r3_assets.checks import ingest_checks
+from r3_assets.automation import build_new_logs_sensor, build_nightly_schedule
+from r3_assets.checks import ingest_checks, learning_checks, perception_checks
 from r3_assets.raw import build_raw_logs
 from r3_assets.resources import Dataset, RawLogs, ReleaseSource
 from r3_assets.settings import Settings, load_settings
@@ -20,18 +22,18 @@ from storage.io_managers import ArtefactIOManager, ParquetIOManager
 from storage.layout import DataRoot
 
 
-def build_assets(settings: Settings) -> list:
+def build_assets(settings: Settings, stages: logs.LogStages = logs.LogStages()) -> list:
     """All asset definitions, in chain order."""
     training = training_config(settings.training)
-    return [build_raw_logs(settings), logs.logs_ingest, logs.logs_object_lists,
-            logs.logs_detection_quality, logs.logs_tracks, logs.logs_tracking_quality,
+    return [build_raw_logs(settings), *logs.build_logs_assets(stages),
             *build_learning_assets("logs", training),
             release.release_import, *build_learning_assets("release", training)]
 
 
 def build_checks() -> list:
     """Every asset check."""
-    return [*ingest_checks()]
+    return [*ingest_checks(), *perception_checks(), *learning_checks("logs"),
+            *learning_checks("release")]
 
 
 def build_resources(settings: Settings) -> dict:
@@ -47,11 +49,24 @@ def build_resources(settings: Settings) -> dict:
     }
 
 
-def build_definitions(settings: Settings | None = None) -> dg.Definitions:
-    """The pipeline's definitions for ``settings`` (default: from the environment)."""
+def build_definitions(settings: Settings | None = None,
+                      stages: logs.LogStages = logs.LogStages()) -> dg.Definitions:
+    """The pipeline's definitions for ``settings`` (default: from the environment) and the
+    logs chain's stage configs ``stages``."""
     settings = settings or load_settings()
-    return dg.Definitions(assets=build_assets(settings), asset_checks=build_checks(),
-                          resources=build_resources(settings))
+    assets = build_assets(settings, stages)
+
+    def logs_chain(observe: bool) -> list[dg.AssetKey]:
+        keys = [key for a in assets for key in a.keys
+                if key.path[0] == "logs" and a.partitions_def is not None]
+        return ([dg.AssetKey("raw_logs")] if observe else []) + keys
+
+    return dg.Definitions(
+        assets=assets, asset_checks=build_checks(), resources=build_resources(settings),
+        schedules=[build_nightly_schedule(assets)],
+        sensors=[build_new_logs_sensor(logs_chain, observe=not settings.simulate)],
+        executor=dg.multiprocess_executor.configured({"max_concurrent": os.cpu_count() or 2}),
+    )
 
 
 defs = build_definitions()

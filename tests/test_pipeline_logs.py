@@ -1,0 +1,275 @@
+"""End to end on simulated logs (tiny preset): raw_logs -> ... -> logs/metric_table materialized
+into a temporary Dagster instance; a killed materialization leaves no partial partition."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import polars as pl
+import pytest
+
+from r3_assets.definitions import build_definitions
+from r3_assets.materialize import materialize
+from r3_assets.settings import Settings
+from r3_ops.categories import PARTITION_KEYS
+from storage.raw import discover_logs
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def tiny_pipeline(tmp_path_factory, release_archive):
+    """The whole logs chain of the tiny preset, materialized once for this module."""
+    import dagster as dg
+
+    base = tmp_path_factory.mktemp("tiny_pipeline")
+    home = base / "dagster_home"
+    home.mkdir()
+    (home / "dagster.yaml").write_text((REPO / "deploy" / "dagster.yaml").read_text())
+    settings = Settings(data_root=str(base / "data"), raw_folder=None, preset="tiny", seed=0,
+                        release_path=str(release_archive), training="quick")
+    defs = build_definitions(settings)
+    lines: list[str] = []
+    with dg.DagsterInstance.from_config(str(home)) as instance:
+        ok = materialize(defs, instance, selection="*logs/metric_table,logs/detection_quality,"
+                         "logs/tracking_quality", echo=lines.append)
+        yield {"ok": ok, "lines": lines, "root": base / "data", "instance": instance,
+               "defs": defs}
+
+
+def test_every_partition_materializes_with_a_progress_line(tiny_pipeline):
+    assert tiny_pipeline["ok"], "\n".join(tiny_pipeline["lines"])
+    lines = tiny_pipeline["lines"]
+    assert len(lines) == len(PARTITION_KEYS) + 1
+    assert all(" ... ok " in line for line in lines)
+
+
+def test_point_clouds_hold_every_frame_of_every_log(tiny_pipeline):
+    root = tiny_pipeline["root"]
+    logs = discover_logs(root / "raw")
+    assert {log.partition_key for log in logs} == set(PARTITION_KEYS)
+    ego = pl.scan_parquet(root / "logs/ego_states", hive_partitioning=True)
+    per_scenario = dict(ego.group_by("scenario").agg(pl.len()).collect().iter_rows())
+    assert per_scenario == {log.scenario: log.n_frames for log in logs}
+    points = pl.scan_parquet(root / "logs/point_clouds", hive_partitioning=True)
+    frames = points.select(pl.struct("scenario", "frame").n_unique()).collect().item()
+    assert frames == sum(log.n_frames for log in logs)
+
+
+def test_hive_layout_prunes_to_one_scenario_and_frame(tiny_pipeline):
+    root = tiny_pipeline["root"]
+    points = pl.scan_parquet(root / "logs/point_clouds", hive_partitioning=True)
+    one = points.filter((pl.col("hazards") == "near_collision")
+                        & (pl.col("road_type") == "crossroad") & (pl.col("frame") == 5)).collect()
+    assert one.height > 1000
+    assert one["scenario"].n_unique() == 1
+    assert set(one["frame"]) == {5}
+
+
+def test_tracks_share_the_release_schema(tiny_pipeline):
+    from r3_ops.schemas import TRACKS
+
+    root = tiny_pipeline["root"]
+    tracks = pl.scan_parquet(root / "logs/tracks", hive_partitioning=True).collect()
+    assert tracks.height > 0
+    assert [c for c in tracks.columns if c in TRACKS.names] == TRACKS.names
+
+
+def test_logs_metric_table_covers_both_protocols(tiny_pipeline):
+    root = tiny_pipeline["root"]
+    table = pl.read_parquet(root / "logs/metric_table.parquet")
+    assert set(table["protocol"]) == {"blocked", "paper"}
+    assert (root / "logs/metric_table_blocked.md").read_text().count("|") > 20
+
+
+def test_checks_pass_on_the_tiny_preset(tiny_pipeline):
+    import dagster as dg
+
+    instance = tiny_pipeline["instance"]
+    failed = []
+    for check in tiny_pipeline["defs"].asset_checks:
+        for key in check.check_keys:
+            if key.asset_key.path[0] != "logs":
+                continue
+            records = instance.event_log_storage.get_asset_check_execution_history(key, limit=50)
+            for record in records:
+                evaluation = record.event.dagster_event.event_specific_data if record.event \
+                    and record.event.dagster_event else None
+                if evaluation is not None and hasattr(evaluation, "passed") \
+                        and not evaluation.passed \
+                        and evaluation.severity == dg.AssetCheckSeverity.ERROR:
+                    failed.append(f"{key.asset_key.to_user_string()}:{key.name}")
+    assert not failed, failed
+
+
+def _r3(*args: str, env: dict) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "r3_assets.cli", *args], env=env, cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def test_killed_materialization_leaves_no_partial_partition(tmp_path, release_archive):
+    key = "urban/any/expert"
+    env = {**os.environ, "R3_DATA": str(tmp_path / "data"), "R3_PRESET": "tiny",
+           "DAGSTER_HOME": str(tmp_path / "home"), "R3_RELEASE": str(release_archive)}
+    args = ("materialize", "--select", "raw_logs,logs/point_clouds", "--partition", key)
+    staging = tmp_path / "data" / ".staging"
+    target = tmp_path / "data/logs/point_clouds/location=urban/road_type=any/hazards=expert"
+    process = _r3(*args, env=env)
+    deadline = time.time() + 300
+    # wait until point clouds are being written into staging, then kill the process
+    while time.time() < deadline and process.poll() is None:
+        if staging.exists() and any(staging.rglob("part-0.parquet")):
+            break
+        time.sleep(0.05)
+    assert process.poll() is None, process.stdout.read()
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    assert not target.exists(), "a killed run left a partial partition"
+    rerun = _r3(*args, env=env)
+    output, _ = rerun.communicate(timeout=600)
+    assert rerun.returncode == 0, output
+    frames = pl.scan_parquet(target, hive_partitioning=True).select(
+        pl.struct("scenario", "frame").n_unique()).collect().item()
+    logs = [log for log in discover_logs(tmp_path / "data/raw") if log.partition_key == key]
+    assert frames == sum(log.n_frames for log in logs) > 0
+
+
+TINY_SELECTION = "*logs/metric_table,logs/detection_quality,logs/tracking_quality"
+
+
+def _runs_since(instance, started: float) -> list:
+    return [run for run in instance.get_runs() if run.run_id and
+            instance.get_run_record_by_id(run.run_id).create_timestamp.timestamp() >= started]
+
+
+def test_stale_rebuild_after_a_tracker_change_reruns_tracks_and_downstream_only(tiny_pipeline):
+    """Materialized everything; change the tracker's gating threshold; ``--stale`` then reruns
+    tracks and everything downstream of them for every partition, nothing upstream."""
+    from dataclasses import replace
+
+    from r3_assets.logs import LogStages
+    from r3_assets.materialize import stale_plan
+    from r3_ops import track
+
+    instance = tiny_pipeline["instance"]
+    defs = tiny_pipeline["defs"]
+    assert tiny_pipeline["ok"]
+    assert stale_plan(defs, instance, TINY_SELECTION) == []
+
+    settings = Settings(data_root=str(tiny_pipeline["root"]), raw_folder=None, preset="tiny",
+                        seed=0, release_path="unused", training="quick")
+    changed = build_definitions(settings, LogStages(
+        tracking=replace(track.DEFAULT, max_distance_m=track.DEFAULT.max_distance_m + 0.5)))
+    plan = stale_plan(changed, instance, TINY_SELECTION)
+    started = time.time()
+    lines: list[str] = []
+    assert materialize(changed, instance, plan=plan, echo=lines.append), "\n".join(lines)
+
+    runs = _runs_since(instance, started - 1)
+    per_partition: dict[str, set[str]] = {}
+    unpartitioned: set[str] = set()
+    for run in runs:
+        names = {k.to_user_string() for k in run.asset_selection or ()}
+        partition = run.tags.get("dagster/partition")
+        if partition:
+            per_partition.setdefault(partition, set()).update(names)
+        else:
+            unpartitioned |= names
+    assert set(per_partition) == set(PARTITION_KEYS)
+    for partition, names in per_partition.items():
+        assert names == {"logs/tracks", "logs/tracking_quality", "logs/features"}, partition
+    assert unpartitioned == {"logs/models", "logs/scores", "logs/metric_table"}
+    assert stale_plan(changed, instance, TINY_SELECTION) == []
+
+
+CHAIN_EDGES = [
+    ("raw_logs", "logs/point_clouds"), ("raw_logs", "logs/ego_states"),
+    ("raw_logs", "logs/ground_truth"), ("logs/point_clouds", "logs/object_lists"),
+    ("logs/object_lists", "logs/tracks"), ("logs/ego_states", "logs/tracks"),
+    ("logs/tracks", "logs/features"), ("logs/features", "logs/models"),
+    ("logs/models", "logs/scores"), ("logs/scores", "logs/metric_table"),
+    ("logs/object_lists", "logs/detection_quality"), ("logs/tracks", "logs/tracking_quality"),
+    ("release/ego_states", "release/features"), ("release/tracks", "release/features"),
+    ("release/features", "release/models"), ("release/models", "release/scores"),
+    ("release/scores", "release/metric_table"),
+]
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def test_ui_draws_both_chains_and_partitions(tiny_pipeline, release_archive):
+    """The Dagster webserver on loopback, against the tiny instance: GraphQL has every edge of
+    both chains; headless Chromium shows the lineage and a partitioned asset's partitions."""
+    import json
+    import urllib.request
+
+    from playwright.sync_api import sync_playwright
+
+    port = _free_port()
+    home = tiny_pipeline["instance"].root_directory
+    env = {**os.environ, "DAGSTER_HOME": home, "R3_DATA": str(tiny_pipeline["root"]),
+           "R3_PRESET": "tiny", "R3_TRAINING": "quick", "R3_RELEASE": str(release_archive)}
+    out = REPO / "test-output"
+    out.mkdir(exist_ok=True)
+    server = subprocess.Popen([str(Path(sys.executable).with_name("dagster-webserver")),
+                               "-h", "127.0.0.1", "-p", str(port), "-w", "workspace.yaml"],
+                              cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        query = {"query": "{ assetNodes { assetKey { path } dependencyKeys { path } "
+                          "isPartitioned } }"}
+        nodes = None
+        deadline = time.time() + 180
+        while time.time() < deadline:
+            try:
+                request = urllib.request.Request(f"{base}/graphql", json.dumps(query).encode(),
+                                                 {"Content-Type": "application/json"})
+                answer = json.loads(urllib.request.urlopen(request, timeout=10).read())
+                nodes = answer["data"]["assetNodes"]
+                if nodes:
+                    break
+            except (OSError, KeyError, TypeError):
+                pass
+            time.sleep(1)
+        assert nodes, "the webserver did not answer in time"
+        edges = {("/".join(d["path"]), "/".join(n["assetKey"]["path"]))
+                 for n in nodes for d in n["dependencyKeys"]}
+        missing = [edge for edge in CHAIN_EDGES if edge not in edges]
+        assert not missing, missing
+        partitioned = {"/".join(n["assetKey"]["path"]) for n in nodes if n["isPartitioned"]}
+        assert {"raw_logs", "logs/tracks", "release/tracks"} <= partitioned
+
+        with sync_playwright() as playwright:
+            browser = playwright.chromium.launch(
+                executable_path="/usr/bin/chromium",
+                args=["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                      "--disable-background-networking", "--disable-component-update",
+                      "--disable-sync"])
+            page = browser.new_page(viewport={"width": 1800, "height": 1100})
+            page.goto(f"{base}/asset-groups", wait_until="networkidle", timeout=120_000)
+            for name in ("raw_logs", "metric_table", "point_clouds", "object_lists", "features"):
+                page.get_by_text(name, exact=True).first.wait_for(timeout=60_000)
+            page.screenshot(path=str(out / "ui_lineage.png"), full_page=True)
+            text = page.inner_text("body")
+            assert text.count("metric_table") >= 2  # both chains' tables are drawn
+
+            page.goto(f"{base}/assets/logs/point_clouds?view=partitions",
+                      wait_until="networkidle", timeout=120_000)
+            page.get_by_text("fmtc/crossroad/near_collision").first.wait_for(timeout=60_000)
+            page.screenshot(path=str(out / "ui_partitions.png"), full_page=True)
+            browser.close()
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
