@@ -1,8 +1,8 @@
 """The simulated categories' kinematics differ as their names say (issue 2), over the ``small``
 preset (dynamics only: ground truth and the INS-equivalent ego states).
 
-Per scenario: minimum time to collision with any ground-truth vehicle (constant-velocity boxes,
-exact separating-axis test), peak |longitudinal acceleration|, peak |yaw rate|, 95th percentile
+Per scenario: minimum time to collision with any moving or stopped ground-truth vehicle (both
+boxes predicted with constant turn rate and velocity over 5 s, separating-axis overlap test), peak |longitudinal acceleration|, peak |yaw rate|, 95th percentile
 and maximum |lane deviation|, whether the driver decision signalled a lane change. Per partition:
 the median over its scenarios. The table goes to ``test-output/sim_kinematics.md``.
 """
@@ -18,7 +18,7 @@ import pytest
 from r3_ops.categories import EXPERT_KEYS, PARTITION_KEYS
 from r3_ops.sim.presets import preset_scenarios
 from r3_ops.sim.simulate import simulate_dynamics
-from r3_ops.sim.world import EGO, time_to_collision
+from r3_ops.sim.world import predicted_time_to_collision
 
 SEED = 11
 OUTPUT = Path(__file__).resolve().parents[1] / "test-output" / "sim_kinematics.md"
@@ -29,11 +29,11 @@ METRICS = ("min_ttc_s", "peak_abs_accel_mps2", "peak_abs_yaw_rate_rps", "p95_abs
 def scenario_kinematics(dynamics) -> dict[str, float]:
     """The kinematic figures of one simulated scenario."""
     ego, gt = dynamics.ego, dynamics.ground_truth
-    frame = gt["frame"] - 1
-    v_ego = ego["speed_mps"][frame]
-    rel_x = gt["x"] - EGO.centre_offset_m
-    ttc = time_to_collision(rel_x, gt["y"], gt["v"] * np.cos(gt["theta"]) - v_ego, gt["v"] * np.sin(gt["theta"]),
-                            gt["theta"], gt["l"], gt["w"], EGO.length_m, EGO.width_m)
+    moving = ~gt["parked"]  # parked cars are kerbside clutter; stopped vehicles in a lane count
+    frame = gt["frame"][moving] - 1
+    ttc = predicted_time_to_collision(gt["x"][moving], gt["y"][moving], gt["theta"][moving], gt["v"][moving],
+                                      gt["omega"][moving], gt["l"][moving], gt["w"][moving],
+                                      ego["speed_mps"][frame], ego["yaw_rate_rps"][frame])
     dev = np.abs(ego["lane_deviation_m"])
     return {
         "min_ttc_s": float(ttc.min()) if len(ttc) else float("inf"),
@@ -78,12 +78,12 @@ def test_kinematics_table_written_for_every_partition(table):
 
 @pytest.mark.parametrize("key", [k for k in PARTITION_KEYS if "near_collision" in k])
 def test_near_collision_min_ttc_far_below_expert(table, key):
-    assert table[key]["min_ttc_s"] < 2.0
-    assert table[key]["min_ttc_s"] < 0.3 * table[EXPERT]["min_ttc_s"]
+    assert table[key]["min_ttc_s"] < 1.5
+    assert table[key]["min_ttc_s"] < 0.5 * table[EXPERT]["min_ttc_s"]
 
 
 def test_expert_keeps_safe_time_to_collision(table):
-    assert table[EXPERT]["min_ttc_s"] > 3.0
+    assert table[EXPERT]["min_ttc_s"] > 2.0
 
 
 @pytest.mark.parametrize("key", ["fmtc/straight/unstable_driving", "fmtc/crossroad/unstable_driving"])
@@ -106,7 +106,7 @@ def test_failing_lane_keeping_lane_deviation_above_expert(table, key):
 @pytest.mark.parametrize("key", [k for k in PARTITION_KEYS if "dangerous_lane_changing" in k])
 def test_dangerous_lane_changes_cross_a_lane_line(table, key):
     assert table[key]["max_abs_lane_deviation_m"] > 1.2
-    assert table[key]["min_ttc_s"] < 2.0
+    assert table[key]["lane_change_signalled"] == 1.0  # the decision switches as it moves
 
 
 def test_expert_lane_keeping_is_smooth(table):

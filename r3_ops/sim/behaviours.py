@@ -183,7 +183,12 @@ class Expert(Behaviour):
     def initial_state(self, network):
         route = network.routes[self.route]
         lane = int(self.rng.integers(len(route.lane_centres)))
-        s = float(self.rng.uniform(0, route.path.length)) if route.path.closed else 400.0
+        s = 400.0
+        if route.path.closed:  # a random start on a straight stretch
+            for _ in range(100):
+                s = float(self.rng.uniform(0, route.path.length))
+                if np.max(np.abs(route.path.curvature_at(s + np.linspace(-30.0, 60.0, 19)))) < 1e-3:
+                    break
         d = float(route.lane_centres[lane])
         self.lane_from = self.lane_to = d
         return _ego_on(route, s, d, 0.7 * self.v_desired)
@@ -353,7 +358,7 @@ class Weaving(Abnormal):
         self.period = rng.uniform(2.2, 3.4)
         self.v0 = rng.uniform(8.0, 12.0)
         self.phase = rng.uniform(0, 2 * math.pi)
-        self.lane = int(rng.integers(2))
+        self.lane = 0  # the outer lane: the weaving spans both lanes of its own carriageway
 
     def initial_state(self, network):
         r = network.routes[self.route]
@@ -561,8 +566,8 @@ class LaneChangeCutIn(Abnormal):
             s_b = self.s0 + world.ego_config.body_x_m[1] + gap_at_event + (self.v0 - v_b) * self.t_event + 2.4
             i = tr.add(self.route, s_b, 1, v=v_b, v_desired=v_b, rng=self.rng, vehicle_class="car", scripted=True)
         else:
-            v_c = self.v0 + self.rng.uniform(4.0, 6.0)
-            gap_at_event = self.rng.uniform(3.0, 7.0)
+            v_c = self.v0 + self.rng.uniform(5.0, 7.0)
+            gap_at_event = self.rng.uniform(2.0, 5.0)
             s_c = self.s0 + world.ego_config.body_x_m[0] - gap_at_event - (v_c - self.v0) * self.t_event - 2.4
             i = tr.add(self.route, s_c, 1, v=v_c, v_desired=v_c, rng=self.rng, vehicle_class="car")
         world.hazards = [i]
@@ -595,7 +600,8 @@ class Overtaking(Abnormal):
         self.variant = "oncoming" if rng.random() < 0.5 else "blocker"
         self.v_slow = rng.uniform(6.0, 8.5)
         self.dv = rng.uniform(4.5, 6.5)
-        self.lc_duration = rng.uniform(1.0, 1.5)
+        self.lc_duration = rng.uniform(0.9, 1.2)
+        self.t_event = duration_s * rng.uniform(0.25, 0.35)  # the cut back completes inside the clip
 
     def initial_state(self, network):
         r = network.routes[self.route]
@@ -668,7 +674,7 @@ class CrossroadConflict(Abnormal):
         self.v_other = rng.uniform(9.0, 13.0)
         self.other_route = ("cross_north" if rng.random() < 0.5 else "cross_south") if variant == "red_light" \
             else "main_west"
-        self.reaction_ttc = rng.uniform(1.1, 1.6) if variant == "red_light" else rng.uniform(1.5, 2.1)
+        self.reaction_ttc = rng.uniform(0.8, 1.3) if variant == "red_light" else rng.uniform(1.2, 1.7)
 
     def prepare(self, network):
         # red_light: east-west red, north-south green throughout; right_of_way: east-west green

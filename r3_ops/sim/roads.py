@@ -628,8 +628,8 @@ def build_urban(rng: np.random.Generator, config: RoadConfig = ROADS) -> RoadNet
     """Urban grid: streets of two lanes each way plus parking strips every ``urban_block_m``,
     signalised intersections, parked cars, buildings, poles and trees.
 
-    Routes: ``loop`` (clockwise round the block [0, B] x [0, B]: right turns at every corner, lanes at
-    d = -1.5 w, -0.5 w from the street centre line) and, per street, both directions
+    Routes: ``loop`` (clockwise round the block [0, B] x [0, B]: right turns at every corner from the
+    right lane, d = -1.5 w from the street centre line) and, per street, both directions
     (``x<k>_north`` / ``x<k>_south`` along x = k B, ``y<k>_east`` / ``y<k>_west`` along y = k B).
     """
     w = config.lane_width_m
@@ -658,7 +658,8 @@ def build_urban(rng: np.random.Generator, config: RoadConfig = ROADS) -> RoadNet
     straight = B - 2 * rc
     segs = [(straight, 0.0), (rc * math.pi / 2, -1 / rc)] * 4
     loop = path_from_segments(0.0, rc, math.pi / 2, segs, config.step_m, closed=True)
-    net.routes["loop"] = Route("loop", loop, lanes, w, limit)
+    # right turns at every corner are taken from the right lane only
+    net.routes["loop"] = Route("loop", loop, (-1.5 * w,), w, limit)
     centres = net.intersections[:, :2]
     setback = half + config.sidewalk_m + 1.0
     buildings: list[list[float]] = []

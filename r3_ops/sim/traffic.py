@@ -261,10 +261,15 @@ class Traffic:
         rel_y = rel_y - 0.5 * kappa[:, None] * rel_x ** 2
         if lateral_shift is not None:
             rel_y = rel_y - lateral_shift[:, None]
-        same_dir = np.cos(yaw[None, :] - yaw[:, None]) > 0.3
-        corridor = np.abs(rel_y) < 0.5 * (width[:, None] + width[None, :]) + self.config.corridor_margin_m
+        rel_yaw = yaw[None, :] - yaw[:, None]
+        same_dir = np.cos(rel_yaw) > 0.3
+        # the other vehicle's box projected on my axes (a turning vehicle's corner still blocks)
+        cr, sr = np.abs(np.cos(rel_yaw)), np.abs(np.sin(rel_yaw))
+        half_w = 0.5 * (sr * length[None, :] + cr * width[None, :])
+        half_l = 0.5 * (cr * length[None, :] + sr * width[None, :])
+        corridor = np.abs(rel_y) < 0.5 * width[:, None] + half_w + self.config.corridor_margin_m
         np.fill_diagonal(corridor, False)
-        gap = rel_x - 0.5 * (length[:, None] + length[None, :])
+        gap = rel_x - 0.5 * length[:, None] - half_l
         ahead = corridor & same_dir & (rel_x > 0) & (rel_x < 160.0)
         behind = corridor & same_dir & (rel_x < 0) & (rel_x > -120.0)
         g_ahead = np.where(ahead, gap, np.inf)

@@ -1,0 +1,93 @@
+"""Benchmark of the driving simulator (issue 2): simulated frames per second on one core with the
+three LiDARs cast and the MCAP log written, peak RSS, bytes per frame on disk, and the split of the
+time between dynamics (traffic, ego, behaviours), scene assembly (ground window, clutter culling),
+ray casting and log writing.
+
+Each measurement runs in a fresh subprocess pinned to one thread (NUMBA_NUM_THREADS=1,
+OMP_NUM_THREADS=1) after a warm-up run that fills numba's cache, so its peak RSS is its own.
+The reference is the issue's target of 20 frames/s (the ``paper`` preset's 62,755 frames in under
+an hour); the ratio column is measured / target.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+TARGET_FPS = 20.0
+PAPER_FRAMES = 62_755
+CASES = (
+    ("expert highway (3 lanes each way, 90 km/h)", "expert_highway", "highway/any/expert", 150),
+    ("expert urban (grid, parked cars, buildings)", "expert_urban", "urban/any/expert", 150),
+    ("expert FMTC track (crossroad, roundabouts)", "expert_fmtc", "fmtc/any/expert", 150),
+    ("abnormal crossroad near collision", "red_light", "fmtc/crossroad/near_collision", 60),
+)
+
+
+def _child(behaviour: str, key: str, n_frames: int, out_dir: str) -> dict:
+    """Runs inside the subprocess: simulate one scenario, report timings."""
+    import resource
+    import time
+
+    from r3_ops.sim.presets import ScenarioSpec
+    from r3_ops.sim.simulate import StepTimes, scenario_path, write_scenario
+
+    spec = ScenarioSpec("expert_scenario_001" if key.endswith("expert") else "abnormal_scenario_001", key,
+                        behaviour, n_frames)
+    times = StepTimes()
+    t0 = time.perf_counter()
+    path = write_scenario(spec, 1, scenario_path(out_dir, spec), "bench", times=times)
+    wall = time.perf_counter() - t0
+    return {"wall_s": wall, "frames": times.frames, "dynamics_s": times.dynamics, "scene_s": times.scene,
+            "casting_s": times.casting, "writing_s": times.writing, "bytes": path.stat().st_size,
+            "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+
+
+def _run(behaviour: str, key: str, n_frames: int) -> dict:
+    env = dict(os.environ, NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1",
+               OPENBLAS_NUM_THREADS="1", PYTHONPATH=str(REPO))
+    with tempfile.TemporaryDirectory() as out:
+        code = ("import json, sys; sys.path.insert(0, %r); import bench_sim; "
+                "print(json.dumps(bench_sim._child(%r, %r, %d, %r)))" % (str(Path(__file__).parent), behaviour,
+                                                                         key, n_frames, out))
+        result = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def main() -> str:
+    _run("red_light", "fmtc/crossroad/near_collision", 5)  # warm-up: numba compile cache
+    rows, total_frames, total_wall = [], 0, 0.0
+    for label, behaviour, key, n_frames in CASES:
+        r = _run(behaviour, key, n_frames)
+        fps = r["frames"] / r["wall_s"]
+        per = {k: 1000.0 * r[f"{k}_s"] / r["frames"] for k in ("dynamics", "scene", "casting", "writing")}
+        total_frames += r["frames"]
+        total_wall += r["wall_s"]
+        rows.append(f"| {label} | {r['frames']} | {fps:.1f} | {fps / TARGET_FPS:.2f} | {per['dynamics']:.1f} | "
+                    f"{per['scene']:.1f} | {per['casting']:.1f} | {per['writing']:.1f} | "
+                    f"{r['bytes'] / r['frames'] / 1e6:.2f} | {r['peak_rss_mib']:.0f} |")
+    overall = total_frames / total_wall
+    lines = [
+        "## Simulator (issue 2)",
+        "",
+        "One core (NUMBA_NUM_THREADS=1), three VLP-16 Hi-Res sweeps cast per frame and the MCAP log "
+        f"(zstd, CRCs) written; target {TARGET_FPS:.0f} frames/s. Times per frame in ms.",
+        "",
+        "| scenario | frames | frames/s | ratio to target | dynamics | scene | casting | writing | "
+        "MB/frame on disk | peak RSS (MiB) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+        f"Overall {overall:.1f} frames/s ({overall / TARGET_FPS:.2f} x target): the `paper` preset "
+        f"({PAPER_FRAMES:,} frames) would take about {PAPER_FRAMES / overall / 3600:.2f} h on one core.",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(main())
