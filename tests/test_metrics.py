@@ -81,7 +81,8 @@ def test_a_separable_score_gives_auroc_one_and_its_negation_zero() -> None:
     good = table.filter(pl.col("score") == "separable").row(0, named=True)
     bad = table.filter(pl.col("score") == "reversed").row(0, named=True)
     for category in (*CATEGORY_NAMES, "all_abnormal"):
-        assert good[f"{category}_auroc"] == pytest.approx(1.0) and good[f"{category}_aupr"] == pytest.approx(1.0)
+        assert good[f"{category}_auroc"] == pytest.approx(1.0)
+        assert good[f"{category}_aupr"] == pytest.approx(1.0)
         assert bad[f"{category}_auroc"] == pytest.approx(0.0)
 
 

@@ -246,7 +246,8 @@ def test_train_models_uses_expert_training_frames_only_and_scores_every_test_win
     test = features.filter(pl.col("split_blocked") == "test")
     # every test frame that ends a five-frame window inside one block (abnormal: inside the scenario)
     expected = test.filter(((pl.col("frame") - 1) % 50 >= 4) | ~pl.col("is_expert") & (pl.col("frame") >= 5))
-    assert sorted(table.select("scenario", "frame").rows()) == sorted(expected.select("scenario", "frame").rows())
+    scored = sorted(table.select("scenario", "frame").rows())
+    assert scored == sorted(expected.select("scenario", "frame").rows())
     # the 1-frame scores are those of the same frame's state
     frame = table.row(17, named=True)
     state = features.filter((pl.col("scenario") == frame["scenario"]) & (pl.col("frame") == frame["frame"]))
