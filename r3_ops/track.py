@@ -73,8 +73,9 @@ class TrackingConfig:
     """s, time between consecutive frames (10 Hz)."""
     max_missed_frames: int = 5
     """frames; a track missing this many consecutive frames is deleted."""
-    min_hits_to_report: int = 2
-    """detections; a track is reported once it has been matched this many times (birth included)."""
+    min_hits_to_report: int = 4
+    """detections; a track is reported once it has been matched this many times (birth included),
+    so that flickering detector clutter (a few frames long) is not reported as traffic."""
     report_max_missed: int = 2
     """frames; a track coasting for more consecutive frames than this is kept but not reported."""
     max_cost: float = 30.0
