@@ -106,6 +106,10 @@ class TrainingConfig:
     """Neighbours averaged by the kNN distance score."""
     isolation_forest_estimators: int = 100
     """Trees of the IsolationForest."""
+    gradient_clip_norm: float | None = None
+    """Clip each step's gradient to this global L2 norm (None = no clipping, the SPEC's training).
+    An option against the MDN's occasional negative log-likelihood spikes (tiny variances meeting
+    an outlier target); not part of the published training."""
     threads: int | None = None
     """torch intra-op threads during training and scoring (None = leave torch's setting)."""
     score_batch: int = 8192
@@ -312,6 +316,8 @@ def train_network(kind: str, n_frames: int, inputs: np.ndarray, targets: np.ndar
                     loss = network.loss(x[rows[0]])
                 optimiser.zero_grad(set_to_none=True)
                 loss.backward()
+                if config.gradient_clip_norm is not None:
+                    nn.utils.clip_grad_norm_(network.parameters(), config.gradient_clip_norm)
                 optimiser.step()
                 total += loss.item() / members
                 batches += 1

@@ -10,6 +10,7 @@ import numpy as np
 import polars as pl
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 from sklearn.metrics import roc_curve
 
 from r3_ops.metrics import ALL_ABNORMAL, METRIC_COLUMNS, category_label, score_column_names
@@ -78,6 +79,7 @@ def training_curves_png(models: ModelSet) -> bytes:
             axis.plot(epochs, curves[name], label=label)
         axis.set_title(f"{kind} ({models.protocol} protocol)")
         axis.set_xlabel("epoch")
+        axis.xaxis.set_major_locator(MaxNLocator(integer=True))
         axis.set_ylabel("mean training loss")
         axis.grid(alpha=0.3)
         axis.legend(fontsize=9)

@@ -168,6 +168,17 @@ def test_baseline_options_change_the_networks_and_the_scores() -> None:
     np.testing.assert_allclose(baseline.score_inputs(1, probe)["mdn_epistemic"], expected, rtol=1e-5)
 
 
+def test_gradient_clipping_option_changes_training_only_when_set() -> None:
+    inputs, targets = synthetic_samples(300, 1, seed=5)
+    curves = {}
+    for clip in (None, 1e6, 1e-3):
+        config = models.TrainingConfig(epochs=2, threads=1, gradient_clip_norm=clip)
+        _, curves[clip] = models.train_network("mdn", 1, inputs, targets, config)
+    assert curves[1e6] == curves[None]          # a bound never reached leaves training unchanged
+    assert curves[1e-3] != curves[None]         # a tight bound slows the descent
+    assert curves[1e-3][-1] > curves[None][-1]
+
+
 def test_training_curve_has_one_loss_per_epoch_and_decreases(trained: models.ModelSet) -> None:
     assert set(trained.training_curves) == {f"{k}_{n}f" for k in ("mdn", "vae", "ensemble")
                                             for n in models.FRAMES}
