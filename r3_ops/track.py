@@ -528,12 +528,33 @@ def _normalise_boxes(det: np.ndarray) -> np.ndarray:
     return det
 
 
+def _fill_ego_gaps(values: np.ndarray, frames: np.ndarray, scenario: str) -> np.ndarray:
+    """Documented repair: a non-finite ego speed, acceleration or yaw rate (e.g. frames before
+    the first INS sample) takes the nearest earlier finite value, or the first later one at the
+    start; a scenario with no finite value in a column is an error."""
+    finite = np.isfinite(values)
+    if finite.all():
+        return values
+    values = values.copy()
+    for k, name in enumerate(("speed_mps", "accel_lon_mps2", "yaw_rate_rps")):
+        ok = finite[:, k]
+        if not ok.any():
+            raise ValueError(f"scenario {scenario!r}: ego_states {name} is not finite in any "
+                             f"of its {len(frames)} frames")
+        index = np.where(ok, np.arange(len(ok)), -1)
+        np.maximum.accumulate(index, out=index)
+        index[index < 0] = np.flatnonzero(ok)[0]
+        values[:, k] = values[index, k]
+    return values
+
+
 def track_scenario(detections: pl.DataFrame, ego_states: pl.DataFrame,
                    config: TrackingConfig = DEFAULT, scenario: str = "",
                    stats: dict[str, int] | None = None) -> dict[str, np.ndarray]:
     """Track one scenario; returns the TRACKS columns (without ``scenario``) as numpy arrays.
 
-    ``stats``, when given, is incremented with ``track_updates`` (live tracks summed over frames:
+    Non-finite ego values are repaired (:func:`_fill_ego_gaps`). ``stats``, when given, is
+    incremented with ``track_updates`` (live tracks summed over frames:
     the EKF predict/update cycles run) and ``frames``.
 
     ``detections``: OBJECT_LISTS rows of this scenario; ``ego_states``: its EGO_STATES rows (every
@@ -547,10 +568,7 @@ def track_scenario(detections: pl.DataFrame, ego_states: pl.DataFrame,
     if len(frames) and (np.diff(frames) <= 0).any():
         bad = int(frames[1:][np.diff(frames) <= 0][0])
         raise ValueError(f"scenario {scenario!r}: ego_states frame {bad} is duplicated")
-    if not np.isfinite(ego_values).all():
-        bad = int(frames[~np.isfinite(ego_values).all(axis=1)][0])
-        raise ValueError(f"scenario {scenario!r}: ego_states frame {bad} has a non-finite "
-                         "speed, acceleration or yaw rate")
+    ego_values = _fill_ego_gaps(ego_values, frames, scenario)
     det = detections.sort("frame", "object_index")
     det_frames = det["frame"].to_numpy().astype(np.int64)
     boxes = np.ascontiguousarray(

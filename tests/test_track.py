@@ -305,6 +305,22 @@ def test_run_rejects_detections_without_ego_state_naming_scenario_and_frame():
     assert detections.schema == OBJECT_LISTS
 
 
+def test_missing_ego_values_take_the_nearest_valid_frame_and_all_missing_is_an_error():
+    ego_states, truth = _curved_scene()
+    detections = noisy_detections(truth, NOISY, seed=3)
+    ego = pl.from_arrow(ego_states)
+    speed = ego["speed_mps"].to_numpy().copy()
+    gappy, filled = speed.copy(), speed.copy()
+    gappy[[0, 1, 50]] = np.nan                  # before the first INS sample, and one dropout
+    filled[[0, 1]] = speed[2]
+    filled[50] = speed[49]
+    tracks = track.run(detections, ego.with_columns(pl.Series("speed_mps", gappy)))
+    expected = track.run(detections, ego.with_columns(pl.Series("speed_mps", filled)))
+    assert tracks.equals(expected)
+    with pytest.raises(ValueError, match=r"'curve': ego_states yaw_rate_rps is not finite"):
+        track.run(detections, ego.with_columns(pl.lit(np.nan).alias("yaw_rate_rps")))
+
+
 def test_run_with_no_detections_returns_an_empty_tracks_table():
     ego_states, truth = _curved_scene()
     empty = OBJECT_LISTS.empty_table()
