@@ -40,10 +40,10 @@ def _child(behaviour: str, key: str, n_frames: int, out_dir: str) -> dict:
     spec = ScenarioSpec("expert_scenario_001" if key.endswith("expert") else "abnormal_scenario_001", key,
                         behaviour, n_frames)
     times = StepTimes()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     path = write_scenario(spec, 1, scenario_path(out_dir, spec), "bench", times=times)
-    wall = time.perf_counter() - t0
-    return {"wall_s": wall, "frames": times.frames, "dynamics_s": times.dynamics, "scene_s": times.scene,
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return {"wall_s": wall, "cpu_s": cpu, "frames": times.frames, "dynamics_s": times.dynamics, "scene_s": times.scene,
             "casting_s": times.casting, "writing_s": times.writing, "bytes": path.stat().st_size,
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
@@ -61,30 +61,40 @@ def _run(behaviour: str, key: str, n_frames: int) -> dict:
 
 def main() -> str:
     _run("red_light", "fmtc/crossroad/near_collision", 5)  # warm-up: numba compile cache
-    rows, total_frames, total_wall = [], 0, 0.0
+    rows, total_frames, total_wall, total_cpu = [], 0, 0.0, 0.0
     for label, behaviour, key, n_frames in CASES:
         r = _run(behaviour, key, n_frames)
         fps = r["frames"] / r["wall_s"]
-        per = {k: 1000.0 * r[f"{k}_s"] / r["frames"] for k in ("dynamics", "scene", "casting", "writing")}
+        cpu_fps = r["frames"] / r["cpu_s"]
+        # split of the process's CPU time by the wall-clock shares of each part
+        scale = r["cpu_s"] / r["wall_s"]
+        per = {k: 1000.0 * r[f"{k}_s"] * scale / r["frames"] for k in ("dynamics", "scene", "casting", "writing")}
         total_frames += r["frames"]
         total_wall += r["wall_s"]
-        rows.append(f"| {label} | {r['frames']} | {fps:.1f} | {fps / TARGET_FPS:.2f} | {per['dynamics']:.1f} | "
+        total_cpu += r["cpu_s"]
+        rows.append(f"| {label} | {r['frames']} | {fps:.1f} | {cpu_fps:.1f} | {cpu_fps / TARGET_FPS:.2f} | "
+                    f"{per['dynamics']:.1f} | "
                     f"{per['scene']:.1f} | {per['casting']:.1f} | {per['writing']:.1f} | "
                     f"{r['bytes'] / r['frames'] / 1e6:.2f} | {r['peak_rss_mib']:.0f} |")
-    overall = total_frames / total_wall
+    overall, overall_cpu = total_frames / total_wall, total_frames / total_cpu
+    load = os.getloadavg()[0]
     lines = [
         "## Simulator (issue 2)",
         "",
-        "One core (NUMBA_NUM_THREADS=1), three VLP-16 Hi-Res sweeps cast per frame and the MCAP log "
-        f"(zstd, CRCs) written; target {TARGET_FPS:.0f} frames/s. Times per frame in ms.",
+        "One thread (NUMBA_NUM_THREADS=1), three VLP-16 Hi-Res sweeps cast per frame and the MCAP log "
+        f"(zstd, CRCs) written; target {TARGET_FPS:.0f} frames/s on one core. `frames/s (wall)` is what "
+        f"this run saw on a shared machine (1-minute load average {load:.1f} on {os.cpu_count()} cores); "
+        "`frames/s (CPU)` divides by the process's own CPU time, i.e. the rate on a dedicated core. "
+        "Per-frame parts in CPU ms.",
         "",
-        "| scenario | frames | frames/s | ratio to target | dynamics | scene | casting | writing | "
-        "MB/frame on disk | peak RSS (MiB) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| scenario | frames | frames/s (wall) | frames/s (CPU) | CPU ratio to target | dynamics | scene | casting | "
+        "writing | MB/frame on disk | peak RSS (MiB) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
-        f"Overall {overall:.1f} frames/s ({overall / TARGET_FPS:.2f} x target): the `paper` preset "
-        f"({PAPER_FRAMES:,} frames) would take about {PAPER_FRAMES / overall / 3600:.2f} h on one core.",
+        f"Overall {overall:.1f} frames/s wall, {overall_cpu:.1f} frames/s per CPU second "
+        f"({overall_cpu / TARGET_FPS:.2f} x target): the `paper` preset ({PAPER_FRAMES:,} frames) needs about "
+        f"{PAPER_FRAMES / overall_cpu / 3600:.2f} h of one core.",
     ]
     return "\n".join(lines)
 

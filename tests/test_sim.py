@@ -102,7 +102,8 @@ def test_topics_at_spec_rates_and_time_ranges_match_n_frames(tiny):
         assert last[LIDAR[0]] - t0 == pytest.approx((n - 1) / SIMULATOR.frame_rate_hz * 1e9, abs=1e3)
         assert max(last.values()) - t0 < duration * 1e9
         for sensor, phase in zip(LIDAR[1:], SIMULATOR.lidar_phase_s[1:]):
-            assert 0 < first[sensor] - t0 == pytest.approx(phase * 1e9, abs=1e3) < 50e6
+            assert first[sensor] - t0 == pytest.approx(phase * 1e9, abs=1e3)
+            assert 0 < first[sensor] - t0 < 50e6
 
 
 def _base_from_sensor() -> dict[str, np.ndarray]:
@@ -215,6 +216,11 @@ def test_ground_truth_vehicles_in_line_of_sight_have_lidar_returns(tiny):
                 inside = ((np.abs(lx) <= o.l / 2 + 0.1) & (np.abs(ly) <= o.w / 2 + 0.1)
                           & (np.abs(cloud[:, 2] - o.z) <= o.h / 2 + 0.1))
                 hits += int(inside.sum() >= 10)
+    out = Path(__file__).resolve().parents[1] / "test-output"
+    out.mkdir(exist_ok=True)
+    (out / "sim_lidar_ground_truth.md").write_text(
+        f"Ground-truth vehicles within 30 m in line of sight (tiny preset, every 4th frame): {visible}; "
+        f"with >= 10 LiDAR returns in their box: {hits} ({hits / max(visible, 1):.1%}).\n")
     assert visible >= 50
     assert hits / visible >= 0.9, (hits, visible)
 

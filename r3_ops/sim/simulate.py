@@ -29,7 +29,7 @@ from r3_ops.mcap_log import LogWriter
 from r3_ops.sim.behaviours import Behaviour, make_behaviour
 from r3_ops.sim.lidar import DEFAULT_RIG, VLP16_HIRES, LidarConfig, SensorRig, cast_sweep, ego_body_box
 from r3_ops.sim.presets import ScenarioSpec, preset_scenarios
-from r3_ops.sim.roads import VEHICLE_SIZES, RoadNetwork, Route, build_network
+from r3_ops.sim.roads import RoadNetwork, Route, build_network
 from r3_ops.sim.scene import Material, Scene
 from r3_ops.sim.traffic import VEHICLE_CLASSES
 from r3_ops.sim.world import EgoConfig, EgoState, World
@@ -57,7 +57,7 @@ class SimulatorConfig:
     """Vehicles within this distance of base_link are reported, m."""
     scene_range_m: float = 110.0
     """Static clutter and vehicles farther than this are left out of the ray casting, m."""
-    window_recentre_m: float = 20.0
+    window_recentre_m: float = 30.0
     """The ground window is rebuilt when the ego moves this far from its centre, m."""
     reference_lat_deg: float = 37.3654
     reference_lon_deg: float = 126.7246
@@ -430,4 +430,4 @@ def simulate(preset: str, seed: int, out_dir: str | os.PathLike, partition_keys:
 
 
 __all__ = ["SIMULATOR", "SimulatorConfig", "Dynamics", "ScenarioSpec", "lane_model", "preset_scenarios",
-           "run_dynamics", "scenario_path", "simulate", "simulate_dynamics", "write_scenario", "VEHICLE_SIZES"]
+           "run_dynamics", "scenario_path", "simulate", "simulate_dynamics", "write_scenario"]

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from r3_ops.sim.roads import AMBER, RED, VEHICLE_SIZES, RoadNetwork, Route
+from r3_ops.sim.roads import VEHICLE_SIZES, RoadNetwork, Route
 
 VEHICLE_CLASSES: tuple[str, ...] = ("car", "suv", "truck")
 
@@ -413,6 +413,9 @@ class Traffic:
             return
         cfg = self.config
         far = np.hypot(self.x - ego.x, self.y - ego.y) > cfg.recycle_distance_m
+        for ri, route in enumerate(self.routes):  # vehicles at the end of an open route
+            if not route.path.closed:
+                far |= (self.route == ri) & (self.s > route.path.length - 5.0)
         for i in np.nonzero(far & ~self.scripted)[0]:
             names = list(self.spawn_routes)
             weights = np.array([self.spawn_routes[k] for k in names], dtype=float)
