@@ -19,7 +19,11 @@ these hold (heights are above the local ground estimate of step 1, so slopes do 
   tree crowns and signs float above the road). That height comes from the beam layout: at range
   r the lowest return kept on an object is ``H + r tan(e)`` for the lowest laser elevation e whose
   ray is still above the ground-removal threshold there (``H``: sensor height above the local ground); for a low
-  VLP-16 it grows to about 0.5 m at 25 m, so a fixed bottom limit would drop far vehicles. Points more than
+  VLP-16 it grows to about 0.5 m at 25 m, so a fixed bottom limit would drop far vehicles. Nearer
+  obstacles raise it further: behind a 0.9 m median barrier or a parked car only the upper part
+  of a vehicle is seen. In each ``shadow_bin_deg`` azimuth bin the steepest line from the sensor
+  over the nearer obstacle points gives the shadow height at the cluster's range; the cluster's
+  expected bottom is the larger of the two, minimised over its bins. Points more than
   ``GroundConfig.max_height_m`` above the ground never reach clustering: for the project's rig
   that is 1.95 m, below the lowest tree crowns, so a crown does not join the trunk and cars
   under it; trucks keep their lower part (their ``z_max`` is then the cut height). A cluster is
@@ -92,6 +96,10 @@ class VehicleFilter:
     """A cluster with at least this fraction of its points under returns above the ceiling is tall."""
     bottom_margin_m: float = 0.3
     """Largest bottom above the lowest visible height at the cluster's range, m."""
+    shadow_bin_deg: float = 0.5
+    """Azimuth bins of the occlusion shadow test, deg."""
+    shadow_gap_m: float = 0.5
+    """Obstacles at least this much nearer than a cluster can shadow its lower part, m."""
     min_observed_m: float = 1.0
     """Shortest acceptable longer extent of the hull itself, m (poles, trunks, bollards)."""
     min_length_m: float = 2.0
@@ -235,7 +243,9 @@ def filter_vehicles(fit: BoxFit, hulls: Hulls, bottom_m: np.ndarray, top_m: np.n
     observed_long = np.maximum(along, across)
     single_face = np.minimum(along, across) < config.thin_m
     truck_like = np.where(single_face,
-                          (observed_long >= config.min_truck_width_m) & (observed_long <= config.max_width_m),
+                          ((observed_long >= config.min_truck_width_m) & (observed_long <= config.max_width_m))
+                          | ((observed_long >= config.min_truck_length_m)
+                             & (observed_long <= config.max_truck_length_m)),
                           (fit.length >= config.min_truck_length_m) & (fit.length <= config.max_truck_length_m)
                           & (fit.width >= config.min_truck_width_m))
     return ((hulls.point_count >= config.min_points)
@@ -314,6 +324,8 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     near = _nearest_range(start, xy, config.origin_xy)
     lowest = lowest_visible_height(near, config.sensor_z_m - ground_z[candidate], config.elevations_deg,
                                    config.ground.height_threshold_m)
+    if candidate.size:
+        lowest = np.maximum(lowest, _occluder_shadow(obstacles, height, labels, candidate, near, config))
     keep = filter_vehicles(fit, chosen, bottom[candidate], top[candidate], lowest, tall_chosen, vf)
     if diagnostics is not None:
         along, across = _observed_extents(start, xy, fit.yaw)
@@ -347,6 +359,22 @@ def _put(values: np.ndarray, rows: np.ndarray, replacement: np.ndarray) -> np.nd
     return out
 
 
+def _occluder_shadow(points: np.ndarray, height: np.ndarray, labels: np.ndarray,
+                     candidate: np.ndarray, near: np.ndarray, config: DetectionConfig) -> np.ndarray:
+    """Lowest height each candidate can be seen at above nearer obstacles (median barriers, cars
+    in front), m above ground."""
+    dx = points[:, 0] - config.origin_xy[0]
+    dy = points[:, 1] - config.origin_xy[1]
+    ranges = np.hypot(dx, dy)
+    n_bins = int(round(360.0 / config.vehicle.shadow_bin_deg))
+    bins = ((np.arctan2(dy, dx) + np.pi) / (2 * np.pi) * n_bins).astype(np.int64) % n_bins
+    sensor_h = config.sensor_z_m - (points[:, 2] - height)
+    slopes = (height - sensor_h) / np.maximum(ranges, 0.1)
+    order = np.lexsort((ranges, bins))
+    return _shadow_heights(order, bins, ranges, slopes, labels, sensor_h, near, candidate, n_bins,
+                           config.vehicle.shadow_gap_m)
+
+
 def _cell_keys(xy: np.ndarray, cell_m: float) -> np.ndarray:
     ij = np.floor(xy / cell_m).astype(np.int64) + (1 << 20)
     return ij[:, 0] * (1 << 21) + ij[:, 1]
@@ -371,6 +399,54 @@ def _above_ceiling(points: np.ndarray, labels: np.ndarray, k: int, high: np.ndar
     fraction = np.bincount(labels, weights=found, minlength=k) / np.maximum(
         np.bincount(labels, minlength=k), 1)
     return fraction, _cluster_extremes(labels, values, k)[1]
+
+
+@njit(cache=True)
+def _shadow_heights(order, bins, ranges, slopes, labels, point_sensor_h, near, chosen, n_bins, gap):
+    """Per chosen cluster: the lowest height above ground it can be seen at behind the obstacle
+    points nearer to the sensor (their shadow), the minimum over the cluster's azimuth bins, m."""
+    n = order.size
+    start = np.zeros(n_bins + 1, np.int64)
+    for t in range(n):
+        start[bins[order[t]] + 1] += 1
+    for b in range(n_bins):
+        start[b + 1] += start[b]
+    sorted_r = np.empty(n)
+    prefix = np.empty(n)
+    for b in range(n_bins):
+        best = -np.inf
+        for t in range(start[b], start[b + 1]):
+            i = order[t]
+            sorted_r[t] = ranges[i]
+            if slopes[i] > best:
+                best = slopes[i]
+            prefix[t] = best
+    position = np.full(labels.max() + 1 if labels.size else 0, -1, np.int64)
+    for q in range(chosen.size):
+        position[chosen[q]] = q
+    out = np.full(chosen.size, np.inf)
+    for i in range(labels.size):
+        q = position[labels[i]]
+        if q < 0:
+            continue
+        b = bins[i]
+        limit = near[q] - gap
+        lo = start[b]
+        hi = start[b + 1]
+        # last occluder nearer than the limit
+        a, c = lo, hi
+        while a < c:
+            m = (a + c) // 2
+            if sorted_r[m] < limit:
+                a = m + 1
+            else:
+                c = m
+        shadow = 0.0
+        if a > lo:
+            shadow = max(0.0, point_sensor_h[i] + near[q] * prefix[a - 1])
+        if shadow < out[q]:
+            out[q] = shadow
+    return out
 
 
 def _nearest_range(start: np.ndarray, xy: np.ndarray, origin: tuple[float, float]) -> np.ndarray:
