@@ -23,7 +23,8 @@ from storage.raw import discover_logs
 DEFAULT_CRON = "0 2 * * *"
 
 
-def build_nightly_schedule(assets: list, cron: str | None = None) -> dg.ScheduleDefinition:
+def build_nightly_schedule(assets: list, resources: dict,
+                           cron: str | None = None) -> dg.ScheduleDefinition:
     """The nightly schedule over ``assets`` (run requests for stale or missing partitions)."""
     cron = cron or os.environ.get("R3_NIGHTLY_CRON", DEFAULT_CRON)
 
@@ -32,7 +33,7 @@ def build_nightly_schedule(assets: list, cron: str | None = None) -> dg.Schedule
                  default_status=dg.DefaultScheduleStatus.STOPPED,
                  description="Reprocess the asset partitions Dagster reports stale or missing.")
     def nightly_reprocessing(context: dg.ScheduleEvaluationContext):
-        plan = stale_plan(dg.Definitions(assets=assets), context.instance)
+        plan = stale_plan(dg.Definitions(assets=assets, resources=resources), context.instance)
         if not plan:
             return dg.SkipReason("nothing is stale or missing")
         stamp = context.scheduled_execution_time.strftime("%Y%m%dT%H%M")

@@ -98,12 +98,9 @@ def _log_frames(context: dg.AssetCheckExecutionContext) -> int:
 
 
 def _release_frames(context: dg.AssetCheckExecutionContext) -> int:
-    from r3_ops.release import open_release
-
     source: ReleaseSource = context.resources.release_source
-    with open_release(source.path) as opened:
-        return sum(s.n_frames for s in opened.scenarios()
-                   if s.partition_key == context.partition_key)
+    return sum(s.n_frames for s in source.open().scenarios()
+               if s.partition_key == context.partition_key)
 
 
 def ingest_checks() -> list[dg.AssetChecksDefinition]:

@@ -61,9 +61,10 @@ def build_definitions(settings: Settings | None = None,
                 if key.path[0] == "logs" and a.partitions_def is not None]
         return ([dg.AssetKey("raw_logs")] if observe else []) + keys
 
+    resources = build_resources(settings)
     return dg.Definitions(
-        assets=assets, asset_checks=build_checks(), resources=build_resources(settings),
-        schedules=[build_nightly_schedule(assets)],
+        assets=assets, asset_checks=build_checks(), resources=resources,
+        schedules=[build_nightly_schedule(assets, resources)],
         sensors=[build_new_logs_sensor(logs_chain, observe=not settings.simulate)],
         executor=dg.multiprocess_executor.configured({"max_concurrent": os.cpu_count() or 2}),
     )

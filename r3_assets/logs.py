@@ -156,18 +156,18 @@ def build_logs_assets(stages: LogStages = LogStages()) -> list[dg.AssetsDefiniti
         for points in _point_chunks(point_clouds, scenarios):
             scenario = points["scenario"][0]
             frames = points["frame"].unique()
+            in_chunk = (pl.col("scenario") == scenario) & pl.col("frame").is_in(frames.implode())
             parts.append(detection_quality.detection_counts(
-                objects.filter((pl.col("scenario") == scenario) & pl.col("frame").is_in(frames)),
-                truth.filter((pl.col("scenario") == scenario) & pl.col("frame").is_in(frames)),
-                points, stages.detection_quality))
-        counts = pl.concat(parts) if parts else None
-        if counts is None:
-            raise ValueError(f"logs/detection_quality {context.partition_key}: no frames with points")
-        group = [c for c in counts.columns if c not in detection_quality.COUNT_COLUMNS
-                 and c not in ("scenario", "frame")]
-        counts = counts.group_by(group).agg([pl.col(c).sum() for c in
-                                             detection_quality.COUNT_COLUMNS]).sort(group)
-        summary = detection_quality.summarize_quality(counts)
+                objects.filter(in_chunk), truth.filter(in_chunk), points,
+                stages.detection_quality).with_columns(scenario=pl.lit(scenario)))
+        if not parts:
+            raise ValueError(f"logs/detection_quality {context.partition_key}: "
+                             f"no frames with points")
+        sums = [pl.col(c).sum() for c in detection_quality.COUNT_COLUMNS]
+        counts = pl.concat(parts).group_by(["scenario", "matching", "range_bin"]) \
+            .agg(sums).sort(["scenario", "matching", "range_bin"])
+        summary = detection_quality.summarize_quality(
+            counts.group_by(["matching", "range_bin"]).agg(sums).sort(["matching", "range_bin"]))
         png = None
         first = next(_point_chunks(point_clouds, scenarios[:1]), None)
         if first is not None:
@@ -224,12 +224,46 @@ def build_logs_assets(stages: LogStages = LogStages()) -> list[dg.AssetsDefiniti
         noisy = tracking_quality.tracking_quality(noisy_tracks, truth, stages.tracking_quality)
         rows = pl.concat([detected.with_columns(input=pl.lit("detections")),
                           noisy.with_columns(input=pl.lit("noisy_ground_truth"))],
-                         how="diagonal_relaxed")
+                         how="diagonal_relaxed").sort(["scenario", "input"])
         overall = tracking_quality.summarize_quality(rows, by=["input"])
         return dg.Output(rows.with_columns(partition_key=pl.lit(context.partition_key)), metadata={
             "quality": dg.MetadataValue.md(markdown_table(overall, max_rows=20)),
             "per_scenario": dg.MetadataValue.md(markdown_table(rows, max_rows=30)),
             "parameters": dg.MetadataValue.json(parameters(stages.tracking_quality))})
 
+    @dg.asset(key=["logs", "perception_quality"], group_name="logs", kinds={"parquet"},
+              code_version="1",
+              ins={"detection_quality_rows": dg.AssetIn(["logs", "detection_quality"]),
+                   "tracking_quality_rows": dg.AssetIn(["logs", "tracking_quality"])},
+              description="Detection and tracking quality over every partition, and per "
+                          "partition, in one table each (the figures the targets refer to).")
+    def logs_perception_quality(detection_quality_rows: pl.LazyFrame,
+                                tracking_quality_rows: pl.LazyFrame) -> dg.Output:
+        detections = detection_quality_rows.collect()
+        tracking = tracking_quality_rows.collect()
+        sums = [pl.col(c).sum() for c in detection_quality.COUNT_COLUMNS]
+        overall = detection_quality.summarize_quality(
+            detections.group_by(["matching", "range_bin"]).agg(sums)
+            .sort(["matching", "range_bin"]))
+        per_partition = detection_quality.summarize_quality(
+            detections.filter(pl.col("range_bin") != "30-50")
+            .group_by(["partition_key", "matching"]).agg(sums).sort(["partition_key", "matching"])
+        ).with_columns(range_bin=pl.lit("0-30"))
+        track_overall = tracking_quality.summarize_quality(tracking, by=["input"])
+        track_partition = tracking_quality.summarize_quality(
+            tracking.sort(["partition_key", "input"]), by=["partition_key", "input"])
+        table = pl.concat([
+            overall.with_columns(table=pl.lit("detection"), partition_key=pl.lit("all")),
+            per_partition.with_columns(table=pl.lit("detection")),
+        ], how="diagonal_relaxed")
+        return dg.Output(table, metadata={
+            "detection_overall": dg.MetadataValue.md(markdown_table(overall, max_rows=50)),
+            "detection_per_partition_0_30m": dg.MetadataValue.md(
+                markdown_table(per_partition, max_rows=50)),
+            "tracking_overall": dg.MetadataValue.md(markdown_table(track_overall, max_rows=10)),
+            "tracking_per_partition": dg.MetadataValue.md(
+                markdown_table(track_partition, max_rows=50)),
+        })
+
     return [logs_ingest, logs_object_lists, logs_detection_quality, logs_tracks,
-            logs_tracking_quality]
+            logs_tracking_quality, logs_perception_quality]

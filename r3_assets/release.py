@@ -28,9 +28,9 @@ RELEASE = release.ReleaseConfig()
 def release_import(context: dg.AssetExecutionContext, release_source: ReleaseSource):
     """Every release scenario of the partition, parsed from its frame JSON."""
     key = context.partition_key
-    with release.open_release(release_source.path, RELEASE) as opened:
-        chosen = [s for s in opened.scenarios() if s.partition_key == key]
-        ego, tracks = opened.read_scenarios(chosen)
+    opened = release_source.open(RELEASE)
+    chosen = [s for s in opened.scenarios() if s.partition_key == key]
+    ego, tracks = opened.read_scenarios(chosen)
     names = tuple(s.name for s in chosen)
     expected = sum(s.n_frames for s in chosen)
     context.log.info(f"{key}: {len(chosen)} scenarios, {ego.num_rows} frames, "

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import dagster as dg
 
 from storage.layout import DataRoot
 from storage.parquet import write_bytes_atomic, write_table_atomic
 from storage.raw import LogFile, discover_logs
+
+if TYPE_CHECKING:
+    from r3_ops import release
 
 
 class RawLogs(dg.ConfigurableResource):
@@ -31,6 +36,20 @@ class ReleaseSource(dg.ConfigurableResource):
     """The R3 light release: its ``dataset/`` folder (or parent) or the ``.tar.gz``."""
 
     path: str
+
+    def open(self, config: "release.ReleaseConfig | None" = None) -> "release.Release":
+        """The opened release, shared by every step of this process (the archive is parsed
+        once; a changed file is opened again)."""
+        stat = Path(self.path).stat() if Path(self.path).exists() else None
+        return _open_release(str(Path(self.path).resolve()), stat.st_mtime_ns if stat else 0,
+                             config)
+
+
+@functools.lru_cache(maxsize=1)
+def _open_release(path: str, mtime_ns: int, config) -> "release.Release":
+    from r3_ops import release as release_stage
+
+    return release_stage.open_release(path, config or release_stage.ReleaseConfig())
 
 
 class Dataset(dg.ConfigurableResource):

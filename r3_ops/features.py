@@ -36,8 +36,9 @@ release's.
 
 - ``split_paper``: in each expert scenario of ``n`` frames, the ``round(test_fraction * n)`` first
   frames of a seeded permutation are ``"test"``.
-- ``block``: each expert scenario is cut into ``max(1, round(n / (block_s / frame_period_s)))``
-  contiguous blocks of (as nearly as possible) equal frame counts, so about ``block_s`` each;
+- ``block``: each expert scenario is cut into ``max(1, round(n / (block_s / frame_period_s)),
+  min(min_blocks, n // 5))`` contiguous blocks of (as nearly as possible) equal frame counts, so
+  about ``block_s`` each (short simulated scenarios: at least ``min_blocks`` blocks of >= 5 frames);
   ``block`` is the block's index within its scenario (a block is identified by scenario and
   block). ``split_blocked``: the ``round(test_fraction * n_blocks)`` first blocks of a seeded
   permutation of the scenario's blocks are ``"test"``; every frame takes its block's split.
@@ -105,6 +106,10 @@ class FeatureConfig:
     """Target duration of a ``blocked``-protocol block, s."""
     frame_period_s: float = 0.1
     """Time between frames, s (10 Hz); converts ``block_s`` to frames."""
+    min_blocks: int = 5
+    """Fewest blocks per expert scenario (short scenarios get shorter blocks, of at least five
+    frames, so that every scenario holds test blocks); the release's scenarios (>= 220 s) are
+    cut by ``block_s`` alone."""
     test_fraction: float = 0.2
     """Share of expert frames (paper) or blocks (blocked) held out for testing, 0..1."""
     seed: int = 0
@@ -337,7 +342,7 @@ def _splits(names: list[str], scenario: np.ndarray, expert: np.ndarray, config: 
         name_seed = zlib.crc32(names[scenario[start]].encode("utf-8"))
         permutation = np.random.default_rng([config.seed, 0, name_seed]).permutation(n)
         paper_test[start + permutation[:round(config.test_fraction * n)]] = True
-        n_blocks = max(1, round(n / block_frames))
+        n_blocks = max(1, round(n / block_frames), min(config.min_blocks, n // 5))
         block[start:stop] = (np.arange(n) * n_blocks) // n
         permutation = np.random.default_rng([config.seed, 1, name_seed]).permutation(n_blocks)
         test_blocks = np.zeros(n_blocks, dtype=bool)

@@ -23,7 +23,7 @@ def test_nightly_schedule_requests_every_missing_partition_once(tmp_path, dagste
     schedule = defs.get_schedule_def("nightly_reprocessing")
     assert schedule.cron_schedule == "0 2 * * *"
     context = dg.build_schedule_context(
-        instance=dagster_instance,
+        instance=dagster_instance, repository_def=defs.get_repository_def(),
         scheduled_execution_time=datetime(2026, 12, 13, 2, 0, tzinfo=timezone.utc))
     requests = schedule.evaluate_tick(context).run_requests
     partitions = [r.partition_key for r in requests if r.partition_key]
@@ -47,7 +47,8 @@ def test_sensor_requests_runs_for_the_partitions_of_new_and_removed_logs(tmp_pat
 
     def tick(cursor):
         context = dg.build_sensor_context(instance=dagster_instance, cursor=cursor,
-                                          resources=resources)
+                                          resources=resources,
+                                          repository_def=defs.get_repository_def())
         result = sensor.evaluate_tick(context)
         return result, result.cursor
 

@@ -20,6 +20,7 @@ from r3_ops.categories import PARTITION_KEYS
 from storage.raw import discover_logs
 
 REPO = Path(__file__).resolve().parents[1]
+TINY_SELECTION = "*logs/metric_table,*logs/perception_quality"
 
 
 @pytest.fixture(scope="module")
@@ -36,8 +37,7 @@ def tiny_pipeline(tmp_path_factory, release_archive):
     defs = build_definitions(settings)
     lines: list[str] = []
     with dg.DagsterInstance.from_config(str(home)) as instance:
-        ok = materialize(defs, instance, selection="*logs/metric_table,logs/detection_quality,"
-                         "logs/tracking_quality", echo=lines.append)
+        ok = materialize(defs, instance, selection=TINY_SELECTION, echo=lines.append)
         yield {"ok": ok, "lines": lines, "root": base / "data", "instance": instance,
                "defs": defs}
 
@@ -139,9 +139,6 @@ def test_killed_materialization_leaves_no_partial_partition(tmp_path, release_ar
     assert frames == sum(log.n_frames for log in logs) > 0
 
 
-TINY_SELECTION = "*logs/metric_table,logs/detection_quality,logs/tracking_quality"
-
-
 def _runs_since(instance, started: float) -> list:
     return [run for run in instance.get_runs() if run.run_id and
             instance.get_run_record_by_id(run.run_id).create_timestamp.timestamp() >= started]
@@ -183,7 +180,8 @@ def test_stale_rebuild_after_a_tracker_change_reruns_tracks_and_downstream_only(
     assert set(per_partition) == set(PARTITION_KEYS)
     for partition, names in per_partition.items():
         assert names == {"logs/tracks", "logs/tracking_quality", "logs/features"}, partition
-    assert unpartitioned == {"logs/models", "logs/scores", "logs/metric_table"}
+    assert unpartitioned == {"logs/models", "logs/scores", "logs/metric_table",
+                             "logs/perception_quality"}
     assert stale_plan(changed, instance, TINY_SELECTION) == []
 
 
