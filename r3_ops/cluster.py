@@ -375,4 +375,14 @@ def cluster_points(xyz: np.ndarray, config: ClusterConfig) -> tuple[np.ndarray, 
     first = cluster_hulls(xyz, labels)
     merged = merge_hulls(first, config.merge_distance_m)
     point_labels = merged[labels]
-    return point_labels, cluster_hulls(xyz, point_labels)
+    # the hull of a union is the hull of the members' hull vertices
+    k = int(merged.max()) + 1
+    owner = merged[np.repeat(np.arange(first.point_count.size), np.diff(first.start))]
+    vertices = np.column_stack([first.xy, np.zeros(len(first.xy))])
+    hull = cluster_hulls(vertices, owner)
+    z_min = np.full(k, np.inf)
+    z_max = np.full(k, -np.inf)
+    np.minimum.at(z_min, merged, first.z_min)
+    np.maximum.at(z_max, merged, first.z_max)
+    count = np.bincount(merged, weights=first.point_count, minlength=k).astype(np.int64)
+    return point_labels, Hulls(hull.start, hull.xy, z_min, z_max, count)

@@ -370,7 +370,7 @@ def _occluder_shadow(points: np.ndarray, height: np.ndarray, labels: np.ndarray,
     bins = ((np.arctan2(dy, dx) + np.pi) / (2 * np.pi) * n_bins).astype(np.int64) % n_bins
     sensor_h = config.sensor_z_m - (points[:, 2] - height)
     slopes = (height - sensor_h) / np.maximum(ranges, 0.1)
-    order = np.lexsort((ranges, bins))
+    order = np.argsort(bins * 1.0e4 + np.minimum(ranges, 9.0e3))  # by bin, then range
     return _shadow_heights(order, bins, ranges, slopes, labels, sensor_h, near, candidate, n_bins,
                            config.vehicle.shadow_gap_m)
 
