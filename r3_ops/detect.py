@@ -17,8 +17,9 @@ these hold (heights are above the local ground estimate of step 1, so slopes do 
   seen by a low sensor at 30 m; trees and buildings are taller than trucks); its bottom at most
   ``bottom_margin_m`` above the lowest height a laser can see at the cluster's range (guard rails,
   tree crowns and signs float above the road). That height comes from the beam layout: at range
-  r the lowest return kept on an object is ``H + r tan(e)`` for the lowest laser elevation e whose
-  ray is still above the ground-removal threshold there (``H``: sensor height above the local ground); for a low
+  r the lowest return kept on an object is ``H + r tan(e)`` for the lowest laser elevation e
+  whose ray is still above the ground-removal threshold there (``H``: sensor height above the
+  local ground); for a low
   VLP-16 it grows to about 0.5 m at 25 m, so a fixed bottom limit would drop far vehicles. Nearer
   obstacles raise it further: behind a 0.9 m median barrier or a parked car only the upper part
   of a vehicle is seen. In each ``shadow_bin_deg`` azimuth bin the steepest line from the sensor
@@ -33,10 +34,10 @@ these hold (heights are above the local ground estimate of step 1, so slopes do 
   ``max_top_m`` means a wall, a building or a tree, not a truck. A tall cluster (a truck, or a
   building whose top the highest laser cannot reach) is fitted with truck priors
   (``DetectionConfig.tall_boxfit``) and kept only when it looks like a truck: two faces seen and
-  a box of ``min_truck_length_m``..``max_truck_length_m`` x at least ``min_truck_width_m``, or
-  a single front/rear face
-  ``min_truck_width_m``..``max_width_m`` wide. A single long tall face is taken for a building
-  wall (a truck seen exactly side-on only is missed: the price of not reporting facades);
+  a box of ``min_truck_length_m``..``max_truck_length_m`` x at least ``min_truck_width_m``, or a
+  single face either ``min_truck_width_m``..``max_width_m`` long (a front or rear) or
+  ``min_truck_length_m``..``max_truck_length_m`` long (a side). Other tall faces are facades;
+  a facade fragment of truck size between parked cars is the main remaining false positive;
 - the hull's own longer extent at least ``min_observed_m`` (poles and trunks are thinner);
 - the fitted box within vehicle sizes: length ``min_length_m``..``max_length_m`` (cars to
   articulated trucks), width ``min_width_m``..``max_width_m``;
