@@ -33,11 +33,12 @@ these hold (heights are above the local ground estimate of step 1, so slopes do 
   of a far wall may stop below the ceiling). Its top then includes those returns: higher than
   ``max_top_m`` means a wall, a building or a tree, not a truck. A tall cluster (a truck, or a
   building whose top the highest laser cannot reach) is fitted with truck priors
-  (``DetectionConfig.tall_boxfit``) and kept only when it looks like a truck: two faces seen and
-  a box of ``min_truck_length_m``..``max_truck_length_m`` x at least ``min_truck_width_m``, or a
-  single face either ``min_truck_width_m``..``max_width_m`` long (a front or rear) or
-  ``min_truck_length_m``..``max_truck_length_m`` long (a side). Other tall faces are facades;
-  a facade fragment of truck size between parked cars is the main remaining false positive;
+  (``DetectionConfig.tall_boxfit``) and kept only when it looks like a truck: two faces seen, at
+  least ``min_truck_length_m`` of it observed, a box no longer than ``max_truck_length_m`` and at
+  least ``min_truck_width_m`` wide. Measured on the ``small`` preset (within 30 m), tall single
+  faces were facades 40 times for 2 trucks, and tall L shapes shorter than 5.5 m facade corners
+  41 times for no truck, so both are dropped: a truck seen only from behind or only side-on is
+  missed, the price of not reporting facades;
 - the hull's own longer extent at least ``min_observed_m`` (poles and trunks are thinner);
 - the fitted box within vehicle sizes: length ``min_length_m``..``max_length_m`` (cars to
   articulated trucks), width ``min_width_m``..``max_width_m``;
@@ -118,11 +119,11 @@ class VehicleFilter:
     min_long_side_top_m: float = 2.0
     """Top above ground a long single-face object must reach (a truck side), m."""
     min_truck_length_m: float = 5.5
-    """Shortest box of a cluster reaching the clustering ceiling (a truck), m."""
+    """Shortest observed extent of a tall cluster (a truck, two faces seen), m."""
     max_truck_length_m: float = 11.0
     """Longest box of a tall cluster seen on two faces, m (a 9.5 m truck; longer is a facade)."""
     min_truck_width_m: float = 2.0
-    """Narrowest box or seen front/rear face of a cluster reaching the ceiling, m."""
+    """Narrowest box of a tall cluster, m."""
     max_rms_m: float = 0.3
     """Largest RMS distance of the valid hull vertices to the box outline, m."""
 
@@ -243,12 +244,8 @@ def filter_vehicles(fit: BoxFit, hulls: Hulls, bottom_m: np.ndarray, top_m: np.n
     along, across = _observed_extents(hulls.start, hulls.xy, fit.yaw)
     observed_long = np.maximum(along, across)
     single_face = np.minimum(along, across) < config.thin_m
-    truck_like = np.where(single_face,
-                          ((observed_long >= config.min_truck_width_m) & (observed_long <= config.max_width_m))
-                          | ((observed_long >= config.min_truck_length_m)
-                             & (observed_long <= config.max_truck_length_m)),
-                          (fit.length >= config.min_truck_length_m) & (fit.length <= config.max_truck_length_m)
-                          & (fit.width >= config.min_truck_width_m))
+    truck_like = (~single_face & (observed_long >= config.min_truck_length_m)
+                  & (fit.length <= config.max_truck_length_m) & (fit.width >= config.min_truck_width_m))
     return ((hulls.point_count >= config.min_points)
             & (~tall | truck_like)
             & (observed_long >= config.min_observed_m)
