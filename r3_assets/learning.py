@@ -1,8 +1,12 @@
 """Features, models, scores and metric tables: one factory, built for both sources
 (``release`` and ``logs``), so the two chains are the same code side by side."""
 
+import dataclasses
 import io
+import multiprocessing
+import os
 import zipfile
+from concurrent.futures import ProcessPoolExecutor
 
 import dagster as dg
 import polars as pl
@@ -42,6 +46,34 @@ def unpack_models(payload: bytes) -> dict[str, models.ModelSet]:
                 for name in archive.namelist()}
 
 
+def _train_protocol(features_ipc: bytes, protocol: str,
+                    training: models.TrainingConfig) -> bytes:
+    """One protocol's models, in a worker process (one torch thread per process)."""
+    table = pl.read_ipc(io.BytesIO(features_ipc))
+    return models.train_models(table, protocol, training).to_bytes()
+
+
+def train_protocols(table: pl.DataFrame, training: models.TrainingConfig,
+                    log=print) -> dict[str, models.ModelSet]:
+    """Both protocols' models, trained side by side on up to one core each (the protocols are
+    independent; results equal sequential training with one torch thread)."""
+    workers = min(len(PROTOCOLS), os.cpu_count() or 1)
+    single = dataclasses.replace(training, threads=1)
+    if workers < 2:
+        return {p: models.train_models(table, p, single, progress=log) for p in PROTOCOLS}
+    buffer = io.BytesIO()
+    table.write_ipc(buffer)
+    payload = buffer.getvalue()
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        futures = {p: pool.submit(_train_protocol, payload, p, single) for p in PROTOCOLS}
+        sets = {}
+        for protocol, future in futures.items():
+            sets[protocol] = models.ModelSet.from_bytes(future.result())
+            log(f"{protocol}: trained in {sum(sets[protocol].training_seconds.values()):.0f} s")
+    return sets
+
+
 def _drop_hive(frame: pl.DataFrame) -> pl.DataFrame:
     return frame.drop([c for c in HIVE_COLUMNS if c in frame.columns and c != "scenario"])
 
@@ -72,9 +104,7 @@ def build_learning_assets(source: str, training: models.TrainingConfig) -> list:
                           "detectors, trained on expert training frames, per protocol.")
     def models_asset(context: dg.AssetExecutionContext, features: pl.LazyFrame) -> dg.Output:
         table = _drop_hive(features.collect())
-        sets = {protocol: models.train_models(table, protocol, training,
-                                              progress=context.log.info)
-                for protocol in PROTOCOLS}
+        sets = train_protocols(table, training, log=context.log.info)
         seconds = pl.DataFrame([{"protocol": p, "model": name, "seconds": round(t, 2)}
                                 for p, s in sets.items()
                                 for name, t in s.training_seconds.items()])

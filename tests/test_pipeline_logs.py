@@ -149,6 +149,8 @@ def test_stale_rebuild_after_a_tracker_change_reruns_tracks_and_downstream_only(
     tracks and everything downstream of them for every partition, nothing upstream."""
     from dataclasses import replace
 
+    from dagster import DagsterEventType
+
     from r3_assets.logs import LogStages
     from r3_assets.materialize import stale_plan
     from r3_ops import track
@@ -171,7 +173,8 @@ def test_stale_rebuild_after_a_tracker_change_reruns_tracks_and_downstream_only(
     per_partition: dict[str, set[str]] = {}
     unpartitioned: set[str] = set()
     for run in runs:
-        names = {k.to_user_string() for k in run.asset_selection or ()}
+        events = instance.all_logs(run.run_id, of_type=DagsterEventType.ASSET_MATERIALIZATION)
+        names = {e.dagster_event.asset_key.to_user_string() for e in events}
         partition = run.tags.get("dagster/partition")
         if partition:
             per_partition.setdefault(partition, set()).update(names)
