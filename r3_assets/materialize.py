@@ -1,8 +1,9 @@
 """Running selections in-process: selection parsing, one run per partition, stale planning.
 
 Dagster has no "materialize only what is stale" command (DAGSTER_NOTES); :func:`stale_plan`
-asks Dagster's own stale-status resolver, per asset and partition, and returns the stale or
-missing ones, which :func:`materialize` then runs in dependency order.
+asks Dagster's own stale-status resolver, per asset and partition, for the stale or missing
+ones, adds their downstream within the selection (Dagster marks those stale one hop at a time,
+as soon as their upstream reruns), and :func:`materialize` runs them in dependency order.
 """
 
 from __future__ import annotations
@@ -135,7 +136,24 @@ def stale_plan(defs: dg.Definitions, instance: dg.DagsterInstance,
                  if resolver.get_status(key, p) in wanted}
         if stale:
             per_partition[key] = stale
-    # Dagster already reports the downstream of a stale partition as stale (cause DEPENDENCIES)
+    # Dagster reports staleness one hop at a time (a partition goes stale once its upstream has
+    # a new data version); the downstream of a stale partition within the selection goes stale
+    # as soon as that reruns, so it joins the same plan (same partition, or the fan-in assets).
+    changed = True
+    while changed:
+        changed = False
+        for key in list(per_partition) + list(unpartitioned):
+            for child in graph.get(key).child_keys:
+                if child not in keys:
+                    continue
+                if graph.get(child).partitions_def is None:
+                    if child not in unpartitioned:
+                        unpartitioned.add(child)
+                        changed = True
+                elif key in per_partition:
+                    before = len(per_partition.get(child, ()))
+                    per_partition.setdefault(child, set()).update(per_partition[key])
+                    changed |= len(per_partition[child]) != before
     return plan_runs(defs, set(per_partition) | unpartitioned, per_partition=per_partition)
 
 
