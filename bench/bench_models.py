@@ -41,6 +41,8 @@ def main() -> str:
     networks: dict[str, torch.nn.Module] = {}
     normalisations: dict[int, models.Normalisation] = {}
     normalised = {}
+    warm_inputs, warm_targets = _samples(4096, 1, seed=99)      # untimed: torch's first-call setup
+    models.train_network("mdn", 1, warm_inputs, warm_targets, dataclasses.replace(config, epochs=1))
     for n_frames in models.FRAMES:
         inputs, targets = _samples(N_TRAIN, n_frames, seed=n_frames)
         norm = normalisations[n_frames] = models.Normalisation.fit(inputs, targets)
