@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import dagster as dg
@@ -15,6 +14,7 @@ from r3_assets import logs, release
 from r3_assets.learning import build_learning_assets, training_config
 from r3_assets.automation import build_new_logs_sensor, build_nightly_schedule
 from r3_assets.checks import ingest_checks, learning_checks, perception_checks
+from r3_assets.deployment import executor_for
 from r3_assets.raw import build_raw_logs
 from r3_assets.resources import Dataset, RawLogs, ReleaseSource
 from r3_assets.settings import Settings, load_settings
@@ -66,7 +66,7 @@ def build_definitions(settings: Settings | None = None,
         assets=assets, asset_checks=build_checks(), resources=resources,
         schedules=[build_nightly_schedule(assets, resources)],
         sensors=[build_new_logs_sensor(logs_chain, observe=not settings.simulate)],
-        executor=dg.multiprocess_executor.configured({"max_concurrent": os.cpu_count() or 2}),
+        executor=executor_for(settings),
     )
 
 

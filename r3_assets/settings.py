@@ -8,6 +8,8 @@
 | ``R3_SEED`` | simulator seed | ``0`` |
 | ``R3_RELEASE`` | the R3 light release: its ``dataset/`` folder or the ``.tar.gz`` | ``../shared/data/r3-light.tar.gz`` |
 | ``R3_TRAINING`` | training preset: ``full`` (SPEC section 7) or ``quick`` (few epochs, for tests) | ``full`` |
+| ``R3_DEPLOYMENT`` | ``local`` (multiprocess executor) or ``cluster`` (Celery workers, see ``r3_assets.deployment``) | ``local`` |
+| ``R3_BROKER`` | Celery broker and result backend URL for ``cluster`` | ``redis://127.0.0.1:56379/0`` |
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+DEFAULT_BROKER = "redis://127.0.0.1:56379/0"
 
 
 @dataclass(frozen=True)
@@ -27,6 +30,8 @@ class Settings:
     seed: int
     release_path: str
     training: str
+    deployment: str = "local"
+    broker: str = DEFAULT_BROKER
 
     @property
     def simulate(self) -> bool:
@@ -42,6 +47,9 @@ def load_settings() -> Settings:
     training = os.environ.get("R3_TRAINING", "full")
     if training not in ("full", "quick"):
         raise ValueError(f"R3_TRAINING={training!r}: expected full or quick")
+    deployment = os.environ.get("R3_DEPLOYMENT", "local")
+    if deployment not in ("local", "cluster"):
+        raise ValueError(f"R3_DEPLOYMENT={deployment!r}: expected local or cluster")
     return Settings(
         data_root=os.environ.get("R3_DATA", "./data"),
         raw_folder=os.environ.get("R3_RAW") or None,
@@ -50,4 +58,6 @@ def load_settings() -> Settings:
         release_path=os.environ.get("R3_RELEASE",
                                     str(REPO.parent / "shared" / "data" / "r3-light.tar.gz")),
         training=training,
+        deployment=deployment,
+        broker=os.environ.get("R3_BROKER", DEFAULT_BROKER),
     )

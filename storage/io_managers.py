@@ -16,7 +16,8 @@ import pyarrow as pa
 
 from r3_ops.schemas import TABLE_SCHEMAS
 from storage.layout import DataRoot
-from storage.parquet import (TableStream, read_bytes, partition_files, scan_partitions,
+from storage.parquet import (TableStream, committed_partition, read_bytes, partition_files,
+                             scan_partitions,
                              write_bytes_atomic, write_partition, write_table_atomic)
 
 
@@ -79,7 +80,7 @@ class ParquetIOManager(dg.ConfigurableIOManager):
         if not context.has_asset_partitions:
             path = root.result_path(source, f"{table}.parquet")
             read_bytes(root, path)  # clear error when missing
-            return pl.scan_parquet(root.uri_of(path))
+            return pl.scan_parquet(root.uri_of(path), storage_options=root.storage_options)
         keys = list(context.asset_partition_keys)
         if context.has_partition_key:
             present = keys  # one mapped partition: it must exist
@@ -98,13 +99,14 @@ class ParquetIOManager(dg.ConfigurableIOManager):
         if schema is None:
             schema = pa.schema([])
             for key in present:
-                names = partition_files(root, source, table, key)
-                if names is None:
+                committed = committed_partition(root, source, table, key)
+                if committed is None:
                     raise FileNotFoundError(f"{source}/{table} partition {key!r} has not "
                                             f"been materialized under {root.uri}")
+                directory, names = committed
                 if names:
-                    directory = root.partition_dir(source, table, key)
-                    schema = pl.scan_parquet(f"{root.uri_of(directory)}/{names[0]}") \
+                    schema = pl.scan_parquet(f"{root.uri_of(directory)}/{names[0]}",
+                                             storage_options=root.storage_options) \
                         .collect_schema().to_arrow()
                     break
         return scan_partitions(root, source, table, present, schema)

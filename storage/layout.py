@@ -9,6 +9,15 @@
 
 ``root`` is a URI: a local folder (default ``./data``, overridable by ``R3_DATA``) or any
 filesystem pyarrow knows (``s3://bucket/prefix``). Nothing here knows an algorithm.
+
+Object stores (``s3://``): credentials and region come from the usual ``AWS_*`` variables;
+``AWS_ENDPOINT_URL`` (e.g. ``http://127.0.0.1:9000``) points at a non-AWS server (MinIO, Ceph,
+moto). There a partition is not a folder that gets renamed (object stores cannot rename
+atomically) but a unique version prefix plus a manifest object written last
+(:mod:`storage.parquet`):
+
+    <root>/.objects/<source>/<table>/<hive>/<version>/scenario=<scenario>/part-0.parquet
+    <root>/<source>/<table>/<hive>/_manifest.json                     the committed version
 """
 
 from __future__ import annotations
@@ -45,9 +54,33 @@ class DataRoot:
         return self._resolve()[1]
 
     def _resolve(self) -> tuple[pafs.FileSystem, str]:
+        if self.uri.startswith("s3://"):
+            endpoint = os.environ.get("AWS_ENDPOINT_URL")
+            if not endpoint:
+                return pafs.FileSystem.from_uri(self.uri)
+            scheme, _, host = endpoint.partition("://")
+            return (pafs.S3FileSystem(endpoint_override=host, scheme=scheme,
+                                      region=os.environ.get("AWS_DEFAULT_REGION", "us-east-1")),
+                    self.uri[len("s3://"):].rstrip("/"))
         if "://" in self.uri:
             return pafs.FileSystem.from_uri(self.uri)
         return pafs.LocalFileSystem(), str(Path(self.uri).resolve())
+
+    @property
+    def storage_options(self) -> dict[str, str] | None:
+        """polars' ``storage_options`` for this root (None for a local folder): the endpoint
+        override and credentials of :meth:`_resolve`."""
+        if not self.uri.startswith("s3://"):
+            return None
+        names = {"AWS_ENDPOINT_URL": "aws_endpoint_url", "AWS_ACCESS_KEY_ID": "aws_access_key_id",
+                 "AWS_SECRET_ACCESS_KEY": "aws_secret_access_key",
+                 "AWS_DEFAULT_REGION": "aws_region"}
+        options = {option: os.environ[name] for name, option in names.items()
+                   if os.environ.get(name)}
+        options.setdefault("aws_region", "us-east-1")
+        if options.get("aws_endpoint_url", "").startswith("http://"):
+            options["aws_allow_http"] = "true"
+        return options
 
     @property
     def is_local(self) -> bool:

@@ -5,6 +5,13 @@ of whole frames for frame-batched input); the staged directory then replaces the
 rename. A run killed half way leaves the previous good partition in place and only a stale
 staging folder behind (swept on later writes). The table folders hold nothing but Parquet, so
 ``polars.scan_parquet(<table folder>, hive_partitioning=True)`` reads them directly.
+
+On an object store (``s3://`` roots) nothing can be renamed atomically, so a partition is
+committed differently: its files go under a fresh version prefix
+``<root>/.objects/<source>/<table>/<hive>/<version>/`` and a small manifest object
+``<partition folder>/_manifest.json`` naming the version and its files is written last (one PUT,
+atomic). Readers follow the manifest; a writer killed before it leaves only unreferenced
+objects, and the previous version's objects are deleted after the new manifest is in place.
 """
 
 from __future__ import annotations
@@ -72,9 +79,12 @@ def write_partition(root: DataRoot, source: str, table: str, partition_key: str,
     replaced. ``scenarios`` names scenarios that must get a file even when they have no rows.
     """
     fs = root.filesystem
-    _sweep_staging(root)
     token = f"{int(time.time())}-{uuid.uuid4().hex[:12]}"
-    stage = root.staging_dir(token)
+    if root.is_local:
+        _sweep_staging(root)
+        stage = root.staging_dir(token)
+    else:
+        stage = _version_dir(root, source, table, partition_key, token)
     fs.create_dir(stage, recursive=True)
     files: dict[str, str] = {}
     rows = 0
@@ -115,7 +125,10 @@ def write_partition(root: DataRoot, source: str, table: str, partition_key: str,
                                filesystem=fs, **options)
         size = sum(fs.get_file_info(f"{stage}/{f}").size for f in files.values())
         target = root.partition_dir(source, table, partition_key)
-        _replace_dir(fs, stage, target, root.staging_dir(f"{token}-old"))
+        if root.is_local:
+            _replace_dir(fs, stage, target, root.staging_dir(f"{token}-old"))
+        else:
+            _commit_manifest(root, target, token, sorted(files.values()))
     except BaseException:
         if writer is not None:
             writer.close()
@@ -123,6 +136,57 @@ def write_partition(root: DataRoot, source: str, table: str, partition_key: str,
         raise
     return WrittenPartition(path=root.uri_of(target), rows=rows, bytes=size,
                             scenarios=tuple(sorted(files)), files=tuple(sorted(files.values())))
+
+
+MANIFEST = "_manifest.json"
+
+
+def _version_dir(root: DataRoot, source: str, table: str, partition_key: str,
+                 token: str) -> str:
+    """Object stores: the prefix holding one written version of a partition."""
+    hive = root.partition_dir(source, table, partition_key)[len(root.base.rstrip("/")) + 1:]
+    return root.path(".objects", hive, token)
+
+
+def _read_manifest(root: DataRoot, directory: str) -> dict | None:
+    fs = root.filesystem
+    path = f"{directory}/{MANIFEST}"
+    if not _exists(fs, path):
+        return None
+    with fs.open_input_stream(path) as stream:
+        return json.loads(stream.read())
+
+
+def _commit_manifest(root: DataRoot, target: str, token: str, files: list[str]) -> None:
+    """Point the partition at version ``token`` (one object write), then drop the old one."""
+    fs = root.filesystem
+    previous = _read_manifest(root, target)
+    base = root.base.rstrip("/")
+    version = f"{base}/.objects/{target[len(base) + 1:]}/{token}"
+    manifest = {"version": token, "prefix": version[len(base) + 1:], "files": files}
+    with fs.open_output_stream(f"{target}/{MANIFEST}") as out:
+        out.write(json.dumps(manifest).encode())
+    if previous is not None and previous["version"] != token:
+        old = root.path(previous["prefix"])
+        if _exists(fs, old):
+            fs.delete_dir(old)
+
+
+def committed_partition(root: DataRoot, source: str, table: str,
+               partition_key: str) -> tuple[str, list[str]] | None:
+    """(folder, file names relative to it) of a committed partition, or None."""
+    fs = root.filesystem
+    directory = root.partition_dir(source, table, partition_key)
+    if not root.is_local:
+        manifest = _read_manifest(root, directory)
+        if manifest is None:
+            return None
+        return root.path(manifest["prefix"]), list(manifest["files"])
+    if not _exists(fs, directory):
+        return None
+    infos = fs.get_file_info(pafs.FileSelector(directory, recursive=True))
+    return directory, sorted(i.path[len(directory) + 1:] for i in infos
+                             if i.type == pafs.FileType.File and i.path.endswith(".parquet"))
 
 
 def _exists(fs: pafs.FileSystem, path: str) -> bool:
@@ -157,13 +221,8 @@ def partition_files(root: DataRoot, source: str, table: str,
                     partition_key: str) -> list[str] | None:
     """The Parquet files of a committed partition (relative to its folder), or None when the
     partition was never written."""
-    fs = root.filesystem
-    directory = root.partition_dir(source, table, partition_key)
-    if not _exists(fs, directory):
-        return None
-    infos = fs.get_file_info(pafs.FileSelector(directory, recursive=True))
-    return sorted(i.path[len(directory) + 1:] for i in infos
-                  if i.type == pafs.FileType.File and i.path.endswith(".parquet"))
+    committed = committed_partition(root, source, table, partition_key)
+    return None if committed is None else committed[1]
 
 
 def scan_partitions(root: DataRoot, source: str, table: str, partition_keys: Iterable[str],
@@ -172,11 +231,11 @@ def scan_partitions(root: DataRoot, source: str, table: str, partition_keys: Ite
     hazards added). A partition never written raises ``FileNotFoundError`` naming it."""
     files: list[str] = []
     for key in partition_keys:
-        names = partition_files(root, source, table, key)
-        if names is None:
+        committed = committed_partition(root, source, table, key)
+        if committed is None:
             raise FileNotFoundError(f"{source}/{table} partition {key!r} has not been "
                                     f"materialized under {root.uri}")
-        directory = root.partition_dir(source, table, key)
+        directory, names = committed
         files += [root.uri_of(f"{directory}/{name}") for name in names]
     empty = pl.from_arrow(schema.empty_table())
     if not files:
@@ -184,12 +243,18 @@ def scan_partitions(root: DataRoot, source: str, table: str, partition_keys: Ite
     return pl.scan_parquet(files, hive_partitioning=True, schema=empty.schema,
                            hive_schema={"location": pl.String, "road_type": pl.String,
                                         "hazards": pl.String, "scenario": pl.String},
-                           missing_columns="insert", extra_columns="ignore")
+                           missing_columns="insert", extra_columns="ignore",
+                           storage_options=root.storage_options)
 
 
 def write_bytes_atomic(root: DataRoot, path: str, payload: bytes) -> None:
-    """Write a whole file under a temporary name, then rename it into place."""
+    """Write a whole file under a temporary name, then rename it into place (an object store
+    writes the object in one go instead: it becomes visible only when complete)."""
     fs = root.filesystem
+    if not root.is_local:
+        with fs.open_output_stream(path) as out:
+            out.write(payload)
+        return
     parent = path.rsplit("/", 1)[0]
     fs.create_dir(parent, recursive=True)
     temporary = f"{path}.tmp-{uuid.uuid4().hex[:8]}"

@@ -1,0 +1,24 @@
+# Cluster instance ($DAGSTER_HOME/dagster.yaml with R3_DEPLOYMENT=cluster): runs, events and
+# schedules in PostgreSQL (R3_POSTGRES_URL, e.g. postgresql+psycopg2://r3@127.0.0.1:55432/r3); runs
+# launched from the UI, sensors and schedules wait in a queue that the daemon drains.
+telemetry:
+  enabled: false
+storage:
+  postgres:
+    postgres_url:
+      env: R3_POSTGRES_URL
+run_coordinator:
+  module: dagster.core.run_coordinator
+  class: QueuedRunCoordinator
+concurrency:
+  runs:
+    # one backfill run per partition: at most four run processes at once (each one mostly
+    # waits for its Celery steps), at most two of them from the same backfill
+    max_concurrent_runs: 4
+    tag_concurrency_limits:
+      - key: "dagster/backfill"
+        limit: 2
+  pools:
+    # heavy steps (simulation, ingest, detection, training: pool "heavy") at most two at once
+    # across all workers
+    default_limit: 2

@@ -1,0 +1,172 @@
+"""What ``R3_DEPLOYMENT=cluster`` changes: the executor, the instance, how a backfill is run.
+
+``local`` (default): the multiprocess executor, the instance in ``$DAGSTER_HOME`` (SQLite,
+``deploy/dagster.yaml``), data under a local folder.
+
+``cluster``: every step is a Celery task (``dagster-celery``'s ``celery_executor``) on a Redis
+broker (``R3_BROKER``, result backend the same URL), picked up by however many workers listen on
+the ``dagster`` queue (``deploy/cluster/cluster.sh up`` starts two on this machine); run and
+event storage in PostgreSQL with a queued run coordinator (``deploy/cluster/dagster.yaml``,
+``R3_POSTGRES_URL``); data anywhere ``storage.layout.DataRoot`` reaches (a shared folder or
+``s3://bucket/prefix`` with ``AWS_ENDPOINT_URL`` for non-AWS servers).
+
+A worker rebuilds the job from the submitting process's :class:`Settings` (they travel inside
+the reconstructable job pointer, see :func:`reconstructable_job`), so workers need only the code
+and the broker / database URLs, not the same environment as the submitter.
+
+Partitions of one backfill are separate runs (one per partition, as ``r3 materialize`` plans
+them); :func:`run_backfill` submits up to ``parallel`` of them at once so their steps occupy
+several workers together. The assets themselves are the same in both modes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Sequence
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import dagster as dg
+
+from r3_assets.settings import Settings
+
+REPO = Path(__file__).resolve().parents[1]
+CLUSTER_DIR = REPO / "deploy" / "cluster"
+CLUSTER_INSTANCE_YAML = CLUSTER_DIR / "dagster.yaml"
+CELERY_QUEUE = "dagster"
+
+
+def celery_config(broker: str) -> dict:
+    """Celery settings shared by the executor and the workers (``dagster_celery_config``):
+    broker and result backend ``broker``, one task prefetched per worker process (a long step
+    must not hold back queued ones)."""
+    return {"broker_url": broker, "result_backend": broker, "worker_prefetch_multiplier": 1,
+            "task_default_queue": CELERY_QUEUE,
+            # a result must outlive the longest run that waits for it (seconds)
+            "result_expires": 7 * 24 * 3600,
+            "broker_connection_retry_on_startup": True}
+
+
+def executor_for(settings: Settings) -> dg.ExecutorDefinition:
+    """The executor of ``settings.deployment``: multiprocess (one process per step, at most one
+    per core) or Celery on ``settings.broker``."""
+    if settings.deployment == "local":
+        import os
+
+        return dg.multiprocess_executor.configured({"max_concurrent": os.cpu_count() or 2})
+    if settings.deployment == "cluster":
+        from dagster_celery import celery_executor
+
+        config = celery_config(settings.broker)
+        source = {k: v for k, v in config.items() if k not in ("broker_url", "result_backend")}
+        return celery_executor.configured({"broker": settings.broker, "backend": settings.broker,
+                                           "config_source": source})
+    raise ValueError(f"deployment {settings.deployment!r}: expected local or cluster")
+
+
+def cluster_definitions(**fields) -> dg.Definitions:
+    """The definitions built from ``Settings(**fields)`` (the target of the reconstructable
+    pointer a Celery worker loads; call :func:`reconstructable_job` instead)."""
+    from r3_assets.definitions import build_definitions
+
+    return build_definitions(Settings(**fields))
+
+
+def reconstructable_job(settings: Settings) -> dg.ReconstructableJob:
+    """The asset job as a pointer a worker process can rebuild: module, function and these
+    settings (so a worker needs no environment of its own beyond the URLs)."""
+    import os
+
+    from dagster._core.code_pointer import CustomPointer, ModuleCodePointer
+    from dagster._core.definitions.reconstruct import ReconstructableRepository
+
+    pointer = CustomPointer(
+        ModuleCodePointer(__name__, cluster_definitions.__name__, working_directory=os.getcwd()),
+        [], [[k, v] for k, v in dataclasses.asdict(settings).items()])
+    return ReconstructableRepository(pointer).get_reconstructable_job("__ASSET_JOB")
+
+
+def instance_yaml(deployment: str) -> Path:
+    """The ``dagster.yaml`` template of a deployment (copy it into ``$DAGSTER_HOME``)."""
+    if deployment not in ("local", "cluster"):
+        raise ValueError(f"deployment {deployment!r}: expected local or cluster")
+    return REPO / "deploy" / "dagster.yaml" if deployment == "local" else CLUSTER_INSTANCE_YAML
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """One run of a backfill."""
+
+    partition_key: str | None
+    asset_keys: tuple[str, ...]
+    run_id: str
+    success: bool
+    seconds: float
+
+
+def _execute(settings: Settings, instance_ref, step, tags: dict) -> RunOutcome:
+    """One run (in a child process: Dagster's run orchestration is not thread-safe)."""
+    started = time.perf_counter()
+    run_tags = dict(tags)
+    if step.partition_key is not None:
+        run_tags["dagster/partition"] = step.partition_key
+    with dg.DagsterInstance.from_ref(instance_ref) as instance, \
+            dg.execute_job(reconstructable_job(settings), instance, tags=run_tags,
+                           asset_selection=list(step.asset_keys), raise_on_error=False) as result:
+        return RunOutcome(step.partition_key, tuple(k.to_user_string() for k in step.asset_keys),
+                          result.run_id, result.success, time.perf_counter() - started)
+
+
+def run_backfill(settings: Settings, instance: dg.DagsterInstance, selection: str | None = None,
+                 partitions: Sequence[str] | None = None, parallel: int = 2,
+                 echo: Callable[[str], None] = print) -> list[RunOutcome]:
+    """Materialize a selection as a backfill: one run per partition (``r3 materialize``'s plan),
+    up to ``parallel`` runs at once, then the unpartitioned assets in one run; each run's steps
+    go to ``settings.deployment``'s executor. Stops before the unpartitioned run when a
+    partition failed. Returns every run's outcome, in plan order."""
+    from r3_assets.definitions import build_definitions
+    from r3_assets.materialize import plan_runs, resolve_selection
+
+    if parallel < 1:
+        raise ValueError(f"parallel={parallel}: expected at least 1")
+    defs = build_definitions(settings)
+    plan = plan_runs(defs, resolve_selection(defs, selection), partitions)
+    partitioned = [s for s in plan if s.partition_key is not None]
+    rest = [s for s in plan if s.partition_key is None]
+    tags = {"r3/cli": "backfill", "r3/deployment": settings.deployment}
+    outcomes: list[RunOutcome] = []
+
+    def report(outcome: RunOutcome) -> RunOutcome:
+        status = "ok" if outcome.success else "FAILED"
+        echo(f"{outcome.partition_key or '(all partitions)'}: {', '.join(outcome.asset_keys)} "
+             f"... {status} ({outcome.seconds:.1f} s, run {outcome.run_id[:8]})")
+        return outcome
+
+    ref = instance.get_ref()
+    with ProcessPoolExecutor(max_workers=parallel,
+                             mp_context=multiprocessing.get_context("fork")) as pool:
+        futures = [pool.submit(_execute, settings, ref, step, tags) for step in partitioned]
+        outcomes += [report(f.result()) for f in futures]
+        if all(o.success for o in outcomes):
+            outcomes += [report(pool.submit(_execute, settings, ref, step, tags).result())
+                         for step in rest]
+    return outcomes
+
+
+def step_workers(instance: dg.DagsterInstance, run_id: str) -> dict[str, str]:
+    """Step key -> the Celery worker (``name@host``) that executed it, from the run's engine
+    events (empty for runs not executed by Celery)."""
+    records = instance.get_records_for_run(
+        run_id, of_type=dg.DagsterEventType.ENGINE_EVENT).records
+    workers: dict[str, str] = {}
+    for record in records:
+        event = record.event_log_entry.dagster_event
+        data = event.event_specific_data if event else None
+        metadata = getattr(data, "metadata", None) or {}
+        worker = metadata.get("Celery worker")
+        if worker is not None and event.step_key:
+            workers[event.step_key] = str(getattr(worker, "value", worker))
+    return workers
