@@ -220,7 +220,7 @@ def test_worker_killed_mid_step_fails_the_run_without_partial_output_and_a_rerun
 
 @pytest.fixture()
 def s3_endpoint(monkeypatch):
-    """moto's S3 server on loopback with bucket ``r3``, the AWS variables pointing at it."""
+    """moto's S3 server on loopback with bucket ``r3-data``, the AWS variables pointing at it."""
     import pyarrow.fs as pafs
 
     port = _free_port()
@@ -242,8 +242,8 @@ def s3_endpoint(monkeypatch):
                     raise
                 time.sleep(0.2)
         pafs.S3FileSystem(endpoint_override=f"127.0.0.1:{port}", scheme="http",
-                          allow_bucket_creation=True).create_dir("r3")
-        yield "s3://r3/data"
+                          allow_bucket_creation=True).create_dir("r3-data")
+        yield "s3://r3-data/data"
     finally:
         server.terminate()
         server.wait(timeout=30)
