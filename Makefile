@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 export DAGSTER_HOME ?= $(CURDIR)/.dagster
 export R3_DATA ?= $(CURDIR)/data
 
-.PHONY: install demo test bench ui clean
+.PHONY: install demo test bench ui clean cluster-up cluster-down
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,12 @@ bench: install  ## benchmarks, written to bench/results.md
 
 ui: install  ## the Dagster UI on 127.0.0.1:3000
 	$(BIN)/dagster dev -h 127.0.0.1 -p 3000 -w workspace.yaml
+
+cluster-up: install  ## PostgreSQL, Redis and two Celery workers on loopback (state in .cluster/)
+	deploy/cluster/cluster.sh up
+
+cluster-down:  ## stop them (data kept in .cluster/)
+	deploy/cluster/cluster.sh down
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -170,3 +170,26 @@ def step_workers(instance: dg.DagsterInstance, run_id: str) -> dict[str, str]:
         if worker is not None and event.step_key:
             workers[event.step_key] = str(getattr(worker, "value", worker))
     return workers
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m r3_assets.deployment [--select S] [--partition K ...] [--parallel N]``: a
+    backfill with the environment's settings (``R3_DEPLOYMENT`` etc.) into ``$DAGSTER_HOME``."""
+    import argparse
+
+    from r3_assets.settings import load_settings
+
+    parser = argparse.ArgumentParser(prog="python -m r3_assets.deployment",
+                                     description=run_backfill.__doc__)
+    parser.add_argument("--select", default=None, help="asset selection (as r3 materialize)")
+    parser.add_argument("--partition", action="append", default=None, help="partition key(s)")
+    parser.add_argument("--parallel", type=int, default=2, help="partition runs at once")
+    args = parser.parse_args(argv)
+    with dg.DagsterInstance.get() as instance:
+        outcomes = run_backfill(load_settings(), instance, args.select, args.partition,
+                                args.parallel)
+    return 0 if outcomes and all(o.success for o in outcomes) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
