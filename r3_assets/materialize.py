@@ -16,6 +16,10 @@ from dataclasses import dataclass
 import dagster as dg
 
 
+QUIET = {"loggers": {"console": {"config": {"log_level": "INFO"}}}}
+"""Console logging of in-process runs: the stages' own progress lines, not Dagster's events."""
+
+
 @dataclass(frozen=True)
 class Step:
     """One run: some assets, for one partition (or unpartitioned)."""
@@ -173,7 +177,7 @@ def materialize(defs: dg.Definitions, instance: dg.DagsterInstance,
         started = time.perf_counter()
         result = dg.materialize(assets, selection=list(step.asset_keys), instance=instance,
                                 partition_key=step.partition_key, resources=resources,
-                                raise_on_error=False,
+                                raise_on_error=False, run_config=QUIET,
                                 tags={"r3/cli": "materialize"})
         elapsed = time.perf_counter() - started
         status = "ok" if result.success else "FAILED"

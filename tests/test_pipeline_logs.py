@@ -259,17 +259,26 @@ def test_ui_draws_both_chains_and_partitions(tiny_pipeline, release_archive):
                       "--disable-background-networking", "--disable-component-update",
                       "--disable-sync"])
             page = browser.new_page(viewport={"width": 1800, "height": 1100})
-            page.goto(f"{base}/asset-groups", wait_until="networkidle", timeout=120_000)
-            for name in ("raw_logs", "metric_table", "point_clouds", "object_lists", "features"):
-                page.get_by_text(name, exact=True).first.wait_for(timeout=60_000)
-            page.screenshot(path=str(out / "ui_lineage.png"), full_page=True)
-            text = page.inner_text("body")
-            assert text.count("metric_table") >= 2  # both chains' tables are drawn
+            chains = {"logs": ("raw_logs", "point_clouds", "ego_states", "object_lists",
+                               "tracks", "features", "models", "scores", "metric_table"),
+                      "release": ("ego_states", "tracks", "features", "models", "scores",
+                                  "metric_table")}
+            for source, names in chains.items():
+                page.goto(f"{base}/assets/{source}/metric_table?view=lineage"
+                          f"&lineageScope=upstream&lineageDepth=12",
+                          wait_until="networkidle", timeout=120_000)
+                skip = page.get_by_role("button", name="Skip")  # first-visit community dialog
+                if skip.count():
+                    skip.first.click()
+                for name in names:
+                    page.get_by_text(name, exact=True).first.wait_for(timeout=60_000)
+                page.screenshot(path=str(out / f"ui_lineage_{source}.png"))
 
             page.goto(f"{base}/assets/logs/point_clouds?view=partitions",
                       wait_until="networkidle", timeout=120_000)
             page.get_by_text("fmtc/crossroad/near_collision").first.wait_for(timeout=60_000)
-            page.screenshot(path=str(out / "ui_partitions.png"), full_page=True)
+            assert "Materialized (13)" in page.inner_text("body")
+            page.screenshot(path=str(out / "ui_partitions.png"))
             browser.close()
     finally:
         server.terminate()
