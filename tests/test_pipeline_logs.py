@@ -188,6 +188,24 @@ def test_stale_rebuild_after_a_tracker_change_reruns_tracks_and_downstream_only(
     assert stale_plan(changed, instance, TINY_SELECTION) == []
 
 
+
+def test_models_go_stale_when_one_expert_partition_changes(tiny_pipeline):
+    """The models read all 13 partitions of features (below Dagster's 100-partition limit for
+    staleness), so re-materializing one expert partition makes them stale."""
+    from dagster import AssetKey
+
+    from r3_assets.materialize import stale_plan
+
+    instance = tiny_pipeline["instance"]
+    defs = tiny_pipeline["defs"]
+    assert stale_plan(defs, instance, "logs/models") == []
+    lines: list[str] = []
+    assert materialize(defs, instance, selection="logs/features",
+                       partitions=["urban/any/expert"], echo=lines.append), lines
+    plan = stale_plan(defs, instance, "logs/models")
+    assert [step.asset_keys for step in plan] == [(AssetKey(["logs", "models"]),)]
+
+
 CHAIN_EDGES = [
     ("raw_logs", "logs/point_clouds"), ("raw_logs", "logs/ego_states"),
     ("raw_logs", "logs/ground_truth"), ("logs/point_clouds", "logs/object_lists"),

@@ -11,7 +11,7 @@ from r3_assets.materialize import materialize
 from r3_assets.settings import Settings
 from r3_ops.categories import CATEGORY_NAMES
 
-PARTITIONS = ["highway/any/expert", "fmtc/straight/dangerous_lane_changing+near_collision",
+PARTITIONS = ["unknown/any/expert", "fmtc/straight/dangerous_lane_changing+near_collision",
               "fmtc/crossroad/unstable_driving"]
 
 
@@ -28,7 +28,7 @@ def test_release_chain_materializes_to_a_metric_table(tmp_path, release_archive,
 
     ego = pl.scan_parquet(tmp_path / "data/release/ego_states", hive_partitioning=True)
     frames = ego.group_by("hazards").agg(pl.len()).collect()
-    assert dict(frames.iter_rows()) == {"expert": 9000, "dangerous_lane_changing+near_collision": 860,
+    assert dict(frames.iter_rows()) == {"expert": 2200, "dangerous_lane_changing+near_collision": 860,
                                         "unstable_driving": 1380}
 
     table = pl.read_parquet(tmp_path / "data/release/metric_table.parquet")
