@@ -22,9 +22,10 @@ several workers together. The assets themselves are the same in both modes.
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
+import os
 import time
 from collections.abc import Callable, Sequence
-import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,8 +55,6 @@ def executor_for(settings: Settings) -> dg.ExecutorDefinition:
     """The executor of ``settings.deployment``: multiprocess (one process per step, at most one
     per core) or Celery on ``settings.broker``."""
     if settings.deployment == "local":
-        import os
-
         return dg.multiprocess_executor.configured({"max_concurrent": os.cpu_count() or 2})
     if settings.deployment == "cluster":
         from dagster_celery import celery_executor
@@ -78,8 +77,6 @@ def cluster_definitions(**fields) -> dg.Definitions:
 def reconstructable_job(settings: Settings) -> dg.ReconstructableJob:
     """The asset job as a pointer a worker process can rebuild: module, function and these
     settings (so a worker needs no environment of its own beyond the URLs)."""
-    import os
-
     from dagster._core.code_pointer import CustomPointer, ModuleCodePointer
     from dagster._core.definitions.reconstruct import ReconstructableRepository
 
