@@ -142,6 +142,14 @@ def run_backfill(settings: Settings, instance: dg.DagsterInstance, selection: st
              f"... {status} ({outcome.seconds:.1f} s, run {outcome.run_id[:8]})")
         return outcome
 
+    # create the instance's pool limits before runs start together (two runs creating the same
+    # pool row at once violate its unique key in PostgreSQL)
+    # (initializing an existing one fails the same way, hence the check)
+    job = reconstructable_job(settings).get_definition()
+    storage = instance.event_log_storage
+    for pool_name in sorted({getattr(n, "pool", None) for n in job.all_node_defs} - {None}):
+        if pool_name not in storage.get_concurrency_keys():
+            storage.initialize_concurrency_limit_to_default(pool_name)
     ref = instance.get_ref()
     with ProcessPoolExecutor(max_workers=parallel,
                              mp_context=multiprocessing.get_context("fork")) as pool:

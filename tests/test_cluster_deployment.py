@@ -171,7 +171,7 @@ def test_worker_killed_mid_step_fails_the_run_without_partial_output_and_a_rerun
 
     root = tmp_path / "data"
     settings = _cluster_settings(local_chain, cluster, root)
-    key = PARTITIONS[0]
+    key = PARTITIONS[-1]  # the larger of the two (more points to write)
     target = Path(DataRoot(str(root)).partition_dir("logs", "point_clouds", key))
     started = time.time()
     with ThreadPoolExecutor(1) as pool:
@@ -179,19 +179,25 @@ def test_worker_killed_mid_step_fails_the_run_without_partial_output_and_a_rerun
                              lambda line: None)
         victim = None
         deadline = time.time() + 240
+        # the worker that took the ingest step (its engine event precedes the step) ...
         while victim is None and time.time() < deadline and not future.done():
             runs = [r for r in cluster_instance.get_runs(limit=3)
                     if r.tags.get("dagster/partition") == key
                     and cluster_instance.get_run_record_by_id(r.run_id)
                     .create_timestamp.timestamp() >= started - 1]
-            staging = root / ".staging"
-            if runs and staging.exists() and any(staging.rglob("part-0.parquet")):
-                worker = step_workers(cluster_instance, runs[0].run_id).get("logs_ingest")
-                if worker is not None:
-                    victim = int(worker.split("@")[0].rsplit("-", 1)[1])
-                    break
+            worker = step_workers(cluster_instance, runs[0].run_id).get("logs_ingest") \
+                if runs else None
+            if worker is not None:
+                victim = int(worker.split("@")[0].rsplit("-", 1)[1])
             time.sleep(0.05)
-        assert victim is not None, "the ingest step was not seen writing"
+        assert victim is not None, "no worker took the ingest step"
+        # ... is killed once point clouds are being written into staging
+        staging = root / ".staging"
+        while time.time() < deadline and not future.done():
+            if staging.exists() and any(staging.rglob("part-0.parquet")):
+                break
+            time.sleep(0.01)
+        assert not target.exists(), "the ingest step finished before the kill"
         parent = int((cluster["state"] / f"worker-{victim}.pid").read_text())
         children = _children(parent)  # the prefork pool process executing the step
         assert children, "the worker has no pool process"
