@@ -191,7 +191,8 @@ def test_stale_rebuild_after_a_tracker_change_reruns_tracks_and_downstream_only(
 
 def test_models_go_stale_when_one_expert_partition_changes(tiny_pipeline):
     """The models read all 13 partitions of features (below Dagster's 100-partition limit for
-    staleness), so re-materializing one expert partition makes them stale."""
+    staleness), so new data in one expert partition makes them stale: here its raw logs are
+    simulated again (new files, new data version) and the partition rebuilt up to features."""
     from dagster import AssetKey
 
     from r3_assets.materialize import stale_plan
@@ -200,7 +201,7 @@ def test_models_go_stale_when_one_expert_partition_changes(tiny_pipeline):
     defs = tiny_pipeline["defs"]
     assert stale_plan(defs, instance, "logs/models") == []
     lines: list[str] = []
-    assert materialize(defs, instance, selection="logs/features",
+    assert materialize(defs, instance, selection="*logs/features",
                        partitions=["urban/any/expert"], echo=lines.append), lines
     plan = stale_plan(defs, instance, "logs/models")
     assert [step.asset_keys for step in plan] == [(AssetKey(["logs", "models"]),)]
