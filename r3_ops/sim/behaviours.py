@@ -32,6 +32,7 @@ change (code 2/3) ``signal_s`` before moving; abnormal lane changes switch the c
 
 from __future__ import annotations
 
+import abc
 import math
 from dataclasses import dataclass
 
@@ -109,7 +110,7 @@ def _stop_gap(world: World, front_s: float, v: float, t: float) -> float:
     return best
 
 
-class Behaviour:
+class Behaviour(abc.ABC):
     """Base class: places the ego, may add vehicles, then commands the ego each 50 Hz step."""
 
     name = "behaviour"
@@ -123,14 +124,16 @@ class Behaviour:
     def prepare(self, network: RoadNetwork) -> None:
         """Adjust the network before traffic exists (extra routes, light phases)."""
 
+    @abc.abstractmethod
     def initial_state(self, network: RoadNetwork) -> EgoState:
-        raise NotImplementedError
+        """The ego's state at t = 0."""
 
     def setup(self, world: World) -> None:
         """Add traffic and scripted vehicles."""
 
+    @abc.abstractmethod
     def command(self, world: World, t: float) -> Command:
-        raise NotImplementedError
+        """The ego's longitudinal and steering command at time ``t`` (s)."""
 
     def traffic_accel(self, world: World, t: float) -> np.ndarray | None:
         """Acceleration overrides for traffic (NaN = IDM), or None."""
