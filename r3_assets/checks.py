@@ -1,9 +1,11 @@
 """Asset checks on every table: schema, non-empty, finite values, value ranges, and frame counts
-against the source's summaries. Each is its own check so a failure shows by name in the UI."""
-
-from collections.abc import Callable, Mapping
+against the source's summaries or the upstream table. Each is its own named check, so a failure
+shows by name in the UI; the checks of one table run together in one step (one process in the
+multiprocess executor, one Celery task in the cluster), reading the table once."""
 
 import warnings
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
 
 import dagster as dg
 import polars as pl
@@ -15,81 +17,121 @@ from r3_assets.resources import RawLogs, ReleaseSource
 warnings.filterwarnings("ignore", message="Specifying a partitions_def on an AssetCheckSpec")
 
 
-def table_checks(key: list[str], schema: pa.Schema | None,
+@dataclass(frozen=True)
+class FrameCount:
+    """Frames of a table must equal what the source's summaries declare for the partition."""
+
+    resource_key: str
+    expected: Callable[[dg.AssetCheckExecutionContext], int]
+
+
+def _schema(table: pl.LazyFrame, schema: pa.Schema) -> dict:
+    actual = table.collect_schema()
+    expected = pl.from_arrow(schema.empty_table()).schema
+    problems = [f"{name}: missing" for name in expected if name not in actual]
+    problems += [f"{name}: {actual[name]} instead of {dtype}"
+                 for name, dtype in expected.items() if name in actual and actual[name] != dtype]
+    return {"passed": not problems, "metadata": {"problems": "\n".join(problems) or "none"}}
+
+
+def _non_empty(table: pl.LazyFrame, must_have_rows: bool) -> dict:
+    rows = table.select(pl.len()).collect().item()
+    return {"passed": rows > 0, "metadata": {"rows": rows},
+            "severity": dg.AssetCheckSeverity.ERROR if must_have_rows
+            else dg.AssetCheckSeverity.WARN}
+
+
+def _finite(table: pl.LazyFrame) -> dict:
+    floats = [n for n, t in table.collect_schema().items() if t.is_float()]
+    if not floats:
+        return {"passed": True, "metadata": {"columns": 0}}
+    bad = table.select([(~pl.col(c).is_finite()).sum().alias(c) for c in floats]).collect()
+    offenders = {c: int(bad[c][0]) for c in floats if bad[c][0]}
+    return {"passed": not offenders, "metadata": {"non_finite": dg.MetadataValue.json(offenders)}}
+
+
+def _value_ranges(table: pl.LazyFrame, ranges: Mapping[str, tuple[float, float]]) -> dict:
+    out = table.select([((pl.col(c) < low) | (pl.col(c) > high)).sum().alias(c)
+                        for c, (low, high) in ranges.items()]).collect()
+    offenders = {c: int(out[c][0]) for c in ranges if out[c][0]}
+    return {"passed": not offenders,
+            "metadata": {"out_of_range": dg.MetadataValue.json(offenders)}}
+
+
+def _frames(table: pl.LazyFrame) -> int:
+    return table.select(pl.struct("scenario", "frame").n_unique()).collect().item()
+
+
+def table_checks(key: list[str], schema: pa.Schema | None = None,
                  value_ranges: Mapping[str, tuple[float, float]] | None = None,
-                 must_have_rows: bool = True,
-                 partitioned: bool = True) -> list[dg.AssetChecksDefinition]:
-    """Checks for one table asset: ``schema`` (columns and types), ``non_empty``, ``finite``
-    (no NaN/inf in float columns) and ``value_ranges`` (column -> (low, high), inclusive)."""
+                 must_have_rows: bool = True, partitioned: bool = True,
+                 frame_count: FrameCount | None = None,
+                 frames_match: tuple[list[str], str] | None = None) -> dg.AssetChecksDefinition:
+    """The checks of one table asset, evaluated together in one step (the table is read once):
+    ``schema`` (columns and types), ``non_empty`` (a warning only where ``must_have_rows`` is
+    False), ``finite`` (no NaN/inf in float columns), ``value_ranges`` (column -> (low, high),
+    inclusive), ``frame_count`` (frames vs the source's summaries) and
+    ``frames_match_<upstream>`` (distinct (scenario, frame) equal to the upstream table's;
+    ``frames_match = (upstream key, description)``)."""
     asset_key = dg.AssetKey(key)
-    partitions_def = categories if partitioned else None
-    checks = []
-
+    described: dict[str, str] = {}
     if schema is not None:
-        @dg.asset_check(asset=asset_key, name="schema", partitions_def=partitions_def,
-                        description="Columns and types equal the declared table schema.")
-        def schema_check(table: pl.LazyFrame) -> dg.AssetCheckResult:
-            actual = table.collect_schema()
-            expected = pl.from_arrow(schema.empty_table()).schema
-            problems = [f"{name}: missing" for name in expected if name not in actual]
-            problems += [f"{name}: {actual[name]} instead of {dtype}"
-                         for name, dtype in expected.items()
-                         if name in actual and actual[name] != dtype]
-            return dg.AssetCheckResult(passed=not problems,
-                                       metadata={"problems": "\n".join(problems) or "none"})
-        checks.append(schema_check)
-
-    @dg.asset_check(asset=asset_key, name="non_empty", partitions_def=partitions_def,
-                    description="The table has rows (a warning only where empty is possible).")
-    def non_empty(table: pl.LazyFrame) -> dg.AssetCheckResult:
-        rows = table.select(pl.len()).collect().item()
-        return dg.AssetCheckResult(
-            passed=rows > 0, metadata={"rows": rows},
-            severity=dg.AssetCheckSeverity.ERROR if must_have_rows else dg.AssetCheckSeverity.WARN)
-    checks.append(non_empty)
-
-    @dg.asset_check(asset=asset_key, name="finite", partitions_def=partitions_def,
-                    description="No NaN or infinite value in any float column.")
-    def finite(table: pl.LazyFrame) -> dg.AssetCheckResult:
-        floats = [n for n, t in table.collect_schema().items() if t.is_float()]
-        if not floats:
-            return dg.AssetCheckResult(passed=True, metadata={"columns": 0})
-        bad = table.select([(~pl.col(c).is_finite()).sum().alias(c) for c in floats]).collect()
-        counts = {c: int(bad[c][0] or 0) for c in floats}
-        offenders = {c: n for c, n in counts.items() if n}
-        return dg.AssetCheckResult(passed=not offenders,
-                                   metadata={"non_finite": dg.MetadataValue.json(offenders)})
-    checks.append(finite)
-
+        described["schema"] = "Columns and types equal the declared table schema."
+    described["non_empty"] = "The table has rows (a warning only where empty is possible)."
+    described["finite"] = "No NaN or infinite value in any float column."
     if value_ranges:
-        @dg.asset_check(asset=asset_key, name="value_ranges", partitions_def=partitions_def,
-                        description="Physical ranges: " + ", ".join(
-                            f"{low} <= {c} <= {high}" for c, (low, high) in value_ranges.items()))
-        def ranges(table: pl.LazyFrame) -> dg.AssetCheckResult:
-            out = table.select([((pl.col(c) < low) | (pl.col(c) > high)).sum().alias(c)
-                                for c, (low, high) in value_ranges.items()]).collect()
-            offenders = {c: int(out[c][0] or 0) for c in value_ranges if out[c][0]}
-            return dg.AssetCheckResult(passed=not offenders,
-                                       metadata={"out_of_range": dg.MetadataValue.json(offenders)})
-        checks.append(ranges)
+        described["value_ranges"] = "Physical ranges: " + ", ".join(
+            f"{low} <= {c} <= {high}" for c, (low, high) in value_ranges.items())
+    if frame_count is not None:
+        described["frame_count"] = "Frames equal the sum of n_frames of the partition's summaries."
+    ins = {"table": dg.AssetIn(asset_key)}
+    match_name = None
+    if frames_match is not None:
+        upstream_key, description = frames_match
+        match_name = f"frames_match_{upstream_key[-1]}"
+        described[match_name] = description
+        ins["upstream"] = dg.AssetIn(dg.AssetKey(upstream_key))
+    specs = [dg.AssetCheckSpec(name, asset=asset_key, description=description,
+                               partitions_def=categories if partitioned else None,
+                               additional_deps=[ins["upstream"].key] if name == match_name
+                               else None)
+             for name, description in described.items()]
+
+    def evaluate(context: dg.AssetCheckExecutionContext, table: pl.LazyFrame,
+                 upstream: pl.LazyFrame | None) -> Iterator[dg.AssetCheckResult]:
+        results: dict[str, dict] = {}
+        if schema is not None:
+            results["schema"] = _schema(table, schema)
+        results["non_empty"] = _non_empty(table, must_have_rows)
+        results["finite"] = _finite(table)
+        if value_ranges:
+            results["value_ranges"] = _value_ranges(table, value_ranges)
+        if frame_count is not None:
+            frames = table.select(pl.len()).collect().item()
+            wanted = frame_count.expected(context)
+            results["frame_count"] = {"passed": frames == wanted,
+                                      "metadata": {"frames": frames, "summary_frames": wanted}}
+        if upstream is not None:
+            mine, theirs = _frames(table), _frames(upstream)
+            results[match_name] = {"passed": mine == theirs,
+                                   "metadata": {"frames": mine, "upstream_frames": theirs}}
+        for name, result in results.items():
+            yield dg.AssetCheckResult(asset_key=asset_key, check_name=name, **result)
+
+    decorate = dg.multi_asset_check(
+        name=f"{'__'.join(key)}__checks", specs=specs, ins=ins,
+        required_resource_keys={frame_count.resource_key} if frame_count else None,
+        description=f"Checks of {asset_key.to_user_string()}: {', '.join(described)}.")
+    if frames_match is None:
+        @decorate
+        def checks(context: dg.AssetCheckExecutionContext, table: pl.LazyFrame):
+            yield from evaluate(context, table, None)
+    else:
+        @decorate
+        def checks(context: dg.AssetCheckExecutionContext, table: pl.LazyFrame,
+                   upstream: pl.LazyFrame):
+            yield from evaluate(context, table, upstream)
     return checks
-
-
-def frame_count_check(key: list[str],
-                      expected: Callable[[dg.AssetCheckExecutionContext], int],
-                      resource_key: str) -> dg.AssetChecksDefinition:
-    """Frames in the table equal the frames the source's summaries declare."""
-
-    @dg.asset_check(asset=dg.AssetKey(key), name="frame_count", partitions_def=categories,
-                    required_resource_keys={resource_key},
-                    description="Frames equal the sum of n_frames of the partition's summaries.")
-    def frame_count(context: dg.AssetCheckExecutionContext,
-                    table: pl.LazyFrame) -> dg.AssetCheckResult:
-        frames = table.select(pl.len()).collect().item()
-        wanted = expected(context)
-        return dg.AssetCheckResult(passed=frames == wanted,
-                                   metadata={"frames": frames, "summary_frames": wanted})
-    return frame_count
 
 
 def _log_frames(context: dg.AssetCheckExecutionContext) -> int:
@@ -112,30 +154,16 @@ def ingest_checks() -> list[dg.AssetChecksDefinition]:
                   "longitude_deg": (-180.0, 180.0)}
     object_ranges = {"v": (-60.0, 60.0), "l": (0.0, 30.0), "w": (0.0, 10.0)}
     return [
-        *table_checks(["logs", "point_clouds"], POINT_CLOUDS,
-                      {"x": (-110.0, 110.0), "y": (-110.0, 110.0), "z": (-20.0, 20.0)}),
-        *table_checks(["logs", "ego_states"], EGO_STATES, ego_ranges),
-        *table_checks(["logs", "ground_truth"], GROUND_TRUTH, object_ranges,
-                      must_have_rows=False),
-        *table_checks(["release", "ego_states"], EGO_STATES, ego_ranges),
-        *table_checks(["release", "tracks"], TRACKS, object_ranges, must_have_rows=False),
-        frame_count_check(["logs", "ego_states"], _log_frames, "raw"),
-        frame_count_check(["release", "ego_states"], _release_frames, "release_source"),
+        table_checks(["logs", "point_clouds"], POINT_CLOUDS,
+                     {"x": (-110.0, 110.0), "y": (-110.0, 110.0), "z": (-20.0, 20.0)},
+                     frames_match=(["logs", "ego_states"], "Every frame of ego states has points.")),
+        table_checks(["logs", "ego_states"], EGO_STATES, ego_ranges,
+                     frame_count=FrameCount("raw", _log_frames)),
+        table_checks(["logs", "ground_truth"], GROUND_TRUTH, object_ranges, must_have_rows=False),
+        table_checks(["release", "ego_states"], EGO_STATES, ego_ranges,
+                     frame_count=FrameCount("release_source", _release_frames)),
+        table_checks(["release", "tracks"], TRACKS, object_ranges, must_have_rows=False),
     ]
-
-
-def rows_match_check(key: list[str], upstream: list[str], name: str,
-                     description: str) -> dg.AssetChecksDefinition:
-    """Frames (distinct scenario, frame) of a table equal those of its upstream table."""
-
-    @dg.asset_check(asset=dg.AssetKey(key), name=name, partitions_def=categories,
-                    additional_ins={"upstream": dg.AssetIn(upstream)}, description=description)
-    def rows_match(table: pl.LazyFrame, upstream: pl.LazyFrame) -> dg.AssetCheckResult:
-        mine = table.select(pl.struct("scenario", "frame").n_unique()).collect().item()
-        theirs = upstream.select(pl.struct("scenario", "frame").n_unique()).collect().item()
-        return dg.AssetCheckResult(passed=mine == theirs,
-                                   metadata={"frames": mine, "upstream_frames": theirs})
-    return rows_match
 
 
 def learning_checks(source: str) -> list[dg.AssetChecksDefinition]:
@@ -164,12 +192,11 @@ def learning_checks(source: str) -> list[dg.AssetChecksDefinition]:
                                    metadata={"auroc": dg.MetadataValue.json(values)})
 
     return [
-        *table_checks([source, "features"], None),
-        rows_match_check([source, "features"], [source, "ego_states"], "frames_match_ego_states",
-                         "One feature row per ego-state frame."),
+        table_checks([source, "features"],
+                     frames_match=([source, "ego_states"], "One feature row per ego-state frame.")),
         training_loss_decreased,
         auroc_above_chance,
-        *table_checks([source, "scores"], None, partitioned=False),
+        table_checks([source, "scores"], partitioned=False),
     ]
 
 
@@ -178,9 +205,7 @@ def perception_checks() -> list[dg.AssetChecksDefinition]:
     from r3_ops.schemas import OBJECT_LISTS, TRACKS
 
     return [
-        *table_checks(["logs", "object_lists"], OBJECT_LISTS,
-                      {"length": (0.0, 30.0), "width": (0.0, 10.0)}, must_have_rows=False),
-        *table_checks(["logs", "tracks"], TRACKS, {"v": (-60.0, 60.0)}, must_have_rows=False),
-        rows_match_check(["logs", "point_clouds"], ["logs", "ego_states"],
-                         "frames_match_ego_states", "Every frame of ego states has points."),
+        table_checks(["logs", "object_lists"], OBJECT_LISTS,
+                     {"length": (0.0, 30.0), "width": (0.0, 10.0)}, must_have_rows=False),
+        table_checks(["logs", "tracks"], TRACKS, {"v": (-60.0, 60.0)}, must_have_rows=False),
     ]
