@@ -15,6 +15,7 @@ from r3_assets.resources import RawLogs
 from r3_assets.versions import code_version, parameters
 from r3_ops import detect, detection_quality, ingest, track, tracking_quality
 from r3_ops.schemas import EGO_STATES, GROUND_TRUTH
+from r3_ops.tables import sum_by
 from r3_ops.detect import DetectionConfig
 from r3_ops.detection_quality import QualityConfig as DetectionQualityConfig
 from r3_ops.ingest import IngestConfig
@@ -163,11 +164,11 @@ def build_logs_assets(stages: LogStages = LogStages()) -> list[dg.AssetsDefiniti
         if not parts:
             raise ValueError(f"logs/detection_quality {context.partition_key}: "
                              f"no frames with points")
-        sums = [pl.col(c).sum() for c in detection_quality.COUNT_COLUMNS]
-        counts = pl.concat(parts).group_by(["scenario", "matching", "range_bin"]) \
-            .agg(sums).sort(["scenario", "matching", "range_bin"])
+        additive = detection_quality.COUNT_COLUMNS
+        counts = sum_by(pl.concat(parts), ["scenario", "matching", "range_bin"], additive) \
+            .sort(["scenario", "matching", "range_bin"])
         summary = detection_quality.summarize_quality(
-            counts.group_by(["matching", "range_bin"]).agg(sums).sort(["matching", "range_bin"]))
+            sum_by(counts, ["matching", "range_bin"], additive).sort(["matching", "range_bin"]))
         png = None
         first = next(_point_chunks(point_clouds, scenarios[:1]), None)
         if first is not None:
@@ -241,13 +242,12 @@ def build_logs_assets(stages: LogStages = LogStages()) -> list[dg.AssetsDefiniti
                                 tracking_quality_rows: pl.LazyFrame) -> dg.Output:
         detections = detection_quality_rows.collect()
         tracking = tracking_quality_rows.collect()
-        sums = [pl.col(c).sum() for c in detection_quality.COUNT_COLUMNS]
+        additive = detection_quality.COUNT_COLUMNS
         overall = detection_quality.summarize_quality(
-            detections.group_by(["matching", "range_bin"]).agg(sums)
-            .sort(["matching", "range_bin"]))
+            sum_by(detections, ["matching", "range_bin"], additive).sort(["matching", "range_bin"]))
         per_partition = detection_quality.summarize_quality(
-            detections.filter(pl.col("range_bin") != "30-50")
-            .group_by(["partition_key", "matching"]).agg(sums).sort(["partition_key", "matching"])
+            sum_by(detections.filter(pl.col("range_bin") != "30-50"),
+                   ["partition_key", "matching"], additive).sort(["partition_key", "matching"])
         ).with_columns(range_bin=pl.lit("0-30"))
         track_overall = tracking_quality.summarize_quality(tracking, by=["input"])
         track_partition = tracking_quality.summarize_quality(

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 import pyarrow as pa
+
+from r3_ops.tables import sum_by
 import shapely
 from numba import njit
 from scipy.optimize import linear_sum_assignment
@@ -171,7 +173,7 @@ def detection_counts(object_lists, ground_truth, point_clouds,
     gt = gt.with_columns(pl.Series("returns", returns, dtype=pl.Int64))
     det_groups = {key: part for key, part in det.group_by(["scenario", "frame"])} if det.height else {}
     gt_groups = {key: part for key, part in gt.group_by(["scenario", "frame"])} if gt.height else {}
-    for key in set(det_groups) | set(gt_groups):
+    for key in sorted(set(det_groups) | set(gt_groups)):  # fixed order: same float sums
         d = det_groups.get(key)
         g = gt_groups.get(key)
         dx = d["cx"].to_numpy() if d is not None else np.empty(0)
@@ -239,11 +241,10 @@ def summarize_quality(counts: pl.DataFrame) -> pl.DataFrame:
     mean_centre_error_m. Rates are null where undefined (no detections / no vehicles).
     """
     keys = [c for c in counts.columns if c not in COUNT_COLUMNS]
-    totals = counts.group_by(keys, maintain_order=True).agg([pl.col(c).sum() for c in COUNT_COLUMNS])
+    totals = sum_by(counts, keys, COUNT_COLUMNS)
     if "range_bin" in keys:
         other = [k for k in keys if k != "range_bin"]
-        every = (totals.group_by(other, maintain_order=True).agg([pl.col(c).sum() for c in COUNT_COLUMNS])
-                 if other else totals.select([pl.col(c).sum() for c in COUNT_COLUMNS]))
+        every = sum_by(totals, other, COUNT_COLUMNS)
         every = every.with_columns(pl.lit("all").alias("range_bin")).select(totals.columns)
         totals = pl.concat([totals, every])
     tp = pl.col("tp").cast(pl.Float64)

@@ -32,6 +32,7 @@ import polars as pl
 import pyarrow as pa
 
 from r3_ops.schemas import EGO_STATES, GROUND_TRUTH, LANE_COLUMNS, OBJECT_LISTS, TRACKS
+from r3_ops.tables import sum_by
 
 COUNT_COLUMNS: tuple[str, ...] = (
     "num_frames", "num_objects", "num_predictions", "num_matches", "num_misses",
@@ -241,9 +242,7 @@ def tracking_quality(tracks: pa.Table | pl.DataFrame, ground_truth: pa.Table | p
 def summarize_quality(rows: pl.DataFrame, by: Sequence[str] = ()) -> pl.DataFrame:
     """Combine quality rows (per scenario or per partition) by summing their counts and
     recomputing the metrics; one row per group of ``by`` (one row overall when empty)."""
-    sums = [pl.col(c).sum() for c in COUNT_COLUMNS]
-    counts = rows.group_by(list(by), maintain_order=True).agg(sums) if by else rows.select(sums)
-    return _with_metrics(counts)
+    return _with_metrics(sum_by(rows, by, COUNT_COLUMNS))
 
 
 def integrate_motion(n_frames: int, x0: float, y0: float, heading0: float, speed0: float,
