@@ -16,8 +16,7 @@ import pyarrow as pa
 
 from r3_ops.schemas import TABLE_SCHEMAS
 from storage.layout import DataRoot
-from storage.parquet import (TableStream, committed_partition, read_bytes, partition_files,
-                             scan_partitions,
+from storage.parquet import (TableStream, partition_files, read_bytes, scan_partitions,
                              write_bytes_atomic, write_partition, write_table_atomic)
 
 
@@ -95,21 +94,7 @@ class ParquetIOManager(dg.ConfigurableIOManager):
             if not present:
                 raise FileNotFoundError(f"{source}/{table}: no partition has been "
                                         f"materialized under {root.uri}")
-        schema = TABLE_SCHEMAS.get(table)
-        if schema is None:
-            schema = pa.schema([])
-            for key in present:
-                committed = committed_partition(root, source, table, key)
-                if committed is None:
-                    raise FileNotFoundError(f"{source}/{table} partition {key!r} has not "
-                                            f"been materialized under {root.uri}")
-                directory, names = committed
-                if names:
-                    schema = pl.scan_parquet(f"{root.uri_of(directory)}/{names[0]}",
-                                             storage_options=root.storage_options) \
-                        .collect_schema().to_arrow()
-                    break
-        return scan_partitions(root, source, table, present, schema)
+        return scan_partitions(root, source, table, present, TABLE_SCHEMAS.get(table))
 
 
 class ArtefactIOManager(dg.ConfigurableIOManager):

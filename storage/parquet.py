@@ -226,9 +226,10 @@ def partition_files(root: DataRoot, source: str, table: str,
 
 
 def scan_partitions(root: DataRoot, source: str, table: str, partition_keys: Iterable[str],
-                    schema: pa.Schema) -> pl.LazyFrame:
+                    schema: pa.Schema | None = None) -> pl.LazyFrame:
     """A lazy polars scan over committed partitions (hive columns location, road_type,
-    hazards added). A partition never written raises ``FileNotFoundError`` naming it."""
+    hazards added) with ``schema``'s columns, or, for a table without a declared schema, those
+    of its first file. A partition never written raises ``FileNotFoundError`` naming it."""
     files: list[str] = []
     for key in partition_keys:
         committed = committed_partition(root, source, table, key)
@@ -237,6 +238,9 @@ def scan_partitions(root: DataRoot, source: str, table: str, partition_keys: Ite
                                     f"materialized under {root.uri}")
         directory, names = committed
         files += [root.uri_of(f"{directory}/{name}") for name in names]
+    if schema is None:
+        schema = pa.schema([]) if not files else pl.scan_parquet(
+            files[0], storage_options=root.storage_options).collect_schema().to_arrow()
     empty = pl.from_arrow(schema.empty_table())
     if not files:
         return empty.lazy()
