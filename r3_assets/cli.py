@@ -1,7 +1,8 @@
 """The ``r3`` command: ``r3 simulate``, ``r3 materialize``, ``r3 metrics``.
 
-Runs in-process against the persistent Dagster instance in ``$DAGSTER_HOME`` (default
-``./.dagster``), so every run shows up in the UI afterwards.
+Runs against the persistent Dagster instance in ``$DAGSTER_HOME`` (default ``./.dagster``), so
+every run shows up in the UI afterwards: in-process (``R3_DEPLOYMENT=local``, the default) or as
+runs whose steps execute on the Celery workers (``R3_DEPLOYMENT=cluster``).
 """
 
 from __future__ import annotations
@@ -35,8 +36,14 @@ def _instance():
 
 def _materialize(args: argparse.Namespace) -> int:
     from r3_assets.definitions import defs
-    from r3_assets.materialize import materialize, stale_plan
+    from r3_assets.materialize import materialize, plan_runs, resolve_selection, stale_plan
+    from r3_assets.settings import load_settings
 
+    settings = load_settings()
+    if args.parallel is not None and settings.deployment != "cluster":
+        print("--parallel needs R3_DEPLOYMENT=cluster (local runs go one after another)",
+              file=sys.stderr)
+        return 2
     instance = _instance()
     if args.stale:
         plan = stale_plan(defs, instance, args.select)
@@ -44,9 +51,18 @@ def _materialize(args: argparse.Namespace) -> int:
             print("nothing is stale or missing")
             return 0
     else:
-        plan = None
-    ok = materialize(defs, instance, selection=args.select, partitions=args.partition,
-                     plan=plan, echo=print)
+        plan = plan_runs(defs, resolve_selection(defs, args.select), args.partition)
+    if settings.deployment == "cluster":
+        from r3_assets.deployment import ClusterUnavailable, run_backfill
+
+        try:
+            outcomes = run_backfill(settings, instance, plan=plan, parallel=args.parallel or 2,
+                                    echo=print)
+        except ClusterUnavailable as error:
+            print(error, file=sys.stderr)
+            return 1
+        return 0 if len(outcomes) == len(plan) and all(o.success for o in outcomes) else 1
+    ok = materialize(defs, instance, plan=plan, echo=print)
     return 0 if ok else 1
 
 
@@ -74,6 +90,12 @@ def _metrics(args: argparse.Namespace) -> int:
     return 0
 
 
+def _at_least_one(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 1")
+    return int(text)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="r3", description="r3-pipeline: driving demonstrations "
                                      "of mixed quality, from raw logs to anomaly metric tables.")
@@ -95,10 +117,13 @@ def main(argv: list[str] | None = None) -> int:
     simulate.set_defaults(run=_simulate)
 
     materialize = commands.add_parser(
-        "materialize", help="materialize assets in-process",
+        "materialize", help="materialize assets (one run per partition)",
         description="Materialize a selection of assets for every partition (or the named ones) "
-                    "against the Dagster instance in $DAGSTER_HOME (default ./.dagster). "
-                    "Data root: $R3_DATA (default ./data).")
+                    "against the Dagster instance in $DAGSTER_HOME (default ./.dagster), one run "
+                    "per partition, then one run of the unpartitioned assets. Data root: $R3_DATA "
+                    "(default ./data). R3_DEPLOYMENT=local (default) runs them in this process "
+                    "one after another; R3_DEPLOYMENT=cluster sends their steps to the Celery "
+                    "workers (see make cluster-up).")
     materialize.add_argument("--select", default="*", metavar="SELECTION",
                              help="assets, in Dagster's selection syntax: keys like "
                                   "logs/tracks, prefixes like 'release/*', '+logs/tracks' (with "
@@ -110,6 +135,10 @@ def main(argv: list[str] | None = None) -> int:
     materialize.add_argument("--stale", action="store_true",
                              help="only the asset partitions Dagster reports stale or missing, "
                                   "in dependency order")
+    materialize.add_argument("--parallel", type=_at_least_one, default=None, metavar="N",
+                             help="R3_DEPLOYMENT=cluster only: partition runs in flight at once, "
+                                  "so their steps spread over the workers (an integer >= 1). "
+                                  "Default: 2")
     materialize.set_defaults(run=_materialize)
 
     metrics = commands.add_parser("metrics", help="print the metric table",

@@ -15,8 +15,9 @@ the reconstructable job pointer, see :func:`reconstructable_job`), so workers ne
 and the broker / database URLs, not the same environment as the submitter.
 
 Partitions of one backfill are separate runs (one per partition, as ``r3 materialize`` plans
-them); :func:`run_backfill` submits up to ``parallel`` of them at once so their steps occupy
-several workers together. The assets themselves are the same in both modes.
+them); :func:`run_backfill` (what ``r3 materialize`` calls in this mode) submits up to
+``parallel`` of them at once so their steps occupy several workers together. The assets
+themselves are the same in both modes.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from pathlib import Path
 
 import dagster as dg
 
+from r3_assets.materialize import Step
 from r3_assets.settings import Settings
 
 REPO = Path(__file__).resolve().parents[1]
@@ -53,9 +55,15 @@ def celery_config(broker: str) -> dict:
 
 def executor_for(settings: Settings) -> dg.ExecutorDefinition:
     """The executor of ``settings.deployment``: multiprocess (one process per step, at most one
-    per core) or Celery on ``settings.broker``."""
+    per core) or Celery on ``settings.broker``.
+
+    Step processes are forked from a server that has imported the pipeline once (``forkserver``
+    preloading ``r3_assets.definitions``): a spawned process would import dagster, torch,
+    numba and scikit-learn again for every step, about 5 s each."""
     if settings.deployment == "local":
-        return dg.multiprocess_executor.configured({"max_concurrent": os.cpu_count() or 2})
+        return dg.multiprocess_executor.configured({
+            "max_concurrent": os.cpu_count() or 2,
+            "start_method": {"forkserver": {"preload_modules": ["r3_assets.definitions"]}}})
     if settings.deployment == "cluster":
         from dagster_celery import celery_executor
 
@@ -86,6 +94,34 @@ def reconstructable_job(settings: Settings) -> dg.ReconstructableJob:
     return ReconstructableRepository(pointer).get_reconstructable_job("__ASSET_JOB")
 
 
+class ClusterUnavailable(RuntimeError):
+    """The broker is unreachable or no Celery worker listens."""
+
+
+def celery_workers(broker: str, timeout: float = 5.0) -> list[str]:
+    """The Celery workers (``name@host``) answering a ping on ``broker`` within ``timeout``
+    seconds. Raises :class:`ClusterUnavailable` naming the broker when it is unreachable or
+    no worker answers (a run would otherwise wait for ever for its steps)."""
+    from celery import Celery
+
+    app = Celery(broker=broker, backend=broker)
+    try:
+        with app.connection_for_write() as connection:
+            connection.ensure_connection(max_retries=1, interval_start=0.2, timeout=timeout)
+        replies = app.control.ping(timeout=timeout)
+    except Exception as error:  # noqa: BLE001 - any broker error means the same to the user
+        raise ClusterUnavailable(
+            f"Celery broker {broker} (R3_BROKER) is unreachable: {error}; start the cluster "
+            f"(make cluster-up) or point R3_BROKER at it") from error
+    workers = sorted(name for reply in replies for name in reply)
+    if not workers:
+        raise ClusterUnavailable(
+            f"no Celery worker answered on {broker} (R3_BROKER) within {timeout:.0f} s; start "
+            f"them (make cluster-up, or `celery -A dagster_celery.app worker -Q {CELERY_QUEUE}` "
+            f"on each machine)")
+    return workers
+
+
 def instance_yaml(deployment: str) -> Path:
     """The ``dagster.yaml`` template of a deployment (copy it into ``$DAGSTER_HOME``)."""
     if deployment not in ("local", "cluster"):
@@ -95,13 +131,14 @@ def instance_yaml(deployment: str) -> Path:
 
 @dataclass(frozen=True)
 class RunOutcome:
-    """One run of a backfill."""
+    """One run of a backfill: its partition and assets, and the failed steps' errors."""
 
     partition_key: str | None
     asset_keys: tuple[str, ...]
     run_id: str
     success: bool
     seconds: float
+    errors: tuple[str, ...] = ()
 
 
 def _execute(settings: Settings, instance_ref, step, tags: dict) -> RunOutcome:
@@ -113,33 +150,44 @@ def _execute(settings: Settings, instance_ref, step, tags: dict) -> RunOutcome:
     with dg.DagsterInstance.from_ref(instance_ref) as instance, \
             dg.execute_job(reconstructable_job(settings), instance, tags=run_tags,
                            asset_selection=list(step.asset_keys), raise_on_error=False) as result:
+        errors = tuple(f"{event.step_key}: {event.step_failure_data.error.message.strip()}"
+                       if event.step_failure_data.error else f"{event.step_key}: failed"
+                       for event in result.all_events if event.is_step_failure)
         return RunOutcome(step.partition_key, tuple(k.to_user_string() for k in step.asset_keys),
-                          result.run_id, result.success, time.perf_counter() - started)
+                          result.run_id, result.success, time.perf_counter() - started, errors)
 
 
 def run_backfill(settings: Settings, instance: dg.DagsterInstance, selection: str | None = None,
                  partitions: Sequence[str] | None = None, parallel: int = 2,
-                 echo: Callable[[str], None] = print) -> list[RunOutcome]:
-    """Materialize a selection as a backfill: one run per partition (``r3 materialize``'s plan),
-    up to ``parallel`` runs at once, then the unpartitioned assets in one run; each run's steps
-    go to ``settings.deployment``'s executor. Stops before the unpartitioned run when a
-    partition failed. Returns every run's outcome, in plan order."""
+                 echo: Callable[[str], None] = print,
+                 plan: list[Step] | None = None) -> list[RunOutcome]:
+    """Materialize a selection (or a ready plan, e.g. :func:`~r3_assets.materialize.stale_plan`'s)
+    as a backfill: one run per partition (``r3 materialize``'s plan), up to ``parallel`` runs at
+    once, then the unpartitioned assets in one run; each run's steps go to
+    ``settings.deployment``'s executor. One progress line per run, in plan order. Stops before
+    the unpartitioned run when a partition failed. Returns the outcome of every run started.
+    In cluster mode, first checks that a Celery worker answers (:func:`celery_workers`)."""
     from r3_assets.definitions import build_definitions
-    from r3_assets.materialize import plan_runs, resolve_selection
+    from r3_assets.materialize import plan_runs, progress_line, resolve_selection
 
     if parallel < 1:
         raise ValueError(f"parallel={parallel}: expected at least 1")
-    defs = build_definitions(settings)
-    plan = plan_runs(defs, resolve_selection(defs, selection), partitions)
+    if plan is None:
+        defs = build_definitions(settings)
+        plan = plan_runs(defs, resolve_selection(defs, selection), partitions)
+    if settings.deployment == "cluster":
+        celery_workers(settings.broker)
     partitioned = [s for s in plan if s.partition_key is not None]
     rest = [s for s in plan if s.partition_key is None]
-    tags = {"r3/cli": "backfill", "r3/deployment": settings.deployment}
+    tags = {"r3/cli": "materialize", "r3/deployment": settings.deployment}
     outcomes: list[RunOutcome] = []
 
     def report(outcome: RunOutcome) -> RunOutcome:
-        status = "ok" if outcome.success else "FAILED"
-        echo(f"{outcome.partition_key or '(all partitions)'}: {', '.join(outcome.asset_keys)} "
-             f"... {status} ({outcome.seconds:.1f} s, run {outcome.run_id[:8]})")
+        outcomes.append(outcome)
+        echo(progress_line(len(outcomes), len(plan), outcome.partition_key, outcome.asset_keys,
+                           outcome.success, outcome.seconds))
+        for error in outcome.errors:
+            echo(f"    {error}")
         return outcome
 
     # create the instance's pool limits before runs start together (two runs creating the same
@@ -154,10 +202,11 @@ def run_backfill(settings: Settings, instance: dg.DagsterInstance, selection: st
     with ProcessPoolExecutor(max_workers=parallel,
                              mp_context=multiprocessing.get_context("fork")) as pool:
         futures = [pool.submit(_execute, settings, ref, step, tags) for step in partitioned]
-        outcomes += [report(f.result()) for f in futures]
+        for future in futures:
+            report(future.result())
         if all(o.success for o in outcomes):
-            outcomes += [report(pool.submit(_execute, settings, ref, step, tags).result())
-                         for step in rest]
+            for step in rest:
+                report(pool.submit(_execute, settings, ref, step, tags).result())
     return outcomes
 
 
@@ -175,26 +224,3 @@ def step_workers(instance: dg.DagsterInstance, run_id: str) -> dict[str, str]:
         if worker is not None and event.step_key:
             workers[event.step_key] = str(getattr(worker, "value", worker))
     return workers
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m r3_assets.deployment [--select S] [--partition K ...] [--parallel N]``: a
-    backfill with the environment's settings (``R3_DEPLOYMENT`` etc.) into ``$DAGSTER_HOME``."""
-    import argparse
-
-    from r3_assets.settings import load_settings
-
-    parser = argparse.ArgumentParser(prog="python -m r3_assets.deployment",
-                                     description=run_backfill.__doc__)
-    parser.add_argument("--select", default=None, help="asset selection (as r3 materialize)")
-    parser.add_argument("--partition", action="append", default=None, help="partition key(s)")
-    parser.add_argument("--parallel", type=int, default=2, help="partition runs at once")
-    args = parser.parse_args(argv)
-    with dg.DagsterInstance.get() as instance:
-        outcomes = run_backfill(load_settings(), instance, args.select, args.partition,
-                                args.parallel)
-    return 0 if outcomes and all(o.success for o in outcomes) else 1
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

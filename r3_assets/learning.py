@@ -56,10 +56,12 @@ def _train_protocol(features_ipc: bytes, protocol: str,
 def train_protocols(table: pl.DataFrame, training: models.TrainingConfig,
                     log=print) -> dict[str, models.ModelSet]:
     """Both protocols' models, trained side by side on up to one core each (the protocols are
-    independent; results equal sequential training with one torch thread)."""
+    independent; results equal sequential training with one torch thread). One after another
+    on one core, or inside a daemonic process (a Celery worker's pool process may not start
+    children; a worker slot is one core anyway)."""
     workers = min(len(PROTOCOLS), os.cpu_count() or 1)
     single = dataclasses.replace(training, threads=1)
-    if workers < 2:
+    if workers < 2 or multiprocessing.current_process().daemon:
         return {p: models.train_models(table, p, single, progress=log) for p in PROTOCOLS}
     buffer = io.BytesIO()
     table.write_ipc(buffer)

@@ -1,4 +1,4 @@
-"""Running selections in-process: selection parsing, one run per partition, stale planning.
+"""Running selections: selection parsing, one run per partition, stale planning, in-process runs.
 
 Dagster has no "materialize only what is stale" command (DAGSTER_NOTES); :func:`stale_plan`
 asks Dagster's own stale-status resolver, per asset and partition, for the stale or missing
@@ -161,6 +161,13 @@ def stale_plan(defs: dg.Definitions, instance: dg.DagsterInstance,
     return plan_runs(defs, set(per_partition) | unpartitioned, per_partition=per_partition)
 
 
+def progress_line(number: int, total: int, partition_key: str | None,
+                  asset_keys: Sequence[str], success: bool, seconds: float) -> str:
+    """``[3/14] fmtc/any/expert: raw_logs, logs/point_clouds ... ok (12.3 s)``."""
+    return (f"[{number}/{total}] {partition_key or '(all partitions)'}: {', '.join(asset_keys)} "
+            f"... {'ok' if success else 'FAILED'} ({seconds:.1f} s)")
+
+
 def materialize(defs: dg.Definitions, instance: dg.DagsterInstance,
                 selection: str | None = None, partitions: Sequence[str] | None = None,
                 plan: list[Step] | None = None,
@@ -172,16 +179,14 @@ def materialize(defs: dg.Definitions, instance: dg.DagsterInstance,
     resources = dict(defs.resources or {})
     ok = True
     for number, step in enumerate(plan, start=1):
-        names = ", ".join(k.to_user_string() for k in step.asset_keys)
-        label = step.partition_key or "(all partitions)"
         started = time.perf_counter()
         result = dg.materialize(assets, selection=list(step.asset_keys), instance=instance,
                                 partition_key=step.partition_key, resources=resources,
                                 raise_on_error=False, run_config=QUIET,
                                 tags={"r3/cli": "materialize"})
-        elapsed = time.perf_counter() - started
-        status = "ok" if result.success else "FAILED"
-        echo(f"[{number}/{len(plan)}] {label}: {names} ... {status} ({elapsed:.1f} s)")
+        echo(progress_line(number, len(plan), step.partition_key,
+                           [k.to_user_string() for k in step.asset_keys], result.success,
+                           time.perf_counter() - started))
         if not result.success:
             ok = False
             for event in result.all_events:

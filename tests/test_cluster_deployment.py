@@ -1,7 +1,10 @@
-"""Cluster mode (r3_assets.deployment, deploy/cluster): the tiny preset's logs chain up to tracks
-on PostgreSQL + Redis + two Celery workers (started here on loopback by deploy/cluster/cluster.sh)
-equals local mode's output; a worker killed mid-step fails the run without a partial partition and
-a rerun completes; an S3 endpoint on loopback (moto) holds the same tables as a local folder."""
+"""Cluster mode (r3_assets.deployment, deploy/cluster): PostgreSQL + Redis + two Celery workers
+(started here on loopback by deploy/cluster/cluster.sh) and an S3 endpoint on loopback (moto).
+
+``r3 materialize`` with the cluster's settings materializes the tiny preset's whole logs chain,
+every partition to the metric table, on the workers into S3, and its tables, scores and metric
+table equal local mode's (in-process, local folder); a worker killed mid-step fails the run
+without a partial partition and a rerun completes."""
 
 from __future__ import annotations
 
@@ -27,14 +30,18 @@ from r3_assets.settings import Settings
 from r3_ops.categories import PARTITION_KEYS
 from r3_ops.schemas import TABLE_SCHEMAS
 from storage.layout import DataRoot
-from storage.parquet import partition_files, scan_partitions
+from storage.parquet import committed_partition, partition_files, scan_partitions
 
 REPO = Path(__file__).resolve().parents[1]
 CLUSTER_SH = REPO / "deploy" / "cluster" / "cluster.sh"
-# two small partitions of the tiny preset; the chain from the raw logs to tracks
-PARTITIONS = [k for k in PARTITION_KEYS if k.endswith("/any/expert")][1:3]
-CHAIN = "raw_logs,logs/point_clouds,logs/object_lists,logs/tracks"
-TABLES = ("point_clouds", "ego_states", "ground_truth", "object_lists", "tracks")
+FULL_CHAIN = "*logs/metric_table,*logs/perception_quality"
+TABLES = ("point_clouds", "ego_states", "ground_truth", "object_lists", "detection_quality",
+          "tracks", "tracking_quality", "features")
+RESULTS = ("scores", "metric_table", "perception_quality")
+# the killed-worker test: one partition, raw logs to tracks
+KILL_CHAIN = "raw_logs,logs/point_clouds,logs/object_lists,logs/tracks"
+KILL_PARTITION = [k for k in PARTITION_KEYS if k.endswith("/any/expert")][2]
+KILL_TABLES = ("point_clouds", "ego_states", "ground_truth", "object_lists", "tracks")
 
 pytestmark = pytest.mark.skipif(shutil.which("redis-server") is None
                                 or not list(Path("/usr/lib/postgresql").glob("*/bin/initdb")),
@@ -47,20 +54,64 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
-def _tables(root: str, partitions: list[str]) -> dict[str, pl.DataFrame]:
+def _tables(root: str, partitions: list[str], tables=TABLES) -> dict[str, pl.DataFrame]:
     data = DataRoot(root)
-    return {t: scan_partitions(data, "logs", t, partitions, TABLE_SCHEMAS[t]).collect()
-            for t in TABLES}
+    return {t: scan_partitions(data, "logs", t, partitions, TABLE_SCHEMAS.get(t)).collect()
+            for t in tables}
+
+
+def _results(root: str) -> dict[str, pl.DataFrame]:
+    data = DataRoot(root)
+    return {name: pl.read_parquet(data.uri_of(data.result_path("logs", f"{name}.parquet")),
+                                  storage_options=data.storage_options) for name in RESULTS}
 
 
 @pytest.fixture(scope="module")
-def cluster():
+def s3_endpoint():
+    """moto's S3 server on loopback with bucket ``r3-data``; the AWS variables that point at it
+    (for this process and, through cluster.sh's environment, the workers)."""
+    import pyarrow.fs as pafs
+
+    port = _free_port()
+    server = subprocess.Popen([str(Path(sys.executable).with_name("moto_server")), "-H",
+                               "127.0.0.1", "-p", str(port)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    env = {"AWS_ENDPOINT_URL": f"http://127.0.0.1:{port}", "AWS_ACCESS_KEY_ID": "testing",
+           "AWS_SECRET_ACCESS_KEY": "testing", "AWS_DEFAULT_REGION": "us-east-1"}
+    previous = {name: os.environ.get(name) for name in env}
+    os.environ.update(env)
+    try:
+        deadline = time.time() + 60
+        while True:
+            try:
+                with socket.create_connection(("127.0.0.1", port), timeout=1):
+                    break
+            except OSError:
+                if time.time() > deadline:
+                    raise
+                time.sleep(0.2)
+        pafs.S3FileSystem(endpoint_override=f"127.0.0.1:{port}", scheme="http",
+                          allow_bucket_creation=True).create_dir("r3-data")
+        yield {"uri": "s3://r3-data/data", "env": env}
+    finally:
+        for name, value in previous.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+        server.terminate()
+        server.wait(timeout=30)
+
+
+@pytest.fixture(scope="module")
+def cluster(s3_endpoint):
     """PostgreSQL, Redis and two Celery workers on loopback, in a temporary state folder (not
     under pytest's private tmp folder: PostgreSQL runs as the ``postgres`` account under root)."""
     state = Path(tempfile.mkdtemp(prefix="r3-cluster-"))
     os.chmod(state, 0o755)
-    env = {**os.environ, "R3_CLUSTER_DIR": str(state), "R3_PG_PORT": str(_free_port()),
-           "R3_REDIS_PORT": str(_free_port()), "R3_WORKERS": "2", "PYTHON": sys.executable}
+    env = {**os.environ, **s3_endpoint["env"], "R3_CLUSTER_DIR": str(state),
+           "R3_PG_PORT": str(_free_port()), "R3_REDIS_PORT": str(_free_port()),
+           "R3_WORKERS": "2", "PYTHON": sys.executable}
     up = subprocess.run([str(CLUSTER_SH), "up"], env=env, capture_output=True, text=True,
                         timeout=300)
     try:
@@ -91,7 +142,8 @@ def cluster_instance(cluster):
 
 @pytest.fixture(scope="module")
 def local_chain(tmp_path_factory, release_archive):
-    """Local mode (SQLite instance, multiprocess executor): the reference outputs."""
+    """Local mode (SQLite instance, in-process runs, local folder): the reference outputs of
+    the whole tiny logs chain."""
     import dagster as dg
 
     base = tmp_path_factory.mktemp("local")
@@ -102,62 +154,109 @@ def local_chain(tmp_path_factory, release_archive):
                         release_path=str(release_archive), training="quick")
     lines: list[str] = []
     with dg.DagsterInstance.from_config(str(home)) as instance:
-        ok = materialize(build_definitions(settings), instance, selection=CHAIN,
-                         partitions=PARTITIONS, echo=lines.append)
+        ok = materialize(build_definitions(settings), instance, selection=FULL_CHAIN,
+                         echo=lines.append)
     assert ok, "\n".join(lines)
-    return {"settings": settings, "root": str(base / "data"),
-            "tables": _tables(str(base / "data"), PARTITIONS)}
+    root = str(base / "data")
+    return {"settings": settings, "root": root, "tables": _tables(root, list(PARTITION_KEYS)),
+            "results": _results(root)}
 
 
-def _cluster_settings(local_chain, cluster, root: Path) -> Settings:
-    # the cluster observes the raw logs the local run simulated (same MCAP input, no re-simulation)
-    return replace(local_chain["settings"], data_root=str(root),
-                   raw_folder=str(Path(local_chain["root"]) / "raw"), deployment="cluster",
-                   broker=cluster["env"]["R3_BROKER"])
+def _cluster_env(cluster, s3_endpoint, local_chain, release_archive) -> dict[str, str]:
+    """What a user sets for the cluster (``. .cluster/env``), the data root on S3 and the
+    tiny preset; the raw logs are the ones local mode simulated (same MCAP input)."""
+    return {**os.environ, **s3_endpoint["env"], **cluster["env"], "R3_DATA": s3_endpoint["uri"],
+            "R3_RAW": str(Path(local_chain["root"]) / "raw"), "R3_PRESET": "tiny",
+            "R3_SEED": "0", "R3_TRAINING": "quick", "R3_RELEASE": str(release_archive)}
+
+
+def _r3(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "r3_assets.cli", *args], env=env, cwd=REPO,
+                          capture_output=True, text=True, timeout=1500)
 
 
 @pytest.fixture(scope="module")
-def cluster_chain(local_chain, cluster, cluster_instance, tmp_path_factory):
-    root = tmp_path_factory.mktemp("cluster_data") / "data"
-    settings = _cluster_settings(local_chain, cluster, root)
-    lines: list[str] = []
-    outcomes = run_backfill(settings, cluster_instance, CHAIN, PARTITIONS, parallel=2,
-                            echo=lines.append)
-    return {"outcomes": outcomes, "lines": lines, "root": str(root), "settings": settings}
+def cluster_chain(local_chain, cluster, cluster_instance, s3_endpoint, release_archive):
+    """``r3 materialize --select FULL_CHAIN --parallel 2`` in cluster mode, data on S3."""
+    before = {r.run_id for r in cluster_instance.get_runs()}
+    done = _r3(["materialize", "--select", FULL_CHAIN, "--parallel", "2"],
+               _cluster_env(cluster, s3_endpoint, local_chain, release_archive))
+    runs = [r for r in cluster_instance.get_runs() if r.run_id not in before]
+    return {"done": done, "output": done.stdout + done.stderr, "runs": runs,
+            "root": s3_endpoint["uri"]}
 
 
-def test_cluster_runs_are_recorded_in_postgresql(cluster_chain, cluster_instance):
+def test_r3_materialize_in_cluster_mode_records_every_run_in_postgresql(cluster_chain,
+                                                                         cluster_instance):
+    import dagster as dg
     from dagster_postgres import PostgresEventLogStorage, PostgresRunStorage
 
-    outcomes = cluster_chain["outcomes"]
-    assert [o.partition_key for o in outcomes] == PARTITIONS
-    assert all(o.success for o in outcomes), "\n".join(cluster_chain["lines"])
+    assert cluster_chain["done"].returncode == 0, cluster_chain["output"][-5000:]
+    lines = [line for line in cluster_chain["done"].stdout.splitlines() if line.startswith("[")]
+    assert len(lines) == len(PARTITION_KEYS) + 1
+    assert all(" ... ok (" in line for line in lines), lines
     assert isinstance(cluster_instance.run_storage, PostgresRunStorage)
     assert isinstance(cluster_instance.event_log_storage, PostgresEventLogStorage)
-    import dagster as dg
-
-    for outcome in outcomes:
-        run = cluster_instance.get_run_by_id(outcome.run_id)
+    runs = cluster_chain["runs"]
+    assert sorted(r.tags.get("dagster/partition", "") for r in runs) == \
+        sorted(["", *PARTITION_KEYS])
+    for run in runs:
         assert run.status == dg.DagsterRunStatus.SUCCESS
-        assert run.tags["dagster/partition"] == outcome.partition_key
         assert run.tags["r3/deployment"] == "cluster"
 
 
-def test_both_celery_workers_executed_steps(cluster_chain, cluster_instance):
-    workers: dict[str, str] = {}
-    for outcome in cluster_chain["outcomes"]:
-        per_step = step_workers(cluster_instance, outcome.run_id)
-        assert {"raw_logs", "logs_ingest", "logs__object_lists", "logs__tracks"} <= set(per_step)
-        workers.update({f"{outcome.partition_key}:{k}": v for k, v in per_step.items()})
-    assert {w.split("@")[0] for w in workers.values()} == {"r3-worker-1", "r3-worker-2"}
+def test_both_celery_workers_executed_the_steps(cluster_chain, cluster_instance):
+    import dagster as dg
+
+    workers: set[str] = set()
+    for run in cluster_chain["runs"]:
+        per_step = step_workers(cluster_instance, run.run_id)
+        started = {r.event_log_entry.step_key for r in cluster_instance.get_records_for_run(
+            run.run_id, of_type=dg.DagsterEventType.STEP_START).records}
+        assert started and started <= set(per_step), run.run_id  # every step on a worker
+        workers |= {w.split("@")[0] for w in per_step.values()}
+    assert workers == {"r3-worker-1", "r3-worker-2"}
 
 
-def test_cluster_outputs_equal_local_outputs(cluster_chain, local_chain):
-    assert all(o.success for o in cluster_chain["outcomes"])
-    cluster = _tables(cluster_chain["root"], PARTITIONS)
+def test_cluster_outputs_on_s3_equal_the_local_outputs(cluster_chain, local_chain):
+    assert cluster_chain["done"].returncode == 0, cluster_chain["output"][-5000:]
+    root = DataRoot(cluster_chain["root"])
+    assert not root.is_local
+    cluster = _tables(cluster_chain["root"], list(PARTITION_KEYS))
     for table, expected in local_chain["tables"].items():
         assert expected.height > 0, table
         assert cluster[table].equals(expected), table
+    results = _results(cluster_chain["root"])
+    for name, expected in local_chain["results"].items():
+        assert expected.height > 0, name
+        assert results[name].equals(expected), name
+
+
+def test_rewriting_a_partition_on_s3_commits_one_new_version(cluster_chain, local_chain, cluster,
+                                                             s3_endpoint, release_archive):
+    import pyarrow.fs as pafs
+
+    assert cluster_chain["done"].returncode == 0, cluster_chain["output"][-5000:]
+    key = PARTITION_KEYS[0]
+    root = DataRoot(cluster_chain["root"])
+    before = committed_partition(root, "logs", "tracks", key)
+    done = _r3(["materialize", "--select", "logs/tracks", "--partition", key],
+               _cluster_env(cluster, s3_endpoint, local_chain, release_archive))
+    assert done.returncode == 0, done.stdout + done.stderr
+    after = committed_partition(root, "logs", "tracks", key)
+    assert before is not None and after is not None
+    assert before[0] != after[0] and before[1] == after[1]  # a new version of the same files
+    versions = root.filesystem.get_file_info(pafs.FileSelector(
+        root.path(".objects", "logs", "tracks"), recursive=True))
+    prefix = root.partition_dir("logs", "tracks", key).removeprefix(root.base).strip("/")
+    mine = {i.path.rsplit("/scenario=", 1)[0] for i in versions
+            if i.path.endswith(".parquet") and prefix in i.path}
+    assert len(mine) == 1  # the old version was dropped after the switch
+    tracks = _tables(cluster_chain["root"], [key], ("tracks",))["tracks"]
+    expected = local_chain["tables"]["tracks"].filter(pl.col("location") + "/"
+                                                      + pl.col("road_type") + "/"
+                                                      + pl.col("hazards") == key)
+    assert tracks.height > 0 and tracks.equals(expected)
 
 
 def _children(pid: int) -> list[int]:
@@ -165,17 +264,25 @@ def _children(pid: int) -> list[int]:
     return [int(p) for p in path.read_text().split()] if path.exists() else []
 
 
-def test_worker_killed_mid_step_fails_the_run_without_partial_output_and_a_rerun_completes(
+def test_worker_killed_mid_step_fails_the_run_keeps_the_earlier_output_and_a_rerun_completes(
         local_chain, cluster, cluster_instance, tmp_path):
     import dagster as dg
 
+    # a data root (local folder) that already holds good output of every partition
     root = tmp_path / "data"
-    settings = _cluster_settings(local_chain, cluster, root)
-    key = PARTITIONS[-1]  # the larger of the two (more points to write)
-    target = Path(DataRoot(str(root)).partition_dir("logs", "point_clouds", key))
+    shutil.copytree(Path(local_chain["root"]), root, ignore=shutil.ignore_patterns("raw"))
+    settings = replace(local_chain["settings"], data_root=str(root),
+                       raw_folder=str(Path(local_chain["root"]) / "raw"), deployment="cluster",
+                       broker=cluster["env"]["R3_BROKER"])
+    data = DataRoot(str(root))
+    key = KILL_PARTITION
+    target = Path(data.partition_dir("logs", "point_clouds", key))
+    committed = target.stat().st_ino  # a commit renames a new folder into place
+    every_before = {k: partition_files(data, "logs", t, k) for k in PARTITION_KEYS
+                    for t in KILL_TABLES}
     started = time.time()
     with ThreadPoolExecutor(1) as pool:
-        future = pool.submit(run_backfill, settings, cluster_instance, CHAIN, [key], 1,
+        future = pool.submit(run_backfill, settings, cluster_instance, KILL_CHAIN, [key], 1,
                              lambda line: None)
         victim = None
         deadline = time.time() + 240
@@ -197,7 +304,7 @@ def test_worker_killed_mid_step_fails_the_run_without_partial_output_and_a_rerun
             if staging.exists() and any(staging.rglob("part-0.parquet")):
                 break
             time.sleep(0.01)
-        assert not target.exists(), "the ingest step finished before the kill"
+        assert target.stat().st_ino == committed, "the ingest step finished before the kill"
         parent = int((cluster["state"] / f"worker-{victim}.pid").read_text())
         children = _children(parent)  # the prefork pool process executing the step
         assert children, "the worker has no pool process"
@@ -211,34 +318,46 @@ def test_worker_killed_mid_step_fails_the_run_without_partial_output_and_a_rerun
         run.run_id, of_type=dg.DagsterEventType.RUN_FAILURE).records
     error = failures[0].event_log_entry.dagster_event.event_specific_data.error
     assert "logs_ingest" in error.to_string() and "WorkerLost" in error.to_string()
-    assert not target.exists(), "a killed step left a partial partition"
-    assert partition_files(DataRoot(str(root)), "logs", "point_clouds", key) is None
+    # the killed step left no partial partition: every partition still holds its earlier files
+    assert target.stat().st_ino == committed
+    assert {k: partition_files(data, "logs", t, k) for k in PARTITION_KEYS
+            for t in KILL_TABLES} == every_before
+    kept = _tables(str(root), list(PARTITION_KEYS), KILL_TABLES)
+    for table in KILL_TABLES:
+        assert kept[table].equals(local_chain["tables"][table]), table
 
-    # the worker's pool replaces the killed process; a rerun completes with the local output
-    rerun = run_backfill(settings, cluster_instance, CHAIN, [key], 1, lambda line: None)
-    assert rerun[0].success
-    tables = _tables(str(root), [key])
-    for table in TABLES:
-        expected = local_chain["tables"][table].filter(pl.col("scenario").is_in(
-            tables[table]["scenario"].unique().implode()))
-        assert tables[table].height > 0 and tables[table].equals(expected), table
+    # the worker's pool replaces the killed process; a rerun completes with the same output
+    rerun = run_backfill(settings, cluster_instance, KILL_CHAIN, [key], 1, lambda line: None)
+    assert rerun[0].success, rerun[0].errors
+    assert target.stat().st_ino != committed
+    tables = _tables(str(root), list(PARTITION_KEYS), KILL_TABLES)
+    for table in KILL_TABLES:
+        assert tables[table].equals(local_chain["tables"][table]), table
 
 
-@pytest.fixture()
-def s3_endpoint(monkeypatch):
-    """moto's S3 server on loopback with bucket ``r3-data``, the AWS variables pointing at it."""
-    import pyarrow.fs as pafs
+def _cli_env(tmp_path: Path, broker: str) -> dict[str, str]:
+    home = tmp_path / "home"
+    home.mkdir(exist_ok=True)
+    shutil.copy(instance_yaml("local"), home / "dagster.yaml")
+    return {**os.environ, "R3_DEPLOYMENT": "cluster", "R3_BROKER": broker,
+            "DAGSTER_HOME": str(home), "R3_DATA": str(tmp_path / "data"), "R3_PRESET": "tiny"}
 
+
+def test_cluster_mode_without_a_broker_is_a_clear_error(tmp_path):
+    broker = f"redis://127.0.0.1:{_free_port()}/0"  # nothing listens there
+    done = _r3(["materialize", "--select", "raw_logs"], _cli_env(tmp_path, broker))
+    assert done.returncode == 1
+    assert broker in done.stderr and "unreachable" in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_cluster_mode_without_workers_is_a_clear_error(tmp_path):
     port = _free_port()
-    server = subprocess.Popen([str(Path(sys.executable).with_name("moto_server")), "-H",
-                               "127.0.0.1", "-p", str(port)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    redis = subprocess.Popen(["redis-server", "--bind", "127.0.0.1", "--port", str(port),
+                              "--save", "", "--appendonly", "no"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        for name, value in {"AWS_ENDPOINT_URL": f"http://127.0.0.1:{port}",
-                            "AWS_ACCESS_KEY_ID": "testing", "AWS_SECRET_ACCESS_KEY": "testing",
-                            "AWS_DEFAULT_REGION": "us-east-1"}.items():
-            monkeypatch.setenv(name, value)
-        deadline = time.time() + 60
+        deadline = time.time() + 30
         while True:
             try:
                 with socket.create_connection(("127.0.0.1", port), timeout=1):
@@ -246,42 +365,12 @@ def s3_endpoint(monkeypatch):
             except OSError:
                 if time.time() > deadline:
                     raise
-                time.sleep(0.2)
-        pafs.S3FileSystem(endpoint_override=f"127.0.0.1:{port}", scheme="http",
-                          allow_bucket_creation=True).create_dir("r3-data")
-        yield "s3://r3-data/data"
+                time.sleep(0.1)
+        broker = f"redis://127.0.0.1:{port}/0"
+        done = _r3(["materialize", "--select", "raw_logs"], _cli_env(tmp_path, broker))
     finally:
-        server.terminate()
-        server.wait(timeout=30)
-
-
-def test_chain_on_s3_equals_the_local_folder(local_chain, s3_endpoint, tmp_path):
-    import dagster as dg
-
-    home = tmp_path / "home"
-    home.mkdir()
-    shutil.copy(instance_yaml("local"), home / "dagster.yaml")
-    key = PARTITIONS[0]
-    settings = replace(local_chain["settings"], data_root=s3_endpoint,
-                       raw_folder=str(Path(local_chain["root"]) / "raw"))
-    lines: list[str] = []
-    with dg.DagsterInstance.from_config(str(home)) as instance:
-        ok = materialize(build_definitions(settings), instance, selection=CHAIN,
-                         partitions=[key], echo=lines.append)
-        assert ok, "\n".join(lines)
-        # rewriting a partition commits a new version and drops the old one
-        ok = materialize(build_definitions(settings), instance, selection="logs/tracks",
-                         partitions=[key], echo=lines.append)
-        assert ok, "\n".join(lines)
-    root = DataRoot(s3_endpoint)
-    import pyarrow.fs as pafs
-
-    versions = root.filesystem.get_file_info(pafs.FileSelector(
-        root.path(".objects", "logs", "tracks"), recursive=True))
-    assert len({i.path.rsplit("/scenario=", 1)[0] for i in versions
-                if i.path.endswith(".parquet")}) == 1
-    tables = _tables(s3_endpoint, [key])
-    for table in TABLES:
-        expected = local_chain["tables"][table].filter(pl.col("scenario").is_in(
-            tables[table]["scenario"].unique().implode()))
-        assert tables[table].height > 0 and tables[table].equals(expected), table
+        redis.terminate()
+        redis.wait(timeout=30)
+    assert done.returncode == 1
+    assert "no Celery worker answered" in done.stderr and broker in done.stderr, done.stderr
+    assert not (tmp_path / "data" / "raw").exists()  # nothing was run
