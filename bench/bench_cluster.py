@@ -1,10 +1,11 @@
-"""Backfill wall time: local mode (``r3 materialize``: one run per partition, multiprocess
-executor, SQLite instance) vs cluster mode (PostgreSQL + Redis + two Celery workers on loopback,
-two partition runs at once), the same chain and partitions, both simulating their raw logs.
+"""Backfill wall time of the same chain and partitions, each mode simulating its own raw logs:
+local multiprocess (SQLite instance, each step its own process) one partition run at a time and
+two at once, cluster mode (PostgreSQL + Redis + two Celery workers on loopback, two partition
+runs at once), and for reference ``r3 materialize`` in the local deployment (each run
+in-process, one after another). Where the time goes: seconds per step kind from the event logs.
 
-Reduced by default (machine shared by many): ``R3_BENCH_PRESET`` (``tiny``), ``R3_BENCH_PARTITIONS``
-(a count, ``4``, or ``all``), chain ``raw_logs`` -> ``logs/tracks``. The issue's full figure is
-``R3_BENCH_PRESET=small R3_BENCH_PARTITIONS=all python bench/bench_cluster.py``.
+``R3_BENCH_PRESET`` (default ``small``) and ``R3_BENCH_PARTITIONS`` (a count or ``all``, the
+default) choose the backfill; the chain is every partitioned asset of the logs chain.
 """
 
 from __future__ import annotations
@@ -21,34 +22,52 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-CHAIN = "raw_logs,logs/point_clouds,logs/object_lists,logs/tracks"
-CHECK_SUFFIXES = ("_finite", "_schema", "_non_empty", "_value_ranges", "_frame_count",
-                  "_frames_match_ego_states")
-
-
+CHAIN = ("raw_logs,logs/point_clouds,logs/object_lists,logs/detection_quality,logs/tracks,"
+         "logs/tracking_quality,logs/features")
+"""Every partitioned asset of the logs chain (the ingest multi-asset brings ego_states and
+ground_truth), with their checks."""
 def _free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
 
 
+def _union(intervals: list[tuple[float, float]]) -> float:
+    """Length of the union of [start, end] intervals (seconds)."""
+    total, reach = 0.0, float("-inf")
+    for start, end in sorted(intervals):
+        if end > reach:
+            total += end - max(start, reach)
+            reach = end
+    return total
+
+
 def _step_seconds(instance, run_ids: list[str]) -> dict[str, float]:
-    """Seconds per step kind (asset steps by name, every asset check together), and for Celery
-    steps the hand-off: queue wait (task submitted -> a worker takes it) and worker start-up
-    (taken -> the step starts: the worker rebuilds the job and the plan)."""
+    """Seconds per step (summed over runs); for Celery steps the hand-off: queue wait (task
+    submitted -> a worker takes it) and worker start-up (taken -> the step starts: the worker
+    rebuilds the job and the plan); per run the time no step of it ran (run start-up, waiting
+    between dependent steps, queueing), summed, and the longest run."""
     import dagster as dg
 
     kinds = {dg.DagsterEventType.STEP_START, dg.DagsterEventType.STEP_SUCCESS,
-             dg.DagsterEventType.STEP_FAILURE, dg.DagsterEventType.ENGINE_EVENT}
+             dg.DagsterEventType.STEP_FAILURE, dg.DagsterEventType.ENGINE_EVENT,
+             dg.DagsterEventType.RUN_START, dg.DagsterEventType.RUN_SUCCESS,
+             dg.DagsterEventType.RUN_FAILURE}
     totals: dict[str, float] = defaultdict(float)
     for run_id in run_ids:
         starts: dict[str, float] = {}
         submitted: dict[str, float] = {}
         taken: dict[str, float] = {}
+        intervals: list[tuple[float, float]] = []
+        run_span: list[float] = []
         for record in instance.get_records_for_run(run_id, of_type=kinds, limit=100000).records:
             entry = record.event_log_entry
             step = entry.step_key
             event = entry.dagster_event
+            if event.event_type in (dg.DagsterEventType.RUN_START, dg.DagsterEventType.RUN_SUCCESS,
+                                    dg.DagsterEventType.RUN_FAILURE):
+                run_span.append(entry.timestamp)
+                continue
             if step is None:
                 continue
             if event.event_type == dg.DagsterEventType.ENGINE_EVENT:
@@ -62,8 +81,13 @@ def _step_seconds(instance, run_ids: list[str]) -> dict[str, float]:
                 if step in taken:
                     totals["(worker start-up)"] += entry.timestamp - taken.pop(step)
             elif step in starts:
-                kind = "asset checks" if step.endswith(CHECK_SUFFIXES) else step
-                totals[kind] += entry.timestamp - starts.pop(step)
+                started = starts.pop(step)
+                totals[step] += entry.timestamp - started
+                intervals.append((started, entry.timestamp))
+        if len(run_span) >= 2:
+            duration = max(run_span) - min(run_span)
+            totals["(runs: time with no step running)"] += duration - _union(intervals)
+            totals["(longest run)"] = max(totals["(longest run)"], duration)
     return dict(totals)
 
 
@@ -91,8 +115,8 @@ def main() -> str:
     from r3_assets.settings import Settings
     from r3_ops.categories import PARTITION_KEYS
 
-    preset = os.environ.get("R3_BENCH_PRESET", "tiny")
-    count = os.environ.get("R3_BENCH_PARTITIONS", "4")
+    preset = os.environ.get("R3_BENCH_PRESET", "small")
+    count = os.environ.get("R3_BENCH_PARTITIONS", "all")
     partitions = list(PARTITION_KEYS) if count == "all" else list(PARTITION_KEYS)[:int(count)]
     base = Path(tempfile.mkdtemp(prefix="r3-bench-cluster-"))
     os.chmod(base, 0o755)
@@ -112,58 +136,76 @@ def main() -> str:
         common = dict(raw_folder=None, preset=preset, seed=0, release_path="unused",
                       training="quick")
 
-        home = base / "local_home"
+        modes: list[tuple[str, float, dict[str, float]]] = []
+        for name, deployment, parallel in (
+                ("local multiprocess, one run at a time", "local", 1),
+                ("local multiprocess, two runs at once", "local", 2),
+                ("cluster, 2 workers, two runs at once", "cluster", 2),
+                ("cluster, 2 workers, four runs at once", "cluster", 4)):
+            settings = Settings(data_root=str(base / f"data_{len(modes)}"), deployment=deployment,
+                                broker=values["R3_BROKER"], **common)
+            if deployment == "local":
+                home = base / f"home_{len(modes)}"
+                home.mkdir()
+                shutil.copy(instance_yaml("local"), home / "dagster.yaml")
+            else:
+                home = Path(values["DAGSTER_HOME"])
+            print(f"   {name} ...", flush=True)
+            seconds, steps = _backfill(settings, str(home), partitions, parallel)
+            modes.append((name, seconds, steps))
+        # r3 materialize in the local deployment: each partition's run in-process, in turn
+        home = base / "home_inprocess"
         home.mkdir()
         shutil.copy(instance_yaml("local"), home / "dagster.yaml")
-        # r3 materialize: dg.materialize runs each partition's run in-process, one after another
-        inproc = Settings(data_root=str(base / "inprocess_data"), **common)
+        inproc = Settings(data_root=str(base / "data_inprocess"), **common)
+        print("   r3 materialize (in-process runs) ...", flush=True)
         with dg.DagsterInstance.from_config(str(home)) as instance:
             t0 = time.perf_counter()
             ok = materialize(build_definitions(inproc), instance, selection=CHAIN,
                              partitions=partitions, echo=lambda line: None)
-            inproc_s = time.perf_counter() - t0
-            inproc_steps = _step_seconds(instance, [r.run_id for r in instance.get_runs()])
-        if not ok:
-            raise RuntimeError("in-process backfill failed")
-        home2 = base / "local_home2"
-        home2.mkdir()
-        shutil.copy(instance_yaml("local"), home2 / "dagster.yaml")
-        local = Settings(data_root=str(base / "local_data"), **common)
-        local_s, local_steps = _backfill(local, str(home2), partitions, parallel=1)
-        cluster = Settings(data_root=str(base / "cluster_data"), deployment="cluster",
-                           broker=values["R3_BROKER"], **common)
-        cluster_s, cluster_steps = _backfill(cluster, values["DAGSTER_HOME"], partitions,
-                                             parallel=2)
+            seconds = time.perf_counter() - t0
+            if not ok:
+                raise RuntimeError("in-process backfill failed")
+            modes.append(("`r3 materialize`, in-process runs in turn", seconds,
+                          _step_seconds(instance, [r.run_id for r in instance.get_runs()])))
     finally:
         subprocess.run([str(script), "down"], env=env, capture_output=True)
         shutil.rmtree(base, ignore_errors=True)
 
+    baseline = modes[0][1]
+    frames = {"tiny": "430", "small": "3,137"}.get(preset, "?")
     lines = [f"## Cluster mode: backfill of {len(partitions)} partitions ({preset} preset, "
-             f"{CHAIN.replace(',', ', ')})", "",
-             f"Machine: {os.cpu_count()} cores shared with other users (load average at the "
-             f"end {os.getloadavg()[0]:.1f}). Local multiprocess: one run per partition in "
-             f"turn, each step its own process (max_concurrent = cores), SQLite instance. "
-             f"Cluster: PostgreSQL + Redis + 2 Celery workers (prefork, concurrency 1) on "
-             f"loopback, two partition runs at once. For reference `r3 materialize` (each run "
-             f"in-process). Cluster start-up (not in the figures): {cluster_up_s:.1f} s.", "",
-             "| mode | wall s | speed-up vs local multiprocess |", "|---|---:|---:|",
-             f"| local multiprocess | {local_s:.1f} | 1.00 |",
-             f"| cluster, 2 workers | {cluster_s:.1f} | {local_s / cluster_s:.2f} |",
-             f"| `r3 materialize` (in-process runs) | {inproc_s:.1f} | "
-             f"{local_s / inproc_s:.2f} |", "",
-             "Where the time goes (seconds summed over all runs, from the event logs; steps "
-             "overlap, so sums can exceed the wall time):", "",
-             "| step | local multiprocess s | cluster s | in-process s |",
-             "|---|---:|---:|---:|"]
-    every = [local_steps, cluster_steps, inproc_steps]
-    for step in sorted(set().union(*every), key=lambda s: -cluster_steps.get(s, 0.0)):
+             f"{frames} frames; every partitioned asset of the logs chain with its checks)", "",
+             f"Machine: {os.cpu_count()} cores (load average at the end "
+             f"{os.getloadavg()[0]:.1f}). Local: SQLite instance, multiprocess executor (each "
+             f"step its own process, at most one per core). Cluster: PostgreSQL + Redis + 2 "
+             f"Celery workers (prefork, concurrency 1) on loopback. \"Runs at once\": partition "
+             f"runs submitted together (`run_backfill(parallel=...)`). All modes simulate their "
+             f"own raw logs (same bytes). Cluster start-up, not in the figures: "
+             f"{cluster_up_s:.1f} s.", "",
+             "| mode | wall s | speed-up vs local, one run at a time |", "|---|---:|---:|"]
+    lines += [f"| {name} | {seconds:.1f} | {baseline / seconds:.2f} |"
+              for name, seconds, _ in modes]
+    lines += ["", "Where the time goes (seconds summed over all runs, from the event logs; steps "
+              "of concurrent runs overlap, so sums can exceed the wall time):", "",
+              "| step | " + " | ".join(name for name, _, _ in modes) + " |",
+              "|---|" + "---:|" * len(modes)]
+    every = [steps for _, _, steps in modes]
+    for step in sorted(set().union(*every), key=lambda s: (s.startswith("("), -every[0].get(s, 0.0))):
         lines.append(f"| {step} | " + " | ".join(f"{t.get(step, 0.0):.1f}" for t in every)
                      + " |")
     steps_only = [sum(v for k, v in t.items() if not k.startswith("(")) for t in every]
     lines += ["| all steps | " + " | ".join(f"{v:.1f}" for v in steps_only) + " |",
-              f"| worker-seconds not in a step (wall x processes - steps) | "
-              f"{local_s * 2 - steps_only[0]:.1f} | {cluster_s * 2 - steps_only[1]:.1f} | "
-              f"{inproc_s - steps_only[2]:.1f} |"]
+              "| core-seconds outside steps (wall x 2 cores - steps) | "
+              + " | ".join(f"{seconds * 2 - v:.1f}" for (_, seconds, _), v
+                           in zip(modes, steps_only)) + " |",
+              "| bound on 2 cores: max(all steps / 2, longest run) | "
+              + " | ".join(f"{max(v / 2, t.get('(longest run)', 0.0)):.1f}"
+                           for t, v in zip(every, steps_only)) + " |"]
+    alone = steps_only[-1]  # in-process: one step at a time on an otherwise idle machine
+    lines += ["", "Steps running side by side are slower than alone: all steps took "
+              + ", ".join(f"{v / alone:.2f}x" for v in steps_only[:-1])
+              + " their in-process time in the modes above (same order)."]
     return "\n".join(lines) + "\n"
 
 
