@@ -56,7 +56,7 @@ def _materialize(args: argparse.Namespace) -> int:
         from r3_assets.deployment import ClusterUnavailable, run_backfill
 
         try:
-            outcomes = run_backfill(settings, instance, plan=plan, parallel=args.parallel or 2,
+            outcomes = run_backfill(settings, instance, plan=plan, parallel=args.parallel,
                                     echo=print)
         except ClusterUnavailable as error:
             print(error, file=sys.stderr)
@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     materialize.add_argument("--parallel", type=_at_least_one, default=None, metavar="N",
                              help="R3_DEPLOYMENT=cluster only: partition runs in flight at once, "
                                   "so their steps spread over the workers (an integer >= 1). "
-                                  "Default: 2")
+                                  "Default: two per worker that answers a ping")
     materialize.set_defaults(run=_materialize)
 
     metrics = commands.add_parser("metrics", help="print the metric table",

@@ -158,25 +158,29 @@ def _execute(settings: Settings, instance_ref, step, tags: dict) -> RunOutcome:
 
 
 def run_backfill(settings: Settings, instance: dg.DagsterInstance, selection: str | None = None,
-                 partitions: Sequence[str] | None = None, parallel: int = 2,
+                 partitions: Sequence[str] | None = None, parallel: int | None = None,
                  echo: Callable[[str], None] = print,
                  plan: list[Step] | None = None) -> list[RunOutcome]:
     """Materialize a selection (or a ready plan, e.g. :func:`~r3_assets.materialize.stale_plan`'s)
     as a backfill: one run per partition (``r3 materialize``'s plan), up to ``parallel`` runs at
-    once, then the unpartitioned assets in one run; each run's steps go to
+    once (default: two per Celery worker that answers, so a worker always finds a queued step
+    while a run waits between two dependent steps; one locally), then the unpartitioned assets
+    in one run; each run's steps go to
     ``settings.deployment``'s executor. One progress line per run, in plan order. Stops before
     the unpartitioned run when a partition failed. Returns the outcome of every run started.
     In cluster mode, first checks that a Celery worker answers (:func:`celery_workers`)."""
     from r3_assets.definitions import build_definitions
     from r3_assets.materialize import plan_runs, progress_line, resolve_selection
 
-    if parallel < 1:
+    if parallel is not None and parallel < 1:
         raise ValueError(f"parallel={parallel}: expected at least 1")
     if plan is None:
         defs = build_definitions(settings)
         plan = plan_runs(defs, resolve_selection(defs, selection), partitions)
     if settings.deployment == "cluster":
-        celery_workers(settings.broker)
+        workers = celery_workers(settings.broker)
+        parallel = parallel or 2 * len(workers)
+    parallel = parallel or 1
     partitioned = [s for s in plan if s.partition_key is not None]
     rest = [s for s in plan if s.partition_key is None]
     tags = {"r3/cli": "materialize", "r3/deployment": settings.deployment}
