@@ -43,15 +43,31 @@ KILL_CHAIN = "raw_logs,logs/point_clouds,logs/object_lists,logs/tracks"
 KILL_PARTITION = [k for k in PARTITION_KEYS if k.endswith("/any/expert")][2]
 KILL_TABLES = ("point_clouds", "ego_states", "ground_truth", "object_lists", "tracks")
 
-pytestmark = pytest.mark.skipif(shutil.which("redis-server") is None
-                                or not list(Path("/usr/lib/postgresql").glob("*/bin/initdb")),
-                                reason="needs the Debian packages postgresql and redis-server")
+# .ci/run installs the servers: in CI (CI=true) their absence fails the tests instead
+pytestmark = pytest.mark.skipif(
+    os.environ.get("CI") != "true" and (
+        shutil.which("redis-server") is None
+        or not list(Path("/usr/lib/postgresql").glob("*/bin/initdb"))),
+    reason="needs the Debian packages postgresql and redis-server")
 
 
 def _free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
+
+
+def _wait_for_port(port: int, timeout_s: float) -> None:
+    """Until something accepts connections on 127.0.0.1:``port`` (``OSError`` after timeout_s)."""
+    deadline = time.time() + timeout_s
+    while True:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=1):
+                return
+        except OSError:
+            if time.time() > deadline:
+                raise
+            time.sleep(0.1)
 
 
 def _tables(root: str, partitions: list[str], tables=TABLES) -> dict[str, pl.DataFrame]:
@@ -81,15 +97,7 @@ def s3_endpoint():
     previous = {name: os.environ.get(name) for name in env}
     os.environ.update(env)
     try:
-        deadline = time.time() + 60
-        while True:
-            try:
-                with socket.create_connection(("127.0.0.1", port), timeout=1):
-                    break
-            except OSError:
-                if time.time() > deadline:
-                    raise
-                time.sleep(0.2)
+        _wait_for_port(port, 60)
         pafs.S3FileSystem(endpoint_override=f"127.0.0.1:{port}", scheme="http",
                           allow_bucket_creation=True).create_dir("r3-data")
         yield {"uri": "s3://r3-data/data", "env": env}
@@ -357,15 +365,7 @@ def test_cluster_mode_without_workers_is_a_clear_error(tmp_path):
                               "--save", "", "--appendonly", "no"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.time() + 30
-        while True:
-            try:
-                with socket.create_connection(("127.0.0.1", port), timeout=1):
-                    break
-            except OSError:
-                if time.time() > deadline:
-                    raise
-                time.sleep(0.1)
+        _wait_for_port(port, 30)
         broker = f"redis://127.0.0.1:{port}/0"
         done = _r3(["materialize", "--select", "raw_logs"], _cli_env(tmp_path, broker))
     finally:
