@@ -4,7 +4,7 @@ Frames: two scenarios of the ``small`` preset (the urban one, the densest clutte
 crossroad one), simulated into a temporary directory and read back with the project's ingest.
 ``R3_BENCH_DETECT_LOGS`` (a directory of MCAP logs) replaces the simulation.
 
-Ours: :func:`r3_ops.detect.detect_frame` (ground removal, voxel Euclidean clustering, hulls, GJK
+Ours: :func:`r3_ops.perception.detect.detect_frame` (ground removal, voxel Euclidean clustering, hulls, GJK
 merge, batched box fit, filter). Reference, on the same frames and the same non-ground points:
 scikit-learn ``DBSCAN(eps=d, min_samples=1)`` (the same partition as exact Euclidean clustering)
 plus shapely's ``minimum_rotated_rectangle`` per cluster. Targets: >= 30 frames/s and >= 5x the
@@ -31,7 +31,7 @@ PAPER_FRAMES = 62_755
 
 
 def _frames(log_dir: Path) -> list[np.ndarray]:
-    from r3_ops.ingest import open_log
+    from r3_ops.sources.ingest import open_log
 
     frames: list[np.ndarray] = []
     for path in sorted(log_dir.rglob("*.mcap")):
@@ -74,9 +74,9 @@ def _reference(obstacles: np.ndarray, tolerance_m: float, min_points: int
 
 
 def main() -> str:
-    from r3_ops.cluster import euclidean_clusters
-    from r3_ops.detect import DEFAULT, detect_frame
-    from r3_ops.ground import segment_ground
+    from r3_ops.perception.clustering import euclidean_clusters
+    from r3_ops.perception.detect import DEFAULT, detect_frame
+    from r3_ops.perception.ground import segment_ground
 
     frames, source = _load_frames()
     if not frames:

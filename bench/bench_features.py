@@ -1,8 +1,8 @@
 """Benchmark: feature build frames/s over the whole R3 light release (one core).
 
 The release is imported from the archive into memory first (not timed here; see
-``bench_release.py``). Timed: :func:`r3_ops.features.build_features` in both dummy modes, and
-:func:`r3_ops.features.sample_arrays` for every protocol, split and window length. Reference in
+``bench_release.py``). Timed: :func:`r3_ops.learning.features.build_features` in both dummy modes, and
+:func:`r3_ops.learning.features.sample_arrays` for every protocol, split and window length. Reference in
 the same run: a plain per-frame Python implementation of the same paper-mode state (loop over
 frames, sort each frame's objects by distance, pad with dummies), checked to give identical
 states; the ratio reference / vectorised is the speed-up.
@@ -24,8 +24,8 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import polars as pl  # noqa: E402
 
-from r3_ops.features import FeatureConfig, build_features, sample_arrays, state_columns  # noqa: E402
-from r3_ops.release import open_release  # noqa: E402
+from r3_ops.learning.features import FeatureConfig, build_features, sample_arrays, state_columns  # noqa: E402
+from r3_ops.sources.release import open_release  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -1,14 +1,14 @@
 """Benchmark: MCAP ingest throughput and memory versus a bare ``mcap`` reader pass (issue 3).
 
 Writes (once, reused afterwards) a synthetic 10,000-frame log into ``bench/out/`` with
-:class:`r3_ops.mcap_log.LogWriter`: three LiDARs of about 30k points per sweep (VLP-16-like ring /
+:class:`r3_ops.logformat.writer.LogWriter`: three LiDARs of about 30k points per sweep (VLP-16-like ring /
 azimuth pattern over a simple scene, 10 Hz, phases offset), INS at 50 Hz, lanes at 15 Hz,
 decision at 1 Hz, ground truth at 10 Hz. Then, each in its own subprocess (one core:
 ``NUMBA_NUM_THREADS=OMP_NUM_THREADS=1``):
 
 - the floor: a bare ``mcap`` reader pass decoding every message (CRC validation on, the ROS 2
   decoder, ``np.frombuffer`` of each cloud);
-- the ingest: :func:`r3_ops.ingest.open_log` and a full iteration of ``frames()``.
+- the ingest: :func:`r3_ops.sources.ingest.open_log` and a full iteration of ``frames()``.
 
 Reports frames/s, MB/s of MCAP read, the ratio ingest / bare (target <= 3) and the ingest's peak
 RSS (target < 1 GiB). ``R3_BENCH_INGEST_FRAMES`` overrides the frame count (for a quick look).
@@ -39,7 +39,7 @@ T0 = 1_700_000_000_000_000_000
 def _synthetic_sweeps(seed: int) -> list[np.ndarray]:
     """VLP-16-like sweeps in the sensor frame: rays to the ground (sensor 0.6 m high) or to a
     cylinder of walls at 15-60 m, 1.5 cm range noise, 2 mm quantisation, every ray returning."""
-    from r3_ops.mcap_log import POINT_DTYPE
+    from r3_ops.logformat.contract import POINT_DTYPE
 
     rng = np.random.default_rng(seed)
     elevation = np.radians(np.array(ELEVATIONS_DEG))[:, None]
@@ -68,7 +68,8 @@ def _synthetic_sweeps(seed: int) -> list[np.ndarray]:
 
 def write_log(path: Path, frames: int) -> float:
     """Write the benchmark log; returns the seconds it took."""
-    from r3_ops.mcap_log import SENSOR_FRAMES, LogWriter
+    from r3_ops.logformat.contract import SENSOR_FRAMES
+    from r3_ops.logformat.writer import LogWriter
 
     start = time.perf_counter()
     sweeps = {sensor: _synthetic_sweeps(i) for i, sensor in enumerate(SENSOR_FRAMES)}
@@ -115,7 +116,7 @@ import json, resource, sys, time
 import numpy as np
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
-from r3_ops.mcap_log import POINT_DTYPE
+from r3_ops.logformat.contract import POINT_DTYPE
 start = time.perf_counter()
 cpu0 = sum(resource.getrusage(resource.RUSAGE_SELF)[:2])
 clouds = points = 0
@@ -134,7 +135,7 @@ print(json.dumps({"seconds": seconds, "cpu_seconds": usage.ru_utime + usage.ru_s
 
 _INGEST = r"""
 import json, resource, sys, time
-from r3_ops.ingest import open_log
+from r3_ops.sources.ingest import open_log
 start = time.perf_counter()
 cpu0 = sum(resource.getrusage(resource.RUSAGE_SELF)[:2])
 log = open_log(sys.argv[1])
@@ -203,7 +204,7 @@ def main() -> str:
         f"{bare['cpu_seconds']:.1f} | "
         f"{FRAMES / bare['seconds']:,.0f} | {size_mb / bare['seconds']:,.0f} | "
         f"{bare['points'] / bare['seconds'] / 1e6:,.1f} M | {bare['rss_kib'] / 1024:,.0f} |",
-        f"| `r3_ops.ingest` frames() | {ingest['seconds']:.1f} | {ingest['cpu_seconds']:.1f} | "
+        f"| `r3_ops.sources.ingest` frames() | {ingest['seconds']:.1f} | {ingest['cpu_seconds']:.1f} | "
         f"{FRAMES / ingest['seconds']:,.0f} | {size_mb / ingest['seconds']:,.0f} | "
         f"{ingest['rows'] / ingest['seconds'] / 1e6:,.1f} M | {rss_mib:,.0f} |",
         "",

@@ -3,7 +3,7 @@
 Data: release-sized synthetic samples (the blocked protocol's shapes: about 33,900 expert training
 frames, 8,500 expert test + 20,355 abnormal test frames; 33 / 173 inputs, 2 targets). Reference in
 the same run: the deep ensemble trained as five separate MDNs one after the other, against the
-batched ensemble network :mod:`r3_ops.models` uses.
+batched ensemble network :mod:`r3_ops.learning.models` uses.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from r3_ops import models  # noqa: E402
+from r3_ops.learning import models  # noqa: E402
 
 N_TRAIN = 33_900
 N_TEST = 8_500 + 20_355

@@ -24,7 +24,7 @@ import tarfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from r3_ops.release import open_release  # noqa: E402
+from r3_ops.sources.release import open_release  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 TARGET_S = 60.0

@@ -25,10 +25,11 @@ import pyarrow as pa  # noqa: E402
 from filterpy.kalman import ExtendedKalmanFilter  # noqa: E402
 from scipy.optimize import linear_sum_assignment  # noqa: E402
 
-from r3_ops import track  # noqa: E402
-from r3_ops.schemas import GROUND_TRUTH, TRACKS  # noqa: E402
-from r3_ops.tracking_quality import (NoiseConfig, noisy_detections,  # noqa: E402
-                                     summarize_quality, synthetic_traffic, tracking_quality)
+from r3_ops.tracking import track  # noqa: E402
+from r3_ops.core.schemas import GROUND_TRUTH, TRACKS  # noqa: E402
+from r3_ops.sim.synthetic import synthetic_traffic  # noqa: E402
+from r3_ops.tracking.tracking_quality import (NoiseConfig, noisy_detections,  # noqa: E402
+                                              summarize_quality, tracking_quality)
 
 N_SCENES = 2
 N_FRAMES = 600
@@ -245,7 +246,7 @@ def main() -> str:
     for label, scenes in _workloads():
         ours(*scenes[0][:2], {})                      # compile / warm the numba kernels
         results = {}
-        for name, function in (("r3_ops.track (batched numba EKF, greedy)", ours),
+        for name, function in (("r3_ops.tracking.track (batched numba EKF, greedy)", ours),
                                ("reference (filterpy EKF per track + linear_sum_assignment)",
                                 reference)):
             seconds, stats, outputs = _time(function, scenes)

@@ -1,6 +1,6 @@
 """Scheduled reprocessing and new-data detection.
 
-- ``nightly_reprocessing``: a cron schedule (``R3_NIGHTLY_CRON``, default 02:00 every day) that
+- ``nightly_reprocessing``: a cron schedule (``Settings.nightly_cron``, default 02:00 every day) that
   asks Dagster which asset partitions are stale or missing and requests one run per partition
   for exactly those (plus one run for stale unpartitioned assets).
 - ``new_raw_logs``: a sensor that fingerprints the raw folder's MCAP logs each tick; for logs
@@ -15,18 +15,15 @@ from collections.abc import Callable
 
 import dagster as dg
 
-from r3_assets.materialize import stale_plan
+from r3_assets.planning import stale_plan
 from r3_assets.partitions import categories
 from r3_assets.resources import RawLogs
-from storage.raw import discover_logs
-
-DEFAULT_CRON = "0 2 * * *"
+from r3_ops.sources.catalogue import discover_logs
 
 
-def build_nightly_schedule(assets: list, resources: dict,
-                           cron: str | None = None) -> dg.ScheduleDefinition:
-    """The nightly schedule over ``assets`` (run requests for stale or missing partitions)."""
-    cron = cron or os.environ.get("R3_NIGHTLY_CRON", DEFAULT_CRON)
+def build_nightly_schedule(assets: list, resources: dict, cron: str) -> dg.ScheduleDefinition:
+    """The nightly schedule over ``assets`` (run requests for stale or missing partitions),
+    ticking at ``cron`` (UTC; ``Settings.nightly_cron``)."""
 
     @dg.schedule(name="nightly_reprocessing", cron_schedule=cron,
                  target=dg.AssetSelection.all(), execution_timezone="UTC",

@@ -147,7 +147,7 @@ def _release_frames(context: dg.AssetCheckExecutionContext) -> int:
 
 def ingest_checks() -> list[dg.AssetChecksDefinition]:
     """Checks of the ingest tables of both chains."""
-    from r3_ops.schemas import EGO_STATES, GROUND_TRUTH, POINT_CLOUDS, TRACKS
+    from r3_ops.core.schemas import EGO_STATES, GROUND_TRUTH, POINT_CLOUDS, TRACKS
 
     ego_ranges = {"speed_mps": (-60.0, 60.0), "yaw_rate_rps": (-3.0, 3.0),
                   "accel_lon_mps2": (-30.0, 30.0), "latitude_deg": (-90.0, 90.0),
@@ -168,13 +168,13 @@ def ingest_checks() -> list[dg.AssetChecksDefinition]:
 
 def learning_checks(source: str) -> list[dg.AssetChecksDefinition]:
     """Checks of features, models and metric tables of one source."""
-    from r3_assets.learning import unpack_models
+    from r3_ops.learning.models import unpack_model_sets
 
     @dg.asset_check(asset=dg.AssetKey([source, "models"]), name="training_loss_decreased",
                     description="Every network's last-epoch training loss is below its first.")
     def training_loss_decreased(models: bytes) -> dg.AssetCheckResult:
         curves = {f"{protocol}/{name}": curve for protocol, model_set in
-                  unpack_models(models).items()
+                  unpack_model_sets(models).items()
                   for name, curve in model_set.training_curves.items() if len(curve) > 1}
         worse = sorted(name for name, curve in curves.items() if not curve[-1] < curve[0])
         return dg.AssetCheckResult(passed=bool(curves) and not worse, metadata={
@@ -202,7 +202,7 @@ def learning_checks(source: str) -> list[dg.AssetChecksDefinition]:
 
 def perception_checks() -> list[dg.AssetChecksDefinition]:
     """Checks of the logs chain's object lists and tracks."""
-    from r3_ops.schemas import OBJECT_LISTS, TRACKS
+    from r3_ops.core.schemas import OBJECT_LISTS, TRACKS
 
     return [
         table_checks(["logs", "object_lists"], OBJECT_LISTS,

@@ -10,24 +10,25 @@ from pathlib import Path
 
 import dagster as dg
 
-from r3_assets import logs, release
-from r3_assets.learning import build_learning_assets, training_config
+from r3_assets.assets.learning_chain import build_learning_assets
+from r3_assets.assets.logs_chain import build_logs_assets
+from r3_assets.assets.release_import import build_release_import
 from r3_assets.automation import build_new_logs_sensor, build_nightly_schedule
 from r3_assets.checks import ingest_checks, learning_checks, perception_checks
 from r3_assets.deployment import executor_for
-from r3_assets.raw import build_raw_logs
-from r3_assets.resources import Dataset, RawLogs, ReleaseSource
+from r3_assets.assets.raw_logs import build_raw_logs
+from r3_assets.resources import Dataset, RawLogs, ReleaseSource, TableIOManager
 from r3_assets.settings import Settings, load_settings
-from storage.io_managers import ArtefactIOManager, ParquetIOManager
+from r3_assets.stages import Stages, stages_for
+from storage.io_managers import ArtefactIOManager
 from storage.layout import DataRoot
 
 
-def build_assets(settings: Settings, stages: logs.LogStages = logs.LogStages()) -> list:
+def build_assets(settings: Settings, stages: Stages) -> list:
     """All asset definitions, in chain order."""
-    training = training_config(settings.training)
-    return [build_raw_logs(settings), *logs.build_logs_assets(stages),
-            *build_learning_assets("logs", training),
-            release.release_import, *build_learning_assets("release", training)]
+    return [build_raw_logs(settings), *build_logs_assets(stages),
+            *build_learning_assets("logs", stages),
+            build_release_import(stages), *build_learning_assets("release", stages)]
 
 
 def build_checks() -> list:
@@ -40,7 +41,7 @@ def build_resources(settings: Settings) -> dict:
     root = settings.data_root
     raw_folder = settings.raw_folder or str(Path(DataRoot(root).raw_dir()))
     return {
-        "io_manager": ParquetIOManager(root=root),
+        "io_manager": TableIOManager(root=root),
         "artefact_io_manager": ArtefactIOManager(root=root),
         "raw": RawLogs(folder=raw_folder, simulate=settings.simulate, preset=settings.preset,
                        seed=settings.seed),
@@ -50,10 +51,11 @@ def build_resources(settings: Settings) -> dict:
 
 
 def build_definitions(settings: Settings | None = None,
-                      stages: logs.LogStages = logs.LogStages()) -> dg.Definitions:
+                      stages: Stages | None = None) -> dg.Definitions:
     """The pipeline's definitions for ``settings`` (default: from the environment) and the
-    logs chain's stage configs ``stages``."""
+    stage configs ``stages`` (default: :func:`~r3_assets.stages.stages_for` the settings)."""
     settings = settings or load_settings()
+    stages = stages or stages_for(settings)
     assets = build_assets(settings, stages)
 
     def logs_chain(observe: bool) -> list[dg.AssetKey]:
@@ -64,7 +66,7 @@ def build_definitions(settings: Settings | None = None,
     resources = build_resources(settings)
     return dg.Definitions(
         assets=assets, asset_checks=build_checks(), resources=resources,
-        schedules=[build_nightly_schedule(assets, resources)],
+        schedules=[build_nightly_schedule(assets, resources, settings.nightly_cron)],
         sensors=[build_new_logs_sensor(logs_chain, observe=not settings.simulate)],
         executor=executor_for(settings),
     )

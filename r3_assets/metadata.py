@@ -46,7 +46,3 @@ def describe(table: pa.Table | pl.DataFrame, **extra: Any) -> dict[str, Any]:
     meta["preview"] = preview(frame)
     meta.update(extra)
     return meta
-
-
-def parameters_md(params: dict[str, Any]) -> dg.MetadataValue:
-    return dg.MetadataValue.json(params)

@@ -7,13 +7,24 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import dagster as dg
+import pyarrow as pa
 
+from r3_ops.core.schemas import TABLE_SCHEMAS
+from storage.io_managers import ParquetIOManager
 from storage.layout import DataRoot
-from storage.parquet import write_bytes_atomic, write_table_atomic
-from storage.raw import LogFile, discover_logs
+from storage.parquet import write_bytes_atomic
+from r3_ops.sources.catalogue import LogFile, discover_logs
 
 if TYPE_CHECKING:
-    from r3_ops import release
+    from r3_ops.sources import release
+
+
+class TableIOManager(ParquetIOManager):
+    """The pipeline's tables as partitioned Parquet, each with its schema from
+    :data:`r3_ops.core.schemas.TABLE_SCHEMAS`."""
+
+    def table_schema(self, table: str) -> pa.Schema | None:
+        return TABLE_SCHEMAS.get(table)
 
 
 class RawLogs(dg.ConfigurableResource):
@@ -47,7 +58,7 @@ class ReleaseSource(dg.ConfigurableResource):
 
 @functools.lru_cache(maxsize=1)
 def _open_release(path: str, mtime_ns: int, config) -> "release.Release":
-    from r3_ops import release as release_stage
+    from r3_ops.sources import release as release_stage
 
     return release_stage.open_release(path, config or release_stage.ReleaseConfig())
 
@@ -66,10 +77,4 @@ class Dataset(dg.ConfigurableResource):
         root = self.data_root
         path = root.result_path(source, name)
         write_bytes_atomic(root, path, payload.encode() if isinstance(payload, str) else payload)
-        return root.uri_of(path)
-
-    def write_table(self, source: str, name: str, table) -> str:
-        root = self.data_root
-        path = root.result_path(source, name)
-        write_table_atomic(root, path, table)
         return root.uri_of(path)

@@ -10,6 +10,9 @@
 | ``R3_TRAINING`` | training preset: ``full`` (SPEC section 7) or ``quick`` (few epochs, for tests) | ``full`` |
 | ``R3_DEPLOYMENT`` | ``local`` (multiprocess executor) or ``cluster`` (Celery workers, see ``r3_assets.deployment``) | ``local`` |
 | ``R3_BROKER`` | Celery broker and result backend URL for ``cluster`` | ``redis://127.0.0.1:56379/0`` |
+| ``R3_NIGHTLY_CRON`` | when the ``nightly_reprocessing`` schedule ticks (cron, UTC) | ``0 2 * * *`` |
+
+Stage parameters are not settings: they are code (:mod:`r3_assets.stages`).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_BROKER = "redis://127.0.0.1:56379/0"
+DEFAULT_CRON = "0 2 * * *"
 
 
 @dataclass(frozen=True)
@@ -32,6 +36,7 @@ class Settings:
     training: str
     deployment: str = "local"
     broker: str = DEFAULT_BROKER
+    nightly_cron: str = DEFAULT_CRON
 
     @property
     def simulate(self) -> bool:
@@ -50,14 +55,20 @@ def load_settings() -> Settings:
     deployment = os.environ.get("R3_DEPLOYMENT", "local")
     if deployment not in ("local", "cluster"):
         raise ValueError(f"R3_DEPLOYMENT={deployment!r}: expected local or cluster")
+    seed = os.environ.get("R3_SEED", "0")
+    try:
+        seed_value = int(seed)
+    except ValueError:
+        raise ValueError(f"R3_SEED={seed!r}: expected an integer") from None
     return Settings(
         data_root=os.environ.get("R3_DATA", "./data"),
         raw_folder=os.environ.get("R3_RAW") or None,
         preset=preset,
-        seed=int(os.environ.get("R3_SEED", "0")),
+        seed=seed_value,
         release_path=os.environ.get("R3_RELEASE",
                                     str(REPO.parent / "shared" / "data" / "r3-light.tar.gz")),
         training=training,
         deployment=deployment,
         broker=os.environ.get("R3_BROKER", DEFAULT_BROKER),
+        nightly_cron=os.environ.get("R3_NIGHTLY_CRON", DEFAULT_CRON),
     )

@@ -14,7 +14,6 @@ import dagster as dg
 import polars as pl
 import pyarrow as pa
 
-from r3_ops.schemas import TABLE_SCHEMAS
 from storage.layout import DataRoot
 from storage.parquet import (TableStream, partition_files, read_bytes, scan_partitions,
                              write_bytes_atomic, write_partition, write_table_atomic)
@@ -28,9 +27,9 @@ def _source_table(context: dg.OutputContext | dg.InputContext) -> tuple[str, str
     return path[0], path[1]
 
 
-def _schema_of(table: str, obj: object) -> pa.Schema:
-    if table in TABLE_SCHEMAS:
-        return TABLE_SCHEMAS[table]
+def _schema_of(declared: pa.Schema | None, table: str, obj: object) -> pa.Schema:
+    if declared is not None:
+        return declared
     if isinstance(obj, pl.DataFrame):
         return obj.to_arrow().schema
     if isinstance(obj, pa.Table):
@@ -39,9 +38,16 @@ def _schema_of(table: str, obj: object) -> pa.Schema:
 
 
 class ParquetIOManager(dg.ConfigurableIOManager):
-    """Tables (pyarrow / polars, or a stream of per-frame pyarrow tables) as Parquet."""
+    """Tables (pyarrow / polars, or a stream of per-frame pyarrow tables) as Parquet.
+
+    :meth:`table_schema` gives a table's declared schema (None: taken from the data); the
+    pipeline's IO manager (:class:`r3_assets.resources.TableIOManager`) declares its tables."""
 
     root: str
+
+    def table_schema(self, table: str) -> pa.Schema | None:
+        """The declared schema of ``table`` (None here: the schema of what is written)."""
+        return None
 
     @property
     def data_root(self) -> DataRoot:
@@ -63,7 +69,7 @@ class ParquetIOManager(dg.ConfigurableIOManager):
             return
         scenarios = obj.scenarios if isinstance(obj, TableStream) else ()
         written = write_partition(root, source, table, context.asset_partition_key, obj,
-                                  _schema_of(table, obj), scenarios=scenarios)
+                                  _schema_of(self.table_schema(table), table, obj), scenarios=scenarios)
         if isinstance(obj, TableStream) and obj.metadata is not None:
             context.add_output_metadata(obj.metadata())
         context.add_output_metadata({
@@ -94,7 +100,7 @@ class ParquetIOManager(dg.ConfigurableIOManager):
             if not present:
                 raise FileNotFoundError(f"{source}/{table}: no partition has been "
                                         f"materialized under {root.uri}")
-        return scan_partitions(root, source, table, present, TABLE_SCHEMAS.get(table))
+        return scan_partitions(root, source, table, present, self.table_schema(table))
 
 
 class ArtefactIOManager(dg.ConfigurableIOManager):

@@ -7,7 +7,7 @@
     <root>/<source>/<name>.parquet | .csv | .md | .png                 unpartitioned results
     <root>/.staging/                                                   partitions being written
 
-``root`` is a URI: a local folder (default ``./data``, overridable by ``R3_DATA``) or any
+``root`` is a URI: a local folder (``R3_DATA``, default ``./data``, chosen by :mod:`r3_assets.settings`) or any
 filesystem pyarrow knows (``s3://bucket/prefix``). Nothing here knows an algorithm.
 
 Object stores (``s3://``): credentials and region come from the usual ``AWS_*`` variables;
@@ -28,14 +28,17 @@ from pathlib import Path
 
 import pyarrow.fs as pafs
 
-from r3_ops.categories import key_parts
+PARTITION_DIMENSIONS: tuple[str, ...] = ("location", "road_type", "hazards")
+"""The directory levels of a partition key ``location/road_type/hazards``."""
 
-DEFAULT_ROOT = "./data"
 
-
-def default_root() -> str:
-    """The data root: ``$R3_DATA`` or ``./data``."""
-    return os.environ.get("R3_DATA", DEFAULT_ROOT)
+def partition_parts(partition_key: str) -> dict[str, str]:
+    """``'fmtc/straight/near_collision'`` -> ``{'location': 'fmtc', 'road_type': 'straight',
+    'hazards': 'near_collision'}``: the hive directory names of a partition."""
+    parts = partition_key.split("/")
+    if len(parts) != len(PARTITION_DIMENSIONS):
+        raise ValueError(f"partition key {partition_key!r}: expected 'location/road_type/hazards'")
+    return dict(zip(PARTITION_DIMENSIONS, parts))
 
 
 @dataclass(frozen=True)
@@ -98,7 +101,7 @@ class DataRoot:
 
     def partition_dir(self, source: str, table: str, partition_key: str) -> str:
         """``<root>/<source>/<table>/location=../road_type=../hazards=..``."""
-        hive = "/".join(f"{k}={v}" for k, v in key_parts(partition_key).items())
+        hive = "/".join(f"{k}={v}" for k, v in partition_parts(partition_key).items())
         return self.path(source, table, hive)
 
     def staging_dir(self, token: str) -> str:

@@ -227,8 +227,8 @@ def partition_files(root: DataRoot, source: str, table: str,
 
 def scan_partitions(root: DataRoot, source: str, table: str, partition_keys: Iterable[str],
                     schema: pa.Schema | None = None) -> pl.LazyFrame:
-    """A lazy polars scan over committed partitions (hive columns location, road_type,
-    hazards added) with ``schema``'s columns, or, for a table without a declared schema, those
+    """A lazy polars scan over committed partitions with exactly ``schema``'s columns (the hive
+    directory names are not added: every file holds its table's columns, scenario included), or, for a table without a declared schema, those
     of its first file. A partition never written raises ``FileNotFoundError`` naming it."""
     files: list[str] = []
     for key in partition_keys:
@@ -244,9 +244,7 @@ def scan_partitions(root: DataRoot, source: str, table: str, partition_keys: Ite
     empty = pl.from_arrow(schema.empty_table())
     if not files:
         return empty.lazy()
-    return pl.scan_parquet(files, hive_partitioning=True, schema=empty.schema,
-                           hive_schema={"location": pl.String, "road_type": pl.String,
-                                        "hazards": pl.String, "scenario": pl.String},
+    return pl.scan_parquet(files, hive_partitioning=False, schema=empty.schema,
                            missing_columns="insert", extra_columns="ignore",
                            storage_options=root.storage_options)
 

@@ -1,12 +1,12 @@
-"""Box fitting by gradient descent on SPEC's loss (r3_ops.boxfit)."""
+"""Box fitting by gradient descent on SPEC's loss (r3_ops.perception.boxfit)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from r3_ops.boxfit import BoxFitConfig, fit_boxes
-from r3_ops.cluster import cluster_hulls
+from r3_ops.perception.boxfit import BoxFitConfig, fit_boxes
+from r3_ops.perception.clustering import cluster_hulls
 
 
 def scan_box(rng, cx, cy, yaw, length, width, step_deg=0.2, noise_m=0.015) -> np.ndarray:

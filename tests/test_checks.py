@@ -13,9 +13,9 @@ import pytest
 
 from r3_assets.checks import table_checks
 from r3_assets.partitions import categories
-from r3_ops.categories import PARTITION_KEYS
-from r3_ops.schemas import TRACKS
-from storage.io_managers import ParquetIOManager
+from r3_ops.core.categories import PARTITION_KEYS
+from r3_ops.core.schemas import TRACKS
+from r3_assets.resources import TableIOManager
 
 KEY = PARTITION_KEYS[0]
 
@@ -38,7 +38,7 @@ def _evaluate(table: pa.Table, tmp_path, **check_options) -> tuple[dict, int]:
     checks = table_checks(["logs", "tracks"], TRACKS, {"v": (-60.0, 60.0)}, **check_options)
     with dg.DagsterInstance.ephemeral() as instance:
         result = dg.materialize([tracks, checks], partition_key=KEY, instance=instance,
-                                resources={"io_manager": ParquetIOManager(
+                                resources={"io_manager": TableIOManager(
                                     root=str(tmp_path / "data"))}, raise_on_error=False)
         steps = {e.step_key for e in result.all_events if e.is_step_start}
         evaluations = {e.check_name: (e.passed, e.severity)

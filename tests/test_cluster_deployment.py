@@ -24,11 +24,12 @@ import polars as pl
 import pytest
 
 from r3_assets.definitions import build_definitions
-from r3_assets.deployment import instance_yaml, run_backfill, step_workers
-from r3_assets.materialize import materialize
+from r3_assets.deployment import instance_yaml
+from r3_assets.runtime.backfill import run_backfill, step_workers
+from r3_assets.runtime.materialize import materialize
 from r3_assets.settings import Settings
-from r3_ops.categories import PARTITION_KEYS
-from r3_ops.schemas import TABLE_SCHEMAS
+from r3_ops.core.categories import PARTITION_KEYS
+from r3_ops.core.schemas import TABLE_SCHEMAS
 from storage.layout import DataRoot
 from storage.parquet import committed_partition, partition_files, scan_partitions
 
@@ -179,7 +180,7 @@ def _cluster_env(cluster, s3_endpoint, local_chain, release_archive) -> dict[str
 
 
 def _r3(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "r3_assets.cli", *args], env=env, cwd=REPO,
+    return subprocess.run([sys.executable, "-m", "r3_assets.runtime.cli", *args], env=env, cwd=REPO,
                           capture_output=True, text=True, timeout=1500)
 
 

@@ -12,7 +12,7 @@ from dagster import AssetKey, AssetSelection
 from r3_assets.definitions import build_definitions
 from r3_assets.partitions import categories
 from r3_assets.settings import Settings
-from r3_ops.categories import PARTITION_KEYS, partition_key
+from r3_ops.core.categories import PARTITION_KEYS, partition_key
 
 REPO = Path(__file__).resolve().parents[1]
 

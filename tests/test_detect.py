@@ -1,4 +1,4 @@
-"""Detection end to end (r3_ops.detect) and its scoring (r3_ops.detection_quality).
+"""Detection end to end (r3_ops.perception.detect) and its scoring (r3_ops.perception.detection_quality).
 
 Simulated: the crowned, sloped road of test_ground with cars, a parked car, a truck and clutter.
 Real: KITTI sweeps with labelled vehicles (HDL-64E parameters), via the ``real_lidar_dir`` fixture.
@@ -13,12 +13,12 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 import pytest
-from test_ground import VEHICLES, road_frame, road_height
+from support.road import VEHICLES, road_frame, road_height
 
-from r3_ops.detect import DEFAULT, KITTI_HDL64E, OBJECT_COLUMNS, detect, detect_frame
-from r3_ops.detection_quality import (QualityConfig, bev_iou, bev_png, box_polygons, detection_counts,
+from r3_ops.perception.detect import DEFAULT, KITTI_HDL64E, OBJECT_COLUMNS, detect, detect_frame
+from r3_ops.perception.detection_quality import (QualityConfig, bev_iou, bev_png, box_polygons, detection_counts,
                                       returns_in_boxes, summarize_quality)
-from r3_ops.schemas import GROUND_TRUTH, OBJECT_LISTS, POINT_CLOUDS
+from r3_ops.core.schemas import GROUND_TRUTH, OBJECT_LISTS, POINT_CLOUDS
 
 CLASSES = ["car", "car", "car", "car", "truck", "car"]
 PARKED = [False, False, False, True, False, False]

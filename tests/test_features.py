@@ -11,10 +11,10 @@ import numpy as np
 import polars as pl
 import pytest
 
-from r3_ops.categories import CATEGORY_NAMES, category_membership
-from r3_ops.features import (FeatureConfig, build_features, feature_schema, sample_arrays,
+from r3_ops.core.categories import CATEGORY_NAMES, category_membership
+from r3_ops.learning.features import (FeatureConfig, build_features, feature_schema, sample_arrays,
                              state_columns)
-from r3_ops.release import open_release
+from r3_ops.sources.release import open_release
 
 RAW = ("expert/scenario_003", "abnormal/scenario_001", "abnormal/scenario_009",
        "abnormal/scenario_026", "abnormal/scenario_086")

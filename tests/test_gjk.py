@@ -1,11 +1,11 @@
-"""GJK distance between convex polygons against shapely (r3_ops.gjk)."""
+"""GJK distance between convex polygons against shapely (r3_ops.perception.gjk)."""
 
 from __future__ import annotations
 
 import numpy as np
 import shapely
 
-from r3_ops.gjk import gjk_distance, gjk_distances
+from r3_ops.perception.gjk import gjk_distance, gjk_distances
 
 
 def _hull(points: np.ndarray) -> shapely.Geometry:

@@ -1,6 +1,6 @@
 """MCAP ingest (issue 3, SPEC section 3): frame assembly, decoding, bad input.
 
-Every log here is written with :class:`r3_ops.mcap_log.LogWriter` (random points, a few frames)
+Every log here is written with :class:`r3_ops.logformat.writer.LogWriter` (random points, a few frames)
 with known, piecewise-linear INS signals, so the expected frame values are computed exactly.
 """
 
@@ -13,9 +13,10 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from r3_ops.ingest import IngestConfig, open_log, read_log
-from r3_ops.mcap_log import POINT_DTYPE, SENSOR_FRAMES, LogWriter, point_cloud2
-from r3_ops.schemas import EGO_STATES, GROUND_TRUTH, LANE_COLUMNS, POINT_CLOUDS, SENSORS
+from r3_ops.sources.ingest import IngestConfig, open_log, read_log
+from r3_ops.core.schemas import EGO_STATES, GROUND_TRUTH, LANE_COLUMNS, POINT_CLOUDS
+from r3_ops.logformat.contract import POINT_DTYPE, SENSOR_FRAMES, SENSORS
+from r3_ops.logformat.writer import LogWriter, point_cloud2
 
 T0 = 1_700_000_000_000_000_000  # ns
 SWEEP_NS = 100_000_000

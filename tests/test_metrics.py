@@ -9,8 +9,9 @@ import polars as pl
 import pytest
 from sklearn.metrics import average_precision_score, roc_auc_score
 
-from r3_ops import metrics, plots
-from r3_ops.categories import CATEGORY_NAMES, category_membership
+from r3_ops.learning import metrics
+from r3_ops.learning import plots
+from r3_ops.core.categories import CATEGORY_NAMES, category_membership
 
 KEYS = ("fmtc/any/expert", "fmtc/straight/unstable_driving+failing_lane_keeping",
         "fmtc/straight/dangerous_lane_changing+dangerous_overtaking+near_collision",

@@ -11,8 +11,11 @@ import pytest
 import torch
 from sklearn.metrics import roc_auc_score
 
-from r3_ops import models, plots, scores
-from r3_ops.categories import CATEGORY_NAMES
+from r3_ops.learning import models
+from r3_ops.learning import plots
+from r3_ops.learning import scores
+from r3_ops.learning import uncertainty
+from r3_ops.core.categories import CATEGORY_NAMES
 
 FAST = models.TrainingConfig(epochs=3, threads=1, isolation_forest_estimators=50)
 
@@ -41,7 +44,7 @@ def test_mixture_scores_of_two_symmetric_components_match_the_definitions() -> N
     pi = np.array([[0.5, 0.5]])
     mu = np.array([[[1.0, 0.0], [-1.0, 0.0]]])
     variance = np.full((1, 2, 2), 0.2)
-    result = scores.mixture_scores(pi, mu, variance)
+    result = uncertainty.mixture_scores(pi, mu, variance)
     assert result["mdn_epistemic"][0] == pytest.approx(1.0)        # sum_j pi_j ||mu_j - mean||^2
     assert result["mdn_aleatoric"][0] == pytest.approx(0.4)        # sum_j pi_j tr(Sigma_j)
     assert result["mdn_pi_entropy"][0] == pytest.approx(math.log(2))
@@ -50,7 +53,7 @@ def test_mixture_scores_of_two_symmetric_components_match_the_definitions() -> N
 def test_single_component_mixture_has_zero_epistemic_and_zero_entropy() -> None:
     pi = np.array([[1.0, 0.0, 0.0]])
     mu = np.random.default_rng(1).normal(size=(1, 3, 2))
-    result = scores.mixture_scores(pi, mu, np.ones((1, 3, 2)))
+    result = uncertainty.mixture_scores(pi, mu, np.ones((1, 3, 2)))
     assert result["mdn_epistemic"][0] == pytest.approx(0.0, abs=1e-12)
     assert result["mdn_pi_entropy"][0] == pytest.approx(0.0, abs=1e-12)
 
@@ -63,7 +66,7 @@ def test_baseline_scoring_flattens_weights_and_takes_max_of_square_roots_over_ac
     mean = flat @ mu[0]
     epistemic = np.sqrt(flat @ (mu[0] - mean) ** 2).max()
     aleatoric = np.sqrt(flat @ variance[0]).max()
-    result = scores.mixture_scores(pi, mu, variance, baseline=True)
+    result = uncertainty.mixture_scores(pi, mu, variance, baseline=True)
     assert result["mdn_epistemic"][0] == pytest.approx(epistemic)
     assert result["mdn_aleatoric"][0] == pytest.approx(aleatoric)
     assert result["mdn_pi_entropy"][0] == pytest.approx(-(flat * np.log(flat)).sum())
@@ -71,18 +74,18 @@ def test_baseline_scoring_flattens_weights_and_takes_max_of_square_roots_over_ac
 
 def test_ensemble_disagreement_is_the_spread_of_member_means() -> None:
     means = np.array([[[1.0, 0.0]], [[-1.0, 0.0]], [[0.0, 3.0]], [[0.0, -3.0]]])   # 4 members, 1 frame
-    assert scores.ensemble_disagreement(means)[0] == pytest.approx((1 + 1 + 9 + 9) / 4)
+    assert uncertainty.ensemble_disagreement(means)[0] == pytest.approx((1 + 1 + 9 + 9) / 4)
     agreeing = np.repeat(means[:1], 4, axis=0)
-    assert scores.ensemble_disagreement(agreeing)[0] == pytest.approx(0.0)
+    assert uncertainty.ensemble_disagreement(agreeing)[0] == pytest.approx(0.0)
 
 
 def test_rank_fusion_is_the_mean_of_normalised_ranks() -> None:
     first = np.array([10.0, 0.0, 5.0, 7.0])
     second = np.array([0.1, 0.4, 0.2, 0.3])
-    fused = scores.rank_fusion(first, second)
+    fused = uncertainty.rank_fusion(first, second)
     np.testing.assert_allclose(fused, [(4 + 1) / 8, (1 + 4) / 8, (2 + 2) / 8, (3 + 3) / 8])
     with pytest.raises(ValueError, match="different lengths"):
-        scores.rank_fusion(first, second[:3])
+        uncertainty.rank_fusion(first, second[:3])
 
 
 def test_out_of_distribution_inputs_get_higher_epistemic_reconstruction_and_classical_scores(
@@ -105,7 +108,7 @@ def test_training_twice_with_the_same_seed_gives_the_same_scores(trained: models
     probe, _ = synthetic_samples(200, 5, seed=7, shift=1.0)
     for n_frames, inputs in ((1, probe[:, :33]), (5, probe)):
         first, second = trained.score_inputs(n_frames, inputs), again.score_inputs(n_frames, inputs)
-        for name in scores.SCORE_NAMES:
+        for name in uncertainty.SCORE_NAMES:
             np.testing.assert_allclose(second[name], first[name], rtol=0, atol=1e-6, err_msg=name)
     assert again.training_curves == trained.training_curves
 
@@ -129,7 +132,7 @@ def test_serialisation_round_trip_gives_identical_scores(trained: models.ModelSe
     for n_frames in models.FRAMES:
         probe, _ = synthetic_samples(100, n_frames, seed=9, shift=2.0)
         first, second = trained.score_inputs(n_frames, probe), restored.score_inputs(n_frames, probe)
-        for name in scores.SCORE_NAMES:
+        for name in uncertainty.SCORE_NAMES:
             np.testing.assert_array_equal(second[name], first[name], err_msg=name)
     with pytest.raises(ValueError, match="format"):
         buffer = io.BytesIO()
@@ -164,7 +167,7 @@ def test_baseline_options_change_the_networks_and_the_scores() -> None:
     pi, mu, variance = (t[0].detach().numpy() for t in mdn(torch.from_numpy(
         baseline.normalisations[1].inputs(probe)).unsqueeze(0)))
     assert variance.max() <= 1.0 + 1e-6        # sigma = sig_max * sigmoid(.) with sig_max = 1
-    expected = scores.mixture_scores(pi, mu, variance, baseline=True)["mdn_epistemic"]
+    expected = uncertainty.mixture_scores(pi, mu, variance, baseline=True)["mdn_epistemic"]
     np.testing.assert_allclose(baseline.score_inputs(1, probe)["mdn_epistemic"], expected, rtol=1e-5)
 
 

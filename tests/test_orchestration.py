@@ -9,7 +9,7 @@ import dagster as dg
 
 from r3_assets.definitions import build_definitions
 from r3_assets.settings import Settings
-from r3_ops.categories import PARTITION_KEYS
+from r3_ops.core.categories import PARTITION_KEYS
 from r3_ops.sim.simulate import simulate
 
 

@@ -14,10 +14,10 @@ import polars as pl
 import pytest
 
 from r3_assets.definitions import build_definitions
-from r3_assets.materialize import materialize
+from r3_assets.runtime.materialize import materialize
 from r3_assets.settings import Settings
-from r3_ops.categories import PARTITION_KEYS
-from storage.raw import discover_logs
+from r3_ops.core.categories import PARTITION_KEYS
+from r3_ops.sources.catalogue import discover_logs
 
 REPO = Path(__file__).resolve().parents[1]
 TINY_SELECTION = "*logs/metric_table,*logs/perception_quality"
@@ -72,7 +72,7 @@ def test_hive_layout_prunes_to_one_scenario_and_frame(tiny_pipeline):
 
 
 def test_tracks_share_the_release_schema(tiny_pipeline):
-    from r3_ops.schemas import TRACKS
+    from r3_ops.core.schemas import TRACKS
 
     root = tiny_pipeline["root"]
     tracks = pl.scan_parquet(root / "logs/tracks", hive_partitioning=True).collect()
@@ -108,7 +108,7 @@ def test_checks_pass_on_the_tiny_preset(tiny_pipeline):
 
 
 def _r3(*args: str, env: dict) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "r3_assets.cli", *args], env=env, cwd=REPO,
+    return subprocess.Popen([sys.executable, "-m", "r3_assets.runtime.cli", *args], env=env, cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -151,9 +151,8 @@ def test_stale_rebuild_after_a_tracker_change_reruns_tracks_and_downstream_only(
 
     from dagster import DagsterEventType
 
-    from r3_assets.logs import LogStages
-    from r3_assets.materialize import stale_plan
-    from r3_ops import track
+    from r3_assets.stages import stages_for
+    from r3_assets.planning import stale_plan
 
     instance = tiny_pipeline["instance"]
     defs = tiny_pipeline["defs"]
@@ -162,8 +161,9 @@ def test_stale_rebuild_after_a_tracker_change_reruns_tracks_and_downstream_only(
 
     settings = Settings(data_root=str(tiny_pipeline["root"]), raw_folder=None, preset="tiny",
                         seed=0, release_path="unused", training="quick")
-    changed = build_definitions(settings, LogStages(
-        tracking=replace(track.DEFAULT, max_distance_m=track.DEFAULT.max_distance_m + 0.5)))
+    defaults = stages_for(settings)
+    changed = build_definitions(settings, replace(defaults, tracking=replace(
+        defaults.tracking, max_distance_m=defaults.tracking.max_distance_m + 0.5)))
     plan = stale_plan(changed, instance, TINY_SELECTION)
     started = time.time()
     lines: list[str] = []
@@ -195,7 +195,7 @@ def test_models_go_stale_when_one_expert_partition_changes(tiny_pipeline):
     simulated again (new files, new data version) and the partition rebuilt up to features."""
     from dagster import AssetKey
 
-    from r3_assets.materialize import stale_plan
+    from r3_assets.planning import stale_plan
 
     instance = tiny_pipeline["instance"]
     defs = tiny_pipeline["defs"]

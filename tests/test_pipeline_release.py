@@ -7,9 +7,9 @@ import polars as pl
 from sklearn.metrics import roc_auc_score
 
 from r3_assets.definitions import build_definitions
-from r3_assets.materialize import materialize
+from r3_assets.runtime.materialize import materialize
 from r3_assets.settings import Settings
-from r3_ops.categories import CATEGORY_NAMES
+from r3_ops.core.categories import CATEGORY_NAMES
 
 PARTITIONS = ["unknown/any/expert", "fmtc/straight/dangerous_lane_changing+near_collision",
               "fmtc/crossroad/unstable_driving"]

@@ -14,9 +14,9 @@ import numpy as np
 import pyarrow.compute as pc
 import pytest
 
-from r3_ops.categories import CATEGORY_NAMES, category_membership, partition_key
-from r3_ops.release import ReleaseConfig, open_release
-from r3_ops.schemas import EGO_STATES, LANE_COLUMNS, TRACKS
+from r3_ops.core.categories import CATEGORY_NAMES, category_membership, partition_key
+from r3_ops.sources.release import ReleaseConfig, open_release
+from r3_ops.core.schemas import EGO_STATES, LANE_COLUMNS, TRACKS
 
 SMALL = ("abnormal/scenario_001", "abnormal/scenario_009")
 """Two real 100-frame scenarios copied to a temporary folder for per-frame and bad-input tests."""

@@ -15,7 +15,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from r3_ops.categories import ABNORMAL_KEYS, EXPERT_KEYS, PARTITION_KEYS, partition_key
+from r3_ops.core.categories import ABNORMAL_KEYS, EXPERT_KEYS, PARTITION_KEYS, partition_key
 from r3_ops.sim.lidar import DEFAULT_RIG
 from r3_ops.sim.presets import FMTC_HIGHWAY_FRAMES, PAPER_COUNTS, preset_scenarios
 from r3_ops.sim.simulate import SIMULATOR, run_dynamics, simulate, simulate_dynamics

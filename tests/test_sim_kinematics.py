@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from r3_ops.categories import EXPERT_KEYS, PARTITION_KEYS
+from r3_ops.core.categories import EXPERT_KEYS, PARTITION_KEYS
 from r3_ops.sim.presets import preset_scenarios
 from r3_ops.sim.simulate import simulate_dynamics
 from r3_ops.sim.world import predicted_time_to_collision

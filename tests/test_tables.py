@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import polars as pl
 
-from r3_ops.tables import sum_by
+from r3_ops.core.tables import sum_by
 
 
 def _frame(rows: int) -> pl.DataFrame:

@@ -12,10 +12,10 @@ import polars as pl
 import pyarrow as pa
 import pytest
 
-from r3_ops import track
-from r3_ops.schemas import OBJECT_LISTS, TRACKS
-from r3_ops.tracking_quality import NoiseConfig, integrate_motion, noisy_detections, \
-    scene_from_world
+from r3_ops.tracking import track
+from r3_ops.core.schemas import OBJECT_LISTS, TRACKS
+from r3_ops.sim.synthetic import integrate_motion, scene_from_world
+from r3_ops.tracking.tracking_quality import NoiseConfig, noisy_detections
 
 CLEAN = NoiseConfig(position_std_m=0.0, heading_std_rad=0.0, flip_probability=0.0,
                     size_std_m=0.0, dropout_probability=0.0)
@@ -326,3 +326,25 @@ def test_run_with_no_detections_returns_an_empty_tracks_table():
     empty = OBJECT_LISTS.empty_table()
     result = track.run(empty, ego_states)
     assert result.schema == TRACKS and result.num_rows == 0
+
+
+def test_kernel_parameter_indices_follow_the_config_field_names():
+    """Every index the numba kernels read picks the field of its name, for a config whose fields
+    all hold different values (a reordered or inserted field would pick another one)."""
+    from dataclasses import fields, replace
+
+    names = [f.name for f in fields(track.TrackingConfig) if f.name != "version"]
+    config = replace(track.TrackingConfig(), **{n: float(i + 100) if isinstance(
+        getattr(track.TrackingConfig(), n), float) else i + 100 for i, n in enumerate(names)})
+    vector = config._parameters()
+    read = {"_MAX_COST": "max_cost", "_MAX_DIST": "max_distance_m", "_HEAD_CAP": "heading_cost_cap",
+            "_HEAD_GATE": "heading_gate_rad", "_SIZE_W": "size_weight", "_SIZE_STD": "size_std_m",
+            "_SIZE_GAIN": "size_gain", "_POS_STD": "position_std_m", "_HEAD_STD": "heading_std_rad",
+            "_JERK": "jerk_std_mps3", "_YAW_ACC": "yaw_acceleration_std_rps2",
+            "_POS_PROC": "position_process_std_m", "_HEAD_PROC": "heading_process_std_rad",
+            "_EGO_JERK": "ego_jerk_std_mps3", "_EGO_YAW_ACC": "ego_yaw_acceleration_std_rps2",
+            "_EGO_V_STD": "ego_speed_std_mps", "_EGO_A_STD": "ego_acceleration_std_mps2",
+            "_EGO_W_STD": "ego_yaw_rate_std_rps", "_FLIP_V": "reverse_flip_speed_mps",
+            "_FLIP_HITS": "reverse_flip_max_hits"}
+    for constant, name in read.items():
+        assert vector[getattr(track, constant)] == getattr(config, name), constant

@@ -8,11 +8,12 @@ import polars as pl
 import pyarrow as pa
 import pytest
 
-from r3_ops import track
-from r3_ops.schemas import EGO_STATES, GROUND_TRUTH, OBJECT_LISTS, TRACKS
-from r3_ops.tracking_quality import (COUNT_COLUMNS, NoiseConfig, QualityConfig,
-                                     integrate_motion, noisy_detections, scene_from_world,
-                                     summarize_quality, synthetic_traffic, tracking_quality)
+from r3_ops.tracking import track
+from r3_ops.core.schemas import EGO_STATES, GROUND_TRUTH, OBJECT_LISTS, TRACKS
+from r3_ops.sim.synthetic import integrate_motion, scene_from_world, synthetic_traffic
+from r3_ops.tracking.tracking_quality import (COUNT_COLUMNS, NoiseConfig, QualityConfig,
+                                              noisy_detections, summarize_quality,
+                                              tracking_quality)
 
 
 def _two_car_truth() -> pa.Table:

@@ -30,12 +30,9 @@ from types import MappingProxyType
 import numpy as np
 from numba import njit
 
+from r3_ops.logformat.contract import POINT_DTYPE
 from r3_ops.sim.scene import REFLECTIVITY, Scene
 
-POINT_DTYPE = np.dtype([
-    ("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"), ("ring", "<u2"), ("time", "<f4"),
-])
-"""One LiDAR return in the sensor frame (the PointCloud2 layout of SPEC section 3)."""
 
 OCCLUDER_MATERIAL = 255
 """Internal material code of boxes that block rays without returning (never in a :class:`Scene`)."""

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from r3_ops.categories import HAZARDS, PARTITION_KEYS, key_parts
+from r3_ops.core.categories import HAZARDS, PARTITION_KEYS, key_parts
 
 PAPER_COUNTS: Mapping[str, tuple[int, int]] = MappingProxyType({
     "fmtc/any/expert": (5, 19_200),

@@ -24,8 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from r3_ops.categories import key_parts
-from r3_ops.mcap_log import LogWriter
+from r3_ops.core.categories import key_parts
+from r3_ops.logformat.contract import SENSORS
+from r3_ops.logformat.writer import LogWriter
 from r3_ops.sim.behaviours import Behaviour, make_behaviour
 from r3_ops.sim.lidar import DEFAULT_RIG, VLP16_HIRES, LidarConfig, SensorRig, cast_sweep, ego_body_box
 from r3_ops.sim.presets import ScenarioSpec, preset_scenarios
@@ -88,7 +89,6 @@ class SimulatorConfig:
 
 
 SIMULATOR = SimulatorConfig()
-SENSORS = ("front_left", "front_right", "rear")
 
 
 def scenario_seed(seed: int, name: str) -> np.random.SeedSequence:
@@ -222,7 +222,7 @@ class Dynamics:
     """time_s, x, y (world m), yaw_rad (ccw from east), speed_mps, accel_lon_mps2, accel_lat_mps2,
     yaw_rate_rps, lane_deviation_m, decision, ins_accel_lon_mps2 (peak over the frame's 50 Hz ticks)."""
     ground_truth: dict[str, np.ndarray]
-    """Columns of r3_ops.schemas.GROUND_TRUTH (frame, id, vehicle_class, parked, x, y, z, theta, v,
+    """Columns of r3_ops.core.schemas.GROUND_TRUTH (frame, id, vehicle_class, parked, x, y, z, theta, v,
     ax, omega, l, w, h), base_link."""
 
 
@@ -280,7 +280,9 @@ def _summary(spec: ScenarioSpec, preset: str, seed: int, config: SimulatorConfig
     return out
 
 
-def _geo(x: float, y: float, config: SimulatorConfig) -> tuple[float, float]:
+def world_to_geodetic(x: float, y: float, config: SimulatorConfig = SIMULATOR) -> tuple[float, float]:
+    """Latitude and longitude (deg) of world point (x east, y north, m): a local tangent plane
+    at the config's reference point on a sphere of the WGS 84 equatorial radius."""
     lat0 = math.radians(config.reference_lat_deg)
     lat = config.reference_lat_deg + math.degrees(y / EARTH_RADIUS_M)
     lon = config.reference_lon_deg + math.degrees(x / (EARTH_RADIUS_M * math.cos(lat0)))
@@ -306,91 +308,24 @@ def write_scenario(spec: ScenarioSpec, seed: int, path: Path, preset: str, confi
     seq = scenario_seed(seed, spec.name)
     _, sensor_seq = seq.spawn(2)
     lidar_seqs = sensor_seq.spawn(len(SENSORS) + 1)
-    lidar_rngs = [np.random.default_rng(s) for s in lidar_seqs[:-1]]
-    noise = np.random.default_rng(lidar_seqs[-1])
     ego_cfg = EgoConfig(body_x_m=(rig.body[0], rig.body[1]), width_m=rig.body[3] - rig.body[2])
     world, frames = run_dynamics(spec, seed, config, ego_cfg)
-    net = world.network
     summary = _summary(spec, preset, seed, config)
     start_ns = int((config.start_epoch_s + 3600 * (int(spec.name.rsplit("_", 1)[1]) - 1)) * 1e9)
     if spec.data_type == "abnormal":
         start_ns += 500 * 3600 * 10 ** 9
-    ns = lambda t: start_ns + int(round(t * 1e9))  # noqa: E731
-    dt_ins = 1.0 / config.ins_rate_hz
-    window = None
-    window_centre = (math.inf, math.inf)
-    last_decision, last_decision_t = None, -math.inf
-    phase_steps = [int(round(p / dt_ins)) for p in config.lidar_phase_s]
     path.parent.mkdir(parents=True, exist_ok=True)
     with LogWriter(path, summary) as log:
-        log.tf_static(ns(0.0), dict(rig.mounts))
+        writer = _FrameWriter(log, world.network, config, lidar, rig, start_ns, times,
+                              [np.random.default_rng(s) for s in lidar_seqs[:-1]],
+                              np.random.default_rng(lidar_seqs[-1]))
+        log.tf_static(writer.ns(0.0), dict(rig.mounts))
         t0 = time.perf_counter()
         for fs in frames:
-            t1 = time.perf_counter()
-            times.dynamics += t1 - t0
-            e0 = fs.ego[0]
-            if math.hypot(e0.x - window_centre[0], e0.y - window_centre[1]) > config.window_recentre_m:
-                lead = 0.5 * config.window_recentre_m
-                cx, cy = e0.x + lead * math.cos(e0.yaw), e0.y + lead * math.sin(e0.yaw)
-                window = net.ground_window(cx, cy)
-                window_centre = (cx, cy)
-            sb, sbm, sc, scm = net.clutter_near(e0.x, e0.y, config.scene_range_m)
-            boxes = fs.traffic["boxes"]
-            parked = net.parked
-            pm = np.hypot(parked[:, 0] - e0.x, parked[:, 1] - e0.y) < config.scene_range_m if len(parked) else \
-                np.zeros(0, bool)
-            vm = np.hypot(boxes[:, 0] - e0.x, boxes[:, 1] - e0.y) < config.scene_range_m
-            t2 = time.perf_counter()
-            times.scene += t2 - t1
-            for si, sensor in enumerate(SENSORS):
-                j = phase_steps[si]
-                e = fs.ego[j]
-                offset = j * dt_ins
-                vb = boxes[vm].copy()
-                if offset > 0 and len(vb):
-                    vsel = np.nonzero(vm)[0]
-                    v, a, om = fs.traffic["v"][vsel], fs.traffic["a"][vsel], fs.traffic["yaw_rate"][vsel]
-                    dist = v * offset + 0.5 * a * offset ** 2
-                    mid = vb[:, 6] + 0.5 * om * offset
-                    vb[:, 0] += dist * np.cos(mid)
-                    vb[:, 1] += dist * np.sin(mid)
-                    vb[:, 6] += om * offset
-                scene = Scene(window, np.vstack([sb, vb, parked[pm]]),
-                              np.concatenate([sbm, np.full(len(vb) + int(pm.sum()), int(Material.VEHICLE), np.uint8)]),
-                              sc, scm)
-                pose = fs.ego_pose.copy()
-                if j:  # same ground attitude, the ego's later position and heading
-                    c, s = math.cos(e.yaw - e0.yaw), math.sin(e.yaw - e0.yaw)
-                    pose[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ pose[:3, :3]
-                    pose[0, 3], pose[1, 3] = e.x, e.y
-                t3 = time.perf_counter()
-                points = cast_sweep(scene, pose @ rig.mounts[sensor], lidar, lidar_rngs[si],
-                                    occluders=ego_body_box(pose, rig))
-                t4 = time.perf_counter()
-                times.casting += t4 - t3
-                log.point_cloud(sensor, ns(fs.time_s + offset), points)
-                times.writing += time.perf_counter() - t4
+            times.dynamics += time.perf_counter() - t0
+            writer.sweeps(fs)
             t5 = time.perf_counter()
-            for j, e in enumerate(fs.ego):
-                tj = fs.time_s + j * dt_ins
-                lat, lon = _geo(e.x + noise.normal(0, config.position_noise_m),
-                                e.y + noise.normal(0, config.position_noise_m), config)
-                log.fix(ns(tj), lat, lon, config.reference_alt_m + float(fs.ego_pose[2, 3]))
-                heading = (math.pi / 2 - e.yaw) % (2 * math.pi)
-                yaw_rate = e.yaw_rate + noise.normal(0, config.yaw_rate_noise_rps)
-                log.imu(ns(tj), heading, yaw_rate, e.a + noise.normal(0, config.accel_noise_mps2),
-                        e.v * e.yaw_rate + noise.normal(0, config.accel_noise_mps2))
-                log.odom(ns(tj), e.v, 0.0, yaw_rate)
-                if e.decision != last_decision or tj - last_decision_t >= config.decision_heartbeat_s - 1e-9:
-                    log.decision(ns(tj), int(e.decision))
-                    last_decision, last_decision_t = e.decision, tj
-            for tl, coeffs in fs.lanes:
-                c = coeffs.copy()
-                c[:, 0] = np.round((c[:, 0] + noise.normal(0, config.lane_noise_m, 4)) / config.lane_quantum_m) \
-                    * config.lane_quantum_m
-                log.lanes(ns(tl), c)
-            gt = _ground_truth(net, fs.traffic, fs.ego_pose, e0, config.ground_truth_range_m)
-            log.ground_truth(ns(fs.time_s), gt)
+            writer.ins_lanes_truth(fs)
             t0 = time.perf_counter()
             times.writing += t0 - t5
             times.frames += 1
@@ -399,6 +334,98 @@ def write_scenario(spec: ScenarioSpec, seed: int, path: Path, preset: str, confi
     tmp.write_text(json.dumps(summary, indent=4) + "\n")
     os.replace(tmp, summary_path)
     return path
+
+
+class _FrameWriter:
+    """Writes one scenario's frames into its log: the three sweeps ray cast against the scene
+    around the ego, then INS, decisions, lanes and ground truth (random draws in a fixed order,
+    so a seed gives the same bytes)."""
+
+    def __init__(self, log: LogWriter, network: RoadNetwork, config: SimulatorConfig,
+                 lidar: LidarConfig, rig: SensorRig, start_ns: int, times: StepTimes,
+                 lidar_rngs: list[np.random.Generator], noise: np.random.Generator) -> None:
+        self.log, self.network, self.config, self.lidar, self.rig = log, network, config, lidar, rig
+        self.start_ns, self.times, self.lidar_rngs, self.noise = start_ns, times, lidar_rngs, noise
+        self.dt_ins = 1.0 / config.ins_rate_hz
+        self.phase_steps = [int(round(p / self.dt_ins)) for p in config.lidar_phase_s]
+        self.window = None
+        self.window_centre = (math.inf, math.inf)
+        self.last_decision, self.last_decision_t = None, -math.inf
+
+    def ns(self, t: float) -> int:
+        """Log stamp of scenario time ``t`` (s)."""
+        return self.start_ns + int(round(t * 1e9))
+
+    def sweeps(self, fs) -> None:
+        """The frame's three LiDAR sweeps, each cast at its sensor's phase offset."""
+        config, net, times = self.config, self.network, self.times
+        t1 = time.perf_counter()
+        e0 = fs.ego[0]
+        if math.hypot(e0.x - self.window_centre[0], e0.y - self.window_centre[1]) > config.window_recentre_m:
+            lead = 0.5 * config.window_recentre_m
+            cx, cy = e0.x + lead * math.cos(e0.yaw), e0.y + lead * math.sin(e0.yaw)
+            self.window = net.ground_window(cx, cy)
+            self.window_centre = (cx, cy)
+        sb, sbm, sc, scm = net.clutter_near(e0.x, e0.y, config.scene_range_m)
+        boxes = fs.traffic["boxes"]
+        parked = net.parked
+        pm = np.hypot(parked[:, 0] - e0.x, parked[:, 1] - e0.y) < config.scene_range_m if len(parked) else \
+            np.zeros(0, bool)
+        vm = np.hypot(boxes[:, 0] - e0.x, boxes[:, 1] - e0.y) < config.scene_range_m
+        times.scene += time.perf_counter() - t1
+        for si, sensor in enumerate(SENSORS):
+            j = self.phase_steps[si]
+            e = fs.ego[j]
+            offset = j * self.dt_ins
+            vb = boxes[vm].copy()
+            if offset > 0 and len(vb):
+                vsel = np.nonzero(vm)[0]
+                v, a, om = fs.traffic["v"][vsel], fs.traffic["a"][vsel], fs.traffic["yaw_rate"][vsel]
+                dist = v * offset + 0.5 * a * offset ** 2
+                mid = vb[:, 6] + 0.5 * om * offset
+                vb[:, 0] += dist * np.cos(mid)
+                vb[:, 1] += dist * np.sin(mid)
+                vb[:, 6] += om * offset
+            scene = Scene(self.window, np.vstack([sb, vb, parked[pm]]),
+                          np.concatenate([sbm, np.full(len(vb) + int(pm.sum()), int(Material.VEHICLE), np.uint8)]),
+                          sc, scm)
+            pose = fs.ego_pose.copy()
+            if j:  # same ground attitude, the ego's later position and heading
+                c, s = math.cos(e.yaw - e0.yaw), math.sin(e.yaw - e0.yaw)
+                pose[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ pose[:3, :3]
+                pose[0, 3], pose[1, 3] = e.x, e.y
+            t3 = time.perf_counter()
+            points = cast_sweep(scene, pose @ self.rig.mounts[sensor], self.lidar, self.lidar_rngs[si],
+                                occluders=ego_body_box(pose, self.rig))
+            t4 = time.perf_counter()
+            times.casting += t4 - t3
+            self.log.point_cloud(sensor, self.ns(fs.time_s + offset), points)
+            times.writing += time.perf_counter() - t4
+
+    def ins_lanes_truth(self, fs) -> None:
+        """The frame's INS samples and decisions, lane messages and ground-truth objects."""
+        config, noise, log, ns = self.config, self.noise, self.log, self.ns
+        for j, e in enumerate(fs.ego):
+            tj = fs.time_s + j * self.dt_ins
+            lat, lon = world_to_geodetic(e.x + noise.normal(0, config.position_noise_m),
+                                         e.y + noise.normal(0, config.position_noise_m), config)
+            log.fix(ns(tj), lat, lon, config.reference_alt_m + float(fs.ego_pose[2, 3]))
+            heading = (math.pi / 2 - e.yaw) % (2 * math.pi)
+            yaw_rate = e.yaw_rate + noise.normal(0, config.yaw_rate_noise_rps)
+            log.imu(ns(tj), heading, yaw_rate, e.a + noise.normal(0, config.accel_noise_mps2),
+                    e.v * e.yaw_rate + noise.normal(0, config.accel_noise_mps2))
+            log.odom(ns(tj), e.v, 0.0, yaw_rate)
+            if e.decision != self.last_decision \
+                    or tj - self.last_decision_t >= config.decision_heartbeat_s - 1e-9:
+                log.decision(ns(tj), int(e.decision))
+                self.last_decision, self.last_decision_t = e.decision, tj
+        for tl, coeffs in fs.lanes:
+            c = coeffs.copy()
+            c[:, 0] = np.round((c[:, 0] + noise.normal(0, config.lane_noise_m, 4)) / config.lane_quantum_m) \
+                * config.lane_quantum_m
+            log.lanes(ns(tl), c)
+        gt = _ground_truth(self.network, fs.traffic, fs.ego_pose, fs.ego[0], config.ground_truth_range_m)
+        log.ground_truth(ns(fs.time_s), gt)
 
 
 def scenario_path(out_dir: str | os.PathLike, spec: ScenarioSpec) -> Path:

@@ -1,0 +1,97 @@
+"""Features, models, scores and metric tables: one factory, built for both sources
+(``release`` and ``logs``), so the two chains are the same code side by side."""
+
+
+import dagster as dg
+import polars as pl
+
+from r3_assets.metadata import describe, image, markdown_table
+from r3_assets.partitions import categories
+from r3_assets.resources import Dataset
+from r3_assets.stages import Stages
+from r3_assets.versions import code_version, parameters
+from r3_ops.learning import features
+from r3_ops.learning import metrics
+from r3_ops.learning import models
+from r3_ops.learning import plots
+from r3_ops.learning import scores
+
+PROTOCOLS = features.PROTOCOLS
+
+
+def build_learning_assets(source: str, stages: Stages) -> list:
+    """``<source>/features`` (partitioned), ``<source>/models``, ``<source>/scores`` and
+    ``<source>/metric_table`` (over all partitions)."""
+    training = stages.training
+
+    @dg.asset(key=[source, "features"], partitions_def=categories, group_name=source,
+              code_version=code_version(stages.features), kinds={"parquet"},
+              ins={"ego_states": dg.AssetIn([source, "ego_states"]),
+                   "tracks": dg.AssetIn([source, "tracks"])},
+              description="33-d state and 2-d action per frame (SPEC section 6), category "
+                          "labels and the splits of both protocols.")
+    def features_asset(context: dg.AssetExecutionContext, ego_states: pl.LazyFrame,
+                       tracks: pl.LazyFrame) -> dg.Output:
+        ego = ego_states.collect()
+        objects = tracks.collect()
+        keys = {name: context.partition_key for name in ego["scenario"].unique().to_list()}
+        table = features.build_features(ego, objects, keys, stages.features)
+        return dg.Output(table, metadata=describe(
+            table, parameters=dg.MetadataValue.json(parameters(stages.features))))
+
+    @dg.asset(key=[source, "models"], group_name=source, io_manager_key="artefact_io_manager",
+              code_version=code_version(training), kinds={"pytorch"}, pool="heavy",
+              ins={"features": dg.AssetIn([source, "features"])},
+              description="MDN and VAE (1 and 5 frames), a five-MDN ensemble and classical "
+                          "detectors, trained on expert training frames, per protocol.")
+    def models_asset(context: dg.AssetExecutionContext, features: pl.LazyFrame) -> dg.Output:
+        table = features.collect()
+        sets = models.train_protocols(table, training, log=context.log.info)
+        seconds = pl.DataFrame([{"protocol": p, "model": name, "seconds": round(t, 2)}
+                                for p, s in sets.items()
+                                for name, t in s.training_seconds.items()])
+        return dg.Output(models.pack_model_sets(sets), metadata={
+            "training_seconds": dg.MetadataValue.md(markdown_table(seconds, max_rows=100)),
+            "total_training_seconds": dg.MetadataValue.float(float(seconds["seconds"].sum())),
+            "training_curves": image(plots.training_curves_png(sets["blocked"]),
+                                     "training curves (blocked protocol)"),
+            "parameters": dg.MetadataValue.json(parameters(training)),
+        })
+
+    @dg.asset(key=[source, "scores"], group_name=source, kinds={"parquet"},
+              code_version=code_version(training, stages.features),
+              ins={"models": dg.AssetIn([source, "models"]),
+                   "features": dg.AssetIn([source, "features"])},
+              description="Anomaly scores of every test frame, per protocol.")
+    def scores_asset(models: bytes, features: pl.LazyFrame) -> dg.Output:
+        table = features.collect()
+        sets = models.unpack_model_sets(models)
+        frames = [scores.score_frames(sets[p], table, p).with_columns(protocol=pl.lit(p))
+                  for p in PROTOCOLS]
+        result = pl.concat(frames, how="diagonal_relaxed")
+        return dg.Output(result, metadata=describe(result))
+
+    @dg.asset(key=[source, "metric_table"], group_name=source, kinds={"parquet"},
+              code_version="1", ins={"scores": dg.AssetIn([source, "scores"])},
+              description="AUROC / AUPR of every score against every abnormal category "
+                          "(SPEC section 8), per protocol; also CSV, Markdown and ROC PNG.")
+    def metric_table_asset(scores: pl.LazyFrame, dataset: Dataset) -> dg.Output:
+        table = scores.collect()
+        tables = []
+        meta: dict = {}
+        for protocol in PROTOCOLS:
+            chosen = table.filter(pl.col("protocol") == protocol).drop("protocol")
+            result = metrics.metric_table(chosen)
+            tables.append(result.with_columns(protocol=pl.lit(protocol)))
+            markdown = metrics.format_table(result, style="markdown")
+            dataset.write_result(source, f"metric_table_{protocol}.md", markdown)
+            png = plots.roc_png(chosen)
+            dataset.write_result(source, f"roc_{protocol}.png", png)
+            meta[f"metric_table_{protocol}"] = dg.MetadataValue.md(markdown)
+            meta[f"roc_{protocol}"] = image(png, f"ROC curves ({protocol} protocol)")
+        combined = pl.concat(tables, how="diagonal_relaxed")
+        csv = dataset.write_result(source, "metric_table.csv", combined.write_csv())
+        meta["csv"] = dg.MetadataValue.path(csv)
+        return dg.Output(combined, metadata=meta)
+
+    return [features_asset, models_asset, scores_asset, metric_table_asset]

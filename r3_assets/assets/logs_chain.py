@@ -1,0 +1,232 @@
+"""The MCAP chain: ``logs/point_clouds``, ``logs/ego_states``, ``logs/ground_truth`` from raw
+logs, then detection, tracking and their quality against ground truth."""
+
+from collections.abc import Iterator
+
+import dagster as dg
+import polars as pl
+import pyarrow as pa
+
+from r3_assets.metadata import describe, image, markdown_table
+from r3_assets.partitions import categories
+from r3_assets.resources import RawLogs
+from r3_assets.stages import Stages
+from r3_assets.versions import code_version, parameters
+from r3_ops.core.schemas import EGO_STATES, GROUND_TRUTH
+from r3_ops.perception import detect, detection_quality
+from r3_ops.sources import ingest
+from r3_ops.tracking import track, tracking_quality
+from storage.parquet import TableStream
+
+FRAMES_PER_CHUNK = 100
+"""Frames of points held in memory at once by the per-frame stages."""
+
+
+def _point_chunks(point_clouds: pl.LazyFrame, scenarios: list[str]) -> Iterator[pl.DataFrame]:
+    """The partition's points a scenario and ``FRAMES_PER_CHUNK`` frames at a time (row-group
+    pruning on ``scenario`` and ``frame`` keeps each read to its own frames)."""
+    for scenario in scenarios:
+        mine = point_clouds.filter(pl.col("scenario") == scenario)
+        last = mine.select(pl.col("frame").max()).collect().item()
+        for first in range(1, (last or 0) + 1, FRAMES_PER_CHUNK):
+            yield mine.filter(pl.col("frame").is_between(first, first + FRAMES_PER_CHUNK - 1)) \
+                .collect()
+
+
+def _scenarios(ego_states: pl.LazyFrame) -> list[str]:
+    return sorted(ego_states.select(pl.col("scenario").unique()).collect()["scenario"].to_list())
+
+
+def _out(table: str, stages: Stages, description: str) -> dg.AssetOut:
+    return dg.AssetOut(key=["logs", table], code_version=code_version(stages.ingest),
+                       kinds={"parquet"}, description=description)
+
+
+def ingest_asset(stages: Stages) -> dg.AssetsDefinition:
+    """``logs/point_clouds``, ``logs/ego_states``, ``logs/ground_truth``: one streaming pass per
+    log, committed together."""
+
+    @dg.multi_asset(
+        outs={"point_clouds": _out("point_clouds", stages, "One row per LiDAR point in "
+                                   "base_link, hive partitioned."),
+              "ego_states": _out("ego_states", stages, "Ego state, lanes and decision per frame."),
+              "ground_truth": _out("ground_truth", stages, "Simulator ground-truth objects per "
+                                   "frame (empty for real logs).")},
+        partitions_def=categories, group_name="logs", deps=["raw_logs"], pool="heavy",
+    )
+    def logs_ingest(context: dg.AssetExecutionContext, raw: RawLogs):
+        """Frame assembly of every log in the partition, streamed to Parquet frame by frame."""
+        opened = [ingest.open_log(log.path, stages.ingest)
+                  for log in raw.logs_for(context.partition_key)]
+        names = tuple(log.scenario for log in opened)
+        stats: list[dict] = []
+
+        def frames() -> Iterator[pa.Table]:
+            for number, log in enumerate(opened, start=1):
+                yield from log.frames()
+                stats.append({"scenario": log.scenario, **log.stats})
+                context.log.info(f"[{number}/{len(opened)}] {log.scenario}: "
+                                 f"{log.stats.get('frames', 0)} frames, "
+                                 f"{log.stats.get('points', 0)} points")
+
+        def totals() -> dict:
+            summed = {k: sum(s.get(k, 0) for s in stats) for k in
+                      ("frames", "points", "incomplete_frames", "dropped_nonfinite_points")}
+            return {**{k: dg.MetadataValue.int(v) for k, v in summed.items()},
+                    "scenarios": dg.MetadataValue.int(len(opened)),
+                    "parameters": dg.MetadataValue.json(parameters(stages.ingest))}
+
+        yield dg.Output(TableStream(frames(), names, totals), output_name="point_clouds")
+        ego = pa.concat_tables([log.ego_states for log in opened]) if opened \
+            else EGO_STATES.empty_table()
+        truth = pa.concat_tables([log.ground_truth for log in opened]) if opened \
+            else GROUND_TRUTH.empty_table()
+        incomplete = int((~pa.compute.fill_null(ego.column("complete"), False).to_numpy(
+            zero_copy_only=False)).sum()) if ego.num_rows else 0
+        yield dg.Output(TableStream([ego], names), output_name="ego_states",
+                        metadata=describe(ego, incomplete_frames=dg.MetadataValue.int(incomplete)))
+        yield dg.Output(TableStream([truth], names), output_name="ground_truth",
+                        metadata=describe(truth))
+
+    return logs_ingest
+
+
+def object_lists_asset(stages: Stages) -> dg.AssetsDefinition:
+    @dg.asset(key=["logs", "object_lists"], partitions_def=categories, group_name="logs",
+              code_version=code_version(stages.detection), kinds={"parquet"}, pool="heavy",
+              ins={"point_clouds": dg.AssetIn(["logs", "point_clouds"]),
+                   "ego_states": dg.AssetIn(["logs", "ego_states"])},
+              description="Detected vehicles per frame: ground removal, voxel Euclidean "
+                          "clustering, GJK hull merge, box fitting.")
+    def logs_object_lists(context: dg.AssetExecutionContext, point_clouds: pl.LazyFrame,
+                          ego_states: pl.LazyFrame) -> dg.Output:
+        scenarios = _scenarios(ego_states)
+        counts = {"frames": 0, "objects": 0}
+
+        def chunks() -> Iterator[pa.Table]:
+            for points in _point_chunks(point_clouds, scenarios):
+                objects = detect.detect(points, stages.detection)
+                counts["frames"] += points["frame"].n_unique()
+                counts["objects"] += objects.num_rows
+                yield objects
+            context.log.info(f"{context.partition_key}: {counts['objects']} objects in "
+                             f"{counts['frames']} frames")
+
+        def summary() -> dict:
+            return {"detected_objects": dg.MetadataValue.int(counts["objects"]),
+                    "frames_with_points": dg.MetadataValue.int(counts["frames"]),
+                    "parameters": dg.MetadataValue.json(parameters(stages.detection))}
+
+        return dg.Output(TableStream(chunks(), tuple(scenarios), summary))
+
+    return logs_object_lists
+
+
+def detection_quality_asset(stages: Stages) -> dg.AssetsDefinition:
+    @dg.asset(key=["logs", "detection_quality"], partitions_def=categories, group_name="logs",
+              code_version=code_version(stages.detection_quality), kinds={"parquet"},
+              ins={"object_lists": dg.AssetIn(["logs", "object_lists"]),
+                   "ground_truth": dg.AssetIn(["logs", "ground_truth"]),
+                   "point_clouds": dg.AssetIn(["logs", "point_clouds"]),
+                   "ego_states": dg.AssetIn(["logs", "ego_states"])},
+              description="Detections against ground truth: precision, recall, heading and size "
+                          "error per range bin (IoU >= 0.5 and centre distance <= 1 m matchings).")
+    def logs_detection_quality(context: dg.AssetExecutionContext, object_lists: pl.LazyFrame,
+                               ground_truth: pl.LazyFrame, point_clouds: pl.LazyFrame,
+                               ego_states: pl.LazyFrame) -> dg.Output:
+        scenarios = _scenarios(ego_states)
+        objects, truth = object_lists.collect(), ground_truth.collect()
+        counts = detection_quality.scenario_counts(
+            objects, truth, _point_chunks(point_clouds, scenarios), stages.detection_quality)
+        summary = detection_quality.quality_by(counts, ["matching", "range_bin"])
+        meta = {"quality": dg.MetadataValue.md(markdown_table(summary, max_rows=50)),
+                "parameters": dg.MetadataValue.json(parameters(stages.detection_quality))}
+        first = next(_point_chunks(point_clouds, scenarios[:1]), None)
+        if first is not None:
+            frame = detection_quality.preview_frame(first)
+            meta["bird_eye_view"] = image(detection_quality.frame_bev_png(
+                first, objects, truth, scenarios[0], frame), f"{scenarios[0]} frame {frame}")
+        return dg.Output(counts.with_columns(partition_key=pl.lit(context.partition_key)),
+                         metadata=meta)
+
+    return logs_detection_quality
+
+
+def tracks_asset(stages: Stages) -> dg.AssetsDefinition:
+    @dg.asset(key=["logs", "tracks"], partitions_def=categories, group_name="logs",
+              code_version=code_version(stages.tracking), kinds={"parquet"},
+              ins={"object_lists": dg.AssetIn(["logs", "object_lists"]),
+                   "ego_states": dg.AssetIn(["logs", "ego_states"])},
+              description="Tracked vehicles per frame (EKF, greedy cost-ordered matching), in "
+                          "the release's object fields.")
+    def logs_tracks(object_lists: pl.LazyFrame, ego_states: pl.LazyFrame) -> dg.Output:
+        ego = ego_states.collect()
+        tracks = track.run(object_lists.collect(), ego, stages.tracking)
+        scenarios = tuple(sorted(ego["scenario"].unique().to_list()))
+        return dg.Output(TableStream([tracks], scenarios), metadata=describe(
+            tracks, tracks=dg.MetadataValue.int(track.track_count(tracks)),
+            parameters=dg.MetadataValue.json(parameters(stages.tracking))))
+
+    return logs_tracks
+
+
+def tracking_quality_asset(stages: Stages) -> dg.AssetsDefinition:
+    @dg.asset(key=["logs", "tracking_quality"], partitions_def=categories, group_name="logs",
+              code_version=code_version(stages.tracking_quality, stages.tracking_noise,
+                                        stages.tracking),
+              kinds={"parquet"},
+              ins={"tracks": dg.AssetIn(["logs", "tracks"]),
+                   "ground_truth": dg.AssetIn(["logs", "ground_truth"]),
+                   "ego_states": dg.AssetIn(["logs", "ego_states"])},
+              description="MOTA, MOTP, IDF1, ID switches, fragmentations and motion RMSE against "
+                          "ground truth (vehicles within 30 m), for the tracks of the detector "
+                          "and, to separate tracking from detection error, for the tracker run "
+                          "on noisy ground-truth boxes.")
+    def logs_tracking_quality(context: dg.AssetExecutionContext, tracks: pl.LazyFrame,
+                              ground_truth: pl.LazyFrame, ego_states: pl.LazyFrame) -> dg.Output:
+        rows = tracking_quality.detector_and_reference_quality(
+            tracks.collect(), ground_truth.collect(), ego_states.collect(), stages.tracking,
+            stages.tracking_quality, stages.tracking_noise)
+        overall = tracking_quality.summarize_quality(rows, by=["input"])
+        return dg.Output(rows.with_columns(partition_key=pl.lit(context.partition_key)), metadata={
+            "quality": dg.MetadataValue.md(markdown_table(overall, max_rows=20)),
+            "per_scenario": dg.MetadataValue.md(markdown_table(rows, max_rows=30)),
+            "parameters": dg.MetadataValue.json(parameters(stages.tracking_quality))})
+
+    return logs_tracking_quality
+
+
+@dg.asset(key=["logs", "perception_quality"], group_name="logs", kinds={"parquet"},
+          code_version="1",
+          ins={"detection_quality_rows": dg.AssetIn(["logs", "detection_quality"]),
+               "tracking_quality_rows": dg.AssetIn(["logs", "tracking_quality"])},
+          description="Detection and tracking quality over every partition, and per partition, "
+                      "in one table each (the figures the targets refer to).")
+def logs_perception_quality(detection_quality_rows: pl.LazyFrame,
+                            tracking_quality_rows: pl.LazyFrame) -> dg.Output:
+    detections = detection_quality_rows.collect()
+    tracking = tracking_quality_rows.collect()
+    overall = detection_quality.quality_by(detections, ["matching", "range_bin"])
+    per_partition = detection_quality.quality_by(
+        detections.filter(pl.col("range_bin") != "30-50"), ["partition_key", "matching"]
+    ).with_columns(range_bin=pl.lit("0-30"))
+    track_overall = tracking_quality.summarize_quality(tracking, by=["input"])
+    track_partition = tracking_quality.summarize_quality(
+        tracking.sort(["partition_key", "input"]), by=["partition_key", "input"])
+    table = pl.concat([
+        overall.with_columns(table=pl.lit("detection"), partition_key=pl.lit("all")),
+        per_partition.with_columns(table=pl.lit("detection")),
+    ], how="diagonal_relaxed")
+    return dg.Output(table, metadata={
+        "detection_overall": dg.MetadataValue.md(markdown_table(overall, max_rows=50)),
+        "detection_per_partition_0_30m": dg.MetadataValue.md(
+            markdown_table(per_partition, max_rows=50)),
+        "tracking_overall": dg.MetadataValue.md(markdown_table(track_overall, max_rows=10)),
+        "tracking_per_partition": dg.MetadataValue.md(markdown_table(track_partition, max_rows=50)),
+    })
+
+
+def build_logs_assets(stages: Stages) -> list[dg.AssetsDefinition]:
+    """The logs chain's assets from raw logs to perception quality."""
+    return [ingest_asset(stages), object_lists_asset(stages), detection_quality_asset(stages),
+            tracks_asset(stages), tracking_quality_asset(stages), logs_perception_quality]

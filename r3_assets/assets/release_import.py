@@ -1,0 +1,48 @@
+"""The release chain's import: ``release/ego_states`` and ``release/tracks`` from the R3 light
+release (it enters the pipeline at the tracks level)."""
+
+
+import dagster as dg
+
+from r3_assets.metadata import describe
+from r3_assets.partitions import categories
+from r3_assets.resources import ReleaseSource
+from r3_assets.stages import Stages
+from r3_assets.versions import code_version, parameters
+from storage.parquet import TableStream
+
+
+def build_release_import(stages: Stages) -> dg.AssetsDefinition:
+    """``release/ego_states`` and ``release/tracks`` parsed with ``stages.release``."""
+    config = stages.release
+
+    @dg.multi_asset(
+        outs={
+            "ego_states": dg.AssetOut(key=["release", "ego_states"], code_version=code_version(config),
+                                      kinds={"parquet"}, description="Ego state, lanes and decision "
+                                      "per frame of the R3 light release."),
+            "tracks": dg.AssetOut(key=["release", "tracks"], code_version=code_version(config),
+                                  kinds={"parquet"}, description="The release's tracked objects "
+                                  "(x, y, theta, v, ax, omega, l, w, age, id) per frame."),
+        },
+        partitions_def=categories, group_name="release",
+    )
+    def release_import(context: dg.AssetExecutionContext, release_source: ReleaseSource):
+        """Every release scenario of the partition, parsed from its frame JSON."""
+        key = context.partition_key
+        opened = release_source.open(config)
+        chosen = [s for s in opened.scenarios() if s.partition_key == key]
+        ego, tracks = opened.read_scenarios(chosen)
+        names = tuple(s.name for s in chosen)
+        expected = sum(s.n_frames for s in chosen)
+        context.log.info(f"{key}: {len(chosen)} scenarios, {ego.num_rows} frames, "
+                         f"{tracks.num_rows} objects")
+        common = {"summary_frames": dg.MetadataValue.int(expected),
+                  "source_path": dg.MetadataValue.path(release_source.path),
+                  "parameters": dg.MetadataValue.json(parameters(config))}
+        yield dg.Output(TableStream([ego], names), output_name="ego_states",
+                        metadata=describe(ego, **common))
+        yield dg.Output(TableStream([tracks], names), output_name="tracks",
+                        metadata=describe(tracks, **common))
+
+    return release_import

@@ -1,0 +1,1 @@
+"""Running the definitions: the r3 command, in-process materialization, backfills."""

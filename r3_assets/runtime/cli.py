@@ -1,0 +1,162 @@
+"""The ``r3`` command: ``r3 simulate``, ``r3 materialize``, ``r3 metrics``.
+
+Runs against the persistent Dagster instance in ``$DAGSTER_HOME`` (default ``./.dagster``), so
+every run shows up in the UI afterwards: in-process (``R3_DEPLOYMENT=local``, the default) or as
+runs whose steps execute on the Celery workers (``R3_DEPLOYMENT=cluster``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from r3_ops.sim.simulate import simulate
+
+    started = time.perf_counter()
+    paths = simulate(args.preset, args.seed, Path(args.out), progress=print)
+    size = sum(p.stat().st_size for p in paths)
+    print(f"wrote {len(paths)} logs ({size / 1e6:.1f} MB) to {Path(args.out).resolve()} "
+          f"in {time.perf_counter() - started:.1f} s")
+    return 0
+
+
+def _instance():
+    from dagster import DagsterInstance
+
+    home = Path(os.environ.setdefault("DAGSTER_HOME", str(Path(".dagster").resolve())))
+    home.mkdir(parents=True, exist_ok=True)
+    (home / "dagster.yaml").touch(exist_ok=True)
+    return DagsterInstance.get()
+
+
+def _materialize(args: argparse.Namespace) -> int:
+    from r3_assets.definitions import defs
+    from r3_assets.planning import plan_runs, resolve_selection, stale_plan
+    from r3_assets.runtime.materialize import materialize
+    from r3_assets.settings import load_settings
+
+    settings = load_settings()
+    if args.parallel is not None and settings.deployment != "cluster":
+        print("--parallel needs R3_DEPLOYMENT=cluster (local runs go one after another)",
+              file=sys.stderr)
+        return 2
+    instance = _instance()
+    if args.stale:
+        plan = stale_plan(defs, instance, args.select)
+        if not plan:
+            print("nothing is stale or missing")
+            return 0
+    else:
+        plan = plan_runs(defs, resolve_selection(defs, args.select), args.partition)
+    if settings.deployment == "cluster":
+        from r3_assets.runtime.backfill import ClusterUnavailable, run_backfill
+
+        try:
+            outcomes = run_backfill(settings, instance, plan=plan, parallel=args.parallel,
+                                    echo=print)
+        except ClusterUnavailable as error:
+            print(error, file=sys.stderr)
+            return 1
+        return 0 if len(outcomes) == len(plan) and all(o.success for o in outcomes) else 1
+    ok = materialize(defs, instance, plan=plan, echo=print)
+    return 0 if ok else 1
+
+
+def _metrics(args: argparse.Namespace) -> int:
+    import polars as pl
+
+    from r3_assets.settings import load_settings
+    from r3_ops.learning.metrics import format_table
+    from storage.layout import DataRoot
+
+    root = DataRoot(load_settings().data_root)
+    path = root.uri_of(root.result_path(args.source, "metric_table.parquet"))
+    if not Path(path).exists() and root.is_local:
+        print(f"{path} does not exist: run `r3 materialize --select '{args.source}/*'` first",
+              file=sys.stderr)
+        return 1
+    table = pl.read_parquet(path)
+    protocols = [args.protocol] if args.protocol else sorted(table["protocol"].unique())
+    for protocol in protocols:
+        chosen = table.filter(pl.col("protocol") == protocol).drop("protocol")
+        print(f"\n{args.source} - protocol {protocol} (AUROC / AUPR, abnormal positive; "
+              f"* best per column)\n")
+        print(format_table(chosen, style="terminal"))
+    print(f"\n(from {path})")
+    return 0
+
+
+def _at_least_one(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 1")
+    return int(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="r3", description="r3-pipeline: driving demonstrations "
+                                     "of mixed quality, from raw logs to anomaly metric tables.")
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    simulate = commands.add_parser("simulate", help="write simulated raw MCAP logs",
+                                   description="Simulate a preset's scenarios into DIR: one MCAP "
+                                   "log plus summary.json per scenario, in "
+                                   "DIR/<location>/<road_type>/<hazards>/.")
+    simulate.add_argument("--preset", choices=["tiny", "small", "paper"], default="small",
+                          help="scale: tiny (seconds, every category), small (about 1/20 of the "
+                               "release's frames; the demo), paper (the release's 13 + 369 "
+                               "scenarios, 62,755 frames at 10 Hz). Default: small")
+    simulate.add_argument("--seed", type=int, default=0,
+                          help="random seed (integer); same preset and seed give identical "
+                               "bytes. Default: 0")
+    simulate.add_argument("--out", required=True, metavar="DIR",
+                          help="output folder (created if missing)")
+    simulate.set_defaults(run=_simulate)
+
+    materialize = commands.add_parser(
+        "materialize", help="materialize assets (one run per partition)",
+        description="Materialize a selection of assets for every partition (or the named ones) "
+                    "against the Dagster instance in $DAGSTER_HOME (default ./.dagster), one run "
+                    "per partition, then one run of the unpartitioned assets. Data root: $R3_DATA "
+                    "(default ./data). R3_DEPLOYMENT=local (default) runs them in this process "
+                    "one after another; R3_DEPLOYMENT=cluster sends their steps to the Celery "
+                    "workers (see make cluster-up).")
+    materialize.add_argument("--select", default="*", metavar="SELECTION",
+                             help="assets, in Dagster's selection syntax: keys like "
+                                  "logs/tracks, prefixes like 'release/*', '+logs/tracks' (with "
+                                  "direct parents), 'logs/tracks+' (children), '*logs/tracks' "
+                                  "(all upstream), comma-separated terms. Default: everything")
+    materialize.add_argument("--partition", action="append", metavar="KEY",
+                             help="a partition key location/road_type/hazards (repeatable); "
+                                  "default: every partition")
+    materialize.add_argument("--stale", action="store_true",
+                             help="only the asset partitions Dagster reports stale or missing, "
+                                  "in dependency order")
+    materialize.add_argument("--parallel", type=_at_least_one, default=None, metavar="N",
+                             help="R3_DEPLOYMENT=cluster only: partition runs in flight at once, "
+                                  "so their steps spread over the workers (an integer >= 1). "
+                                  "Default: two per worker that answers a ping")
+    materialize.set_defaults(run=_materialize)
+
+    metrics = commands.add_parser("metrics", help="print the metric table",
+                                  description="Print the AUROC / AUPR table of every anomaly "
+                                  "score against every abnormal category.")
+    metrics.add_argument("--source", choices=["release", "logs"], default="release",
+                         help="which chain's table: the R3 release or the MCAP logs. "
+                              "Default: release")
+    metrics.add_argument("--protocol", choices=["blocked", "paper"], default=None,
+                         help="evaluation protocol (SPEC section 8): blocked (30 s blocks of "
+                              "expert scenarios held out) or paper (random 80/20 frames). "
+                              "Default: both")
+    metrics.set_defaults(run=_metrics)
+
+    args = parser.parse_args(argv)
+    return args.run(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

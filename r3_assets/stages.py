@@ -1,0 +1,49 @@
+"""Every stage's configuration, for both chains, in one place.
+
+Each stage's parameters live in its frozen ``r3_ops`` config; :class:`Stages` holds one of each,
+and the assets take their parameters (and, through :mod:`r3_assets.versions`, their code
+versions) from it. ``build_definitions(settings, stages)`` is the one way to run the pipeline
+with other parameters (a notebook, a test); :func:`stages_for` gives the defaults for a
+:class:`~r3_assets.settings.Settings` (its ``training`` preset picks the training config).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from r3_assets.settings import Settings
+from r3_ops.learning.features import FeatureConfig
+from r3_ops.learning.models import TrainingConfig
+from r3_ops.perception.detect import DEFAULT as DEFAULT_DETECTION
+from r3_ops.perception.detect import DetectionConfig
+from r3_ops.perception.detection_quality import QualityConfig as DetectionQualityConfig
+from r3_ops.sources.ingest import IngestConfig
+from r3_ops.sources.release import ReleaseConfig
+from r3_ops.tracking.track import TrackingConfig
+from r3_ops.tracking.tracking_quality import NoiseConfig
+from r3_ops.tracking.tracking_quality import QualityConfig as TrackingQualityConfig
+
+QUICK_TRAINING = TrainingConfig(epochs=3, late_epoch=2, ensemble_size=2,
+                                isolation_forest_estimators=50)
+"""A few epochs: for tests and quick looks (``R3_TRAINING=quick``)."""
+
+
+@dataclass(frozen=True)
+class Stages:
+    """The configs of every stage; a changed value changes that asset's code version (and,
+    through data versions, makes its downstream stale), nothing upstream."""
+
+    ingest: IngestConfig = IngestConfig()
+    detection: DetectionConfig = DEFAULT_DETECTION
+    detection_quality: DetectionQualityConfig = DetectionQualityConfig()
+    tracking: TrackingConfig = TrackingConfig()
+    tracking_quality: TrackingQualityConfig = TrackingQualityConfig()
+    tracking_noise: NoiseConfig = NoiseConfig()
+    release: ReleaseConfig = ReleaseConfig()
+    features: FeatureConfig = FeatureConfig()
+    training: TrainingConfig = TrainingConfig()
+
+
+def stages_for(settings: Settings) -> Stages:
+    """The default stages; ``settings.training == "quick"`` trains :data:`QUICK_TRAINING`."""
+    return Stages(training=QUICK_TRAINING if settings.training == "quick" else TrainingConfig())

@@ -1,0 +1,1 @@
+"""Shared vocabulary: table schemas, category keys, additive table sums."""

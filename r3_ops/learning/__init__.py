@@ -1,0 +1,1 @@
+"""Tracks to metric tables: features, models, scores, metrics and plots."""

@@ -1,0 +1,540 @@
+"""Anomaly models of SPEC section 7: MDN, VAE, a deep ensemble of MDNs, classical detectors.
+
+For one protocol, :func:`train_models` trains every model on the expert training samples only:
+
+- ``mdn_1f`` / ``mdn_5f``: mixture density network, K = 10 diagonal Gaussians, two hidden layers of
+  128 (ReLU), state (33 values, or the 173-value five-frame window) -> action (2 values).
+- ``vae_1f`` / ``vae_5f``: variational auto-encoder of the same model input (state or window),
+  encoder and decoder of two hidden layers (128 for one frame, 256 for five), latent size 32.
+  It reconstructs the normalised model input (not the action); loss = 0.5 * squared error summed
+  over the input dims + KL to N(0, I) (baseline: mean squared error only).
+- ``ensemble_1f`` / ``ensemble_5f``: five MDNs as above from different seeds, trained side by side
+  as one batched network (each member its own initialisation and minibatch order).
+- classical detectors (``isolation_forest``, ``knn_distance``) on the same normalised inputs.
+
+Training (TrainingConfig): Adam (torch's fused kernel: the same update, a quarter of the per-step
+cost on CPU), lr 1e-3, weight decay 1e-4 (Adam's L2 term), batch 128, 100 epochs,
+lr 9e-4 from epoch 50 on (0-based), the loss the per-member mean over the minibatch. Reproducible:
+each network's initialisation, dropout and minibatch order come from seeds derived from
+``TrainingConfig.seed``, torch runs with deterministic algorithms, and ``threads`` (if given) fixes
+the number of intra-op threads.
+
+Normalisation: inputs and targets are standardised (mean, standard deviation per dimension; a
+constant dimension gets standard deviation 1) with statistics of the expert training samples
+(``normalisation="expert_train"``, default) or of expert training plus all abnormal samples
+(``"expert_abnormal"``, as the public baseline did). The statistics are stored with the models and
+all scores are in normalised units.
+
+Published baseline options (``baseline=True``; SPEC section 7): MDN hidden ReLU with dropout 0.25,
+standard deviations ``sig_max * sigmoid(.)`` with ``sig_max = 1`` instead of ``softplus(.) + 1e-3``,
+baseline scoring (see :mod:`r3_ops.learning.scores`), VAE trained on reconstruction only.
+
+Serialisation (:meth:`ModelSet.to_bytes`): one ``torch.save`` payload of tensors, numbers, strings,
+lists and dicts (loaded with ``weights_only=True``, no pickled code): the config, protocol, state
+dicts, normalisation statistics, training curves and seconds, and the normalised training inputs
+from which the classical detectors are refitted deterministically on load.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import math
+import multiprocessing
+import os
+import time
+import zipfile
+from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+import polars as pl
+import torch
+from torch import nn
+
+from r3_ops.learning import features as feature_stage
+from r3_ops.learning import uncertainty
+from r3_ops.learning.classical import ClassicalDetectors
+
+ACTION_DIM = 2
+"""Action values: ego longitudinal acceleration and yaw rate."""
+
+INPUT_DIMS: dict[int, int] = {1: 33, 5: 5 * 33 + 4 * ACTION_DIM}
+"""Model input size per frames count (SPEC section 6)."""
+
+FRAMES: tuple[int, ...] = (1, 5)
+
+_SEED_OFFSETS: dict[str, int] = {"mdn": 11, "vae": 23, "ensemble": 37, "classical": 53}
+"""Per-model seed offsets, so each network's seed is distinct but fixed by ``TrainingConfig.seed``."""
+
+_FORMAT = "r3-modelset-1"
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """Hyperparameters of every model and of training (SPEC section 7)."""
+
+    version: str = "1"
+    epochs: int = 100
+    """Training epochs per network."""
+    batch_size: int = 128
+    """Samples per minibatch."""
+    learning_rate: float = 1e-3
+    """Adam learning rate before ``late_epoch``."""
+    late_learning_rate: float = 9e-4
+    """Adam learning rate from epoch ``late_epoch`` (0-based) on."""
+    late_epoch: int = 50
+    weight_decay: float = 1e-4
+    """Adam L2 weight decay."""
+    seed: int = 0
+    ensemble_size: int = 5
+    """MDNs in the deep ensemble."""
+    components: int = 10
+    """Gaussian components of each MDN."""
+    mdn_hidden: int = 128
+    """Width of the MDN's two hidden layers."""
+    vae_hidden: tuple[int, int] = (128, 256)
+    """Width of the VAE's two encoder and two decoder layers for 1 and 5 frames."""
+    latent: int = 32
+    """VAE latent size."""
+    baseline: bool = False
+    """Use the published baseline's details (module docstring) instead of the plain definitions."""
+    dropout: float = 0.25
+    """MDN dropout probability, used only with ``baseline``."""
+    sigma_max: float = 1.0
+    """Baseline standard deviation bound (normalised action units), used only with ``baseline``."""
+    normalisation: Literal["expert_train", "expert_abnormal"] = "expert_train"
+    """Whose statistics standardise the inputs and targets."""
+    knn_neighbours: int = 5
+    """Neighbours averaged by the kNN distance score."""
+    isolation_forest_estimators: int = 100
+    """Trees of the IsolationForest."""
+    gradient_clip_norm: float | None = None
+    """Clip each step's gradient to this global L2 norm (None = no clipping, the SPEC's training).
+    An option against the MDN's occasional negative log-likelihood spikes (tiny variances meeting
+    an outlier target); not part of the published training."""
+    threads: int | None = None
+    """torch intra-op threads during training and scoring (None = leave torch's setting)."""
+    score_batch: int = 8192
+    """Samples per forward pass when scoring."""
+
+    def __post_init__(self) -> None:
+        if self.normalisation not in ("expert_train", "expert_abnormal"):
+            raise ValueError(f"TrainingConfig: normalisation {self.normalisation!r}; expected "
+                             f"'expert_train' or 'expert_abnormal'")
+        if self.epochs < 1 or self.batch_size < 1 or self.ensemble_size < 2:
+            raise ValueError(f"TrainingConfig: epochs={self.epochs}, batch_size={self.batch_size}, "
+                             f"ensemble_size={self.ensemble_size}; need >= 1, >= 1, >= 2")
+
+
+class SampleArrays(Protocol):
+    """What ``features.sample_arrays`` returns (``features.Samples``)."""
+
+    inputs: np.ndarray
+    targets: np.ndarray
+    index: pl.DataFrame
+
+
+@dataclass(frozen=True)
+class Normalisation:
+    """Per-dimension standardisation of model inputs and targets (float32 arrays)."""
+
+    input_mean: np.ndarray
+    input_std: np.ndarray
+    target_mean: np.ndarray
+    target_std: np.ndarray
+
+    @classmethod
+    def fit(cls, inputs: np.ndarray, targets: np.ndarray) -> Normalisation:
+        """Statistics of ``inputs`` (n, d) and ``targets`` (n, 2); constant dims get std 1."""
+        def stats(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            a = np.asarray(a, dtype=np.float64)
+            std = a.std(axis=0)
+            std[std < 1e-8] = 1.0
+            return a.mean(axis=0).astype(np.float32), std.astype(np.float32)
+        return cls(*stats(inputs), *stats(targets))
+
+    def inputs(self, x: np.ndarray) -> np.ndarray:
+        return ((np.asarray(x, dtype=np.float32) - self.input_mean) / self.input_std).astype(np.float32)
+
+    def targets(self, y: np.ndarray) -> np.ndarray:
+        return ((np.asarray(y, dtype=np.float32) - self.target_mean) / self.target_std).astype(np.float32)
+
+
+class _EnsembleLinear(nn.Module):
+    """``members`` independent linear layers applied to (members, batch, in) with one batched matmul."""
+
+    def __init__(self, members: int, n_in: int, n_out: int) -> None:
+        super().__init__()
+        bound = 1.0 / math.sqrt(n_in)      # nn.Linear's default initialisation range
+        self.weight = nn.Parameter(torch.empty(members, n_in, n_out).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(members, 1, n_out).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class MixtureDensityNetwork(nn.Module):
+    """``members`` MDNs (state -> diagonal Gaussian mixture over the action), batched.
+
+    ``forward(x)`` with x (members, batch, n_in) returns mixture weights (members, batch, K), means
+    and variances (members, batch, K, D).
+    """
+
+    def __init__(self, n_in: int, members: int, components: int, hidden: int,
+                 dropout: float, sigma_max: float | None) -> None:
+        super().__init__()
+        self.components, self.sigma_max = components, sigma_max
+        self.hidden = nn.ModuleList([_EnsembleLinear(members, n_in, hidden),
+                                     _EnsembleLinear(members, hidden, hidden)])
+        self.dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
+        self.head = _EnsembleLinear(members, hidden, components * (1 + 2 * ACTION_DIM))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        for layer in self.hidden:
+            x = self.dropout(torch.relu(layer(x)))
+        out = self.head(x)
+        k, d = self.components, ACTION_DIM
+        logits = out[..., :k]
+        mu = out[..., k:k + k * d].unflatten(-1, (k, d))
+        raw = out[..., k + k * d:].unflatten(-1, (k, d))
+        if self.sigma_max is None:
+            sigma = nn.functional.softplus(raw) + 1e-3
+        else:
+            sigma = self.sigma_max * torch.sigmoid(raw) + 1e-4
+        return torch.softmax(logits, dim=-1), mu, sigma ** 2
+
+    def loss(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """Negative log-likelihood of y (members, batch, D), mean over batch, summed over members."""
+        pi, mu, variance = self(x)
+        y = y.unsqueeze(-2)
+        log_normal = -0.5 * (((y - mu) ** 2) / variance + torch.log(variance)
+                             + math.log(2 * math.pi)).sum(-1)
+        log_likelihood = torch.logsumexp(torch.log(pi.clamp_min(1e-30)) + log_normal, dim=-1)
+        return -log_likelihood.mean(dim=1).sum()
+
+
+class VariationalAutoEncoder(nn.Module):
+    """Gaussian-latent auto-encoder of the normalised model input."""
+
+    def __init__(self, n_in: int, hidden: int, latent: int, kl: bool) -> None:
+        super().__init__()
+        self.kl = kl
+        self.encoder = nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(),
+                                     nn.Linear(hidden, hidden), nn.ReLU(),
+                                     nn.Linear(hidden, 2 * latent))
+        self.decoder = nn.Sequential(nn.Linear(latent, hidden), nn.ReLU(),
+                                     nn.Linear(hidden, hidden), nn.ReLU(),
+                                     nn.Linear(hidden, n_in))
+
+    def reconstruct(self, x: torch.Tensor) -> torch.Tensor:
+        """Decoding of the posterior mean (deterministic)."""
+        mean, _ = self.encoder(x).chunk(2, dim=-1)
+        return self.decoder(mean)
+
+    def loss(self, x: torch.Tensor, y: torch.Tensor | None = None) -> torch.Tensor:
+        """0.5 squared error summed over dims + KL (plain), or mean squared error (baseline)."""
+        mean, log_var = self.encoder(x).chunk(2, dim=-1)
+        if not self.kl:
+            return ((self.decoder(mean) - x) ** 2).mean()
+        z = mean + torch.exp(0.5 * log_var) * torch.randn_like(mean)
+        reconstruction = 0.5 * ((self.decoder(z) - x) ** 2).sum(-1)
+        kl = 0.5 * (mean ** 2 + log_var.exp() - 1.0 - log_var).sum(-1)
+        return (reconstruction + kl).mean()
+
+
+@contextlib.contextmanager
+def _torch_settings(threads: int | None) -> Iterator[None]:
+    """Deterministic algorithms (and a thread count) for the duration of a block."""
+    deterministic = torch.are_deterministic_algorithms_enabled()
+    previous_threads = torch.get_num_threads()
+    torch.use_deterministic_algorithms(True)
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(deterministic)
+        if threads is not None:
+            torch.set_num_threads(previous_threads)
+
+
+def _network(kind: str, n_frames: int, config: TrainingConfig) -> nn.Module:
+    """An untrained network of ``kind`` (mdn, ensemble, vae) for ``n_frames`` input."""
+    n_in = INPUT_DIMS[n_frames]
+    sigma_max = config.sigma_max if config.baseline else None
+    dropout = config.dropout if config.baseline else 0.0
+    if kind == "mdn":
+        return MixtureDensityNetwork(n_in, 1, config.components, config.mdn_hidden, dropout, sigma_max)
+    if kind == "ensemble":
+        return MixtureDensityNetwork(n_in, config.ensemble_size, config.components, config.mdn_hidden,
+                                     dropout, sigma_max)
+    if kind == "vae":
+        hidden = config.vae_hidden[0 if n_frames == 1 else 1]
+        return VariationalAutoEncoder(n_in, hidden, config.latent, kl=not config.baseline)
+    raise ValueError(f"unknown model kind {kind!r}; expected mdn, ensemble or vae")
+
+
+def _seed(kind: str, n_frames: int, config: TrainingConfig) -> int:
+    return config.seed * 1000 + _SEED_OFFSETS[kind] + n_frames
+
+
+def train_network(kind: str, n_frames: int, inputs: np.ndarray, targets: np.ndarray,
+                  config: TrainingConfig, progress: Callable[[str], None] | None = None,
+                  ) -> tuple[nn.Module, list[float]]:
+    """Train one network on normalised ``inputs`` (n, d) and ``targets`` (n, 2).
+
+    Returns the network (eval mode) and its training curve: the mean minibatch loss per epoch
+    (per member for the ensemble: the summed loss divided by the ensemble size).
+    """
+    name = f"{kind}_{n_frames}f"
+    n = len(inputs)
+    if n < 2:
+        raise ValueError(f"{name}: {n} training samples; need at least 2")
+    if inputs.shape[1] != INPUT_DIMS[n_frames]:
+        raise ValueError(f"{name}: inputs have {inputs.shape[1]} columns; expected {INPUT_DIMS[n_frames]}")
+    seed = _seed(kind, n_frames, config)
+    with _torch_settings(config.threads):
+        torch.manual_seed(seed)
+        network = _network(kind, n_frames, config)
+        members = network.head.weight.shape[0] if isinstance(network, MixtureDensityNetwork) else 1
+        x = torch.from_numpy(np.ascontiguousarray(inputs, dtype=np.float32))
+        y = torch.from_numpy(np.ascontiguousarray(targets, dtype=np.float32))
+        generator = torch.Generator().manual_seed(seed)
+        optimiser = torch.optim.Adam(network.parameters(), lr=config.learning_rate,
+                                     weight_decay=config.weight_decay, fused=True)
+        curve: list[float] = []
+        network.train()
+        for epoch in range(config.epochs):
+            rate = config.learning_rate if epoch < config.late_epoch else config.late_learning_rate
+            for group in optimiser.param_groups:
+                group["lr"] = rate
+            order = torch.stack([torch.randperm(n, generator=generator) for _ in range(members)])
+            total, batches = 0.0, 0
+            for start in range(0, n, config.batch_size):
+                rows = order[:, start:start + config.batch_size]
+                if isinstance(network, MixtureDensityNetwork):
+                    loss = network.loss(x[rows], y[rows])
+                else:
+                    loss = network.loss(x[rows[0]])
+                optimiser.zero_grad(set_to_none=True)
+                loss.backward()
+                if config.gradient_clip_norm is not None:
+                    nn.utils.clip_grad_norm_(network.parameters(), config.gradient_clip_norm)
+                optimiser.step()
+                total += loss.item() / members
+                batches += 1
+            curve.append(total / batches)
+            if not math.isfinite(curve[-1]):
+                raise ValueError(f"{name}: training loss became {curve[-1]} at epoch {epoch}")
+            if progress is not None and ((epoch + 1) % 10 == 0 or epoch + 1 == config.epochs):
+                progress(f"{name}: epoch {epoch + 1}/{config.epochs} loss {curve[-1]:.4f}")
+        network.eval()
+    return network, curve
+
+
+@dataclass
+class ModelSet:
+    """Every trained model of one protocol, with its normalisation, curves and training times."""
+
+    config: TrainingConfig
+    protocol: str
+    normalisations: dict[int, Normalisation]
+    networks: dict[str, nn.Module]
+    reference_inputs: dict[int, np.ndarray]
+    """Normalised expert training inputs per frames count (the classical detectors' data)."""
+    training_curves: dict[str, list[float]] = field(default_factory=dict)
+    """Mean training loss per epoch, per network (``mdn_1f``, ``vae_5f``, ``ensemble_1f`` ...)."""
+    training_seconds: dict[str, float] = field(default_factory=dict)
+    """Wall-clock training (fitting) seconds per model, classical detectors included."""
+    classical: dict[int, ClassicalDetectors] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.classical:
+            self.classical = {n: self._fit_classical(n) for n in FRAMES}
+
+    def _fit_classical(self, n_frames: int) -> ClassicalDetectors:
+        return ClassicalDetectors(
+            self.reference_inputs[n_frames], n_neighbours=self.config.knn_neighbours,
+            n_estimators=self.config.isolation_forest_estimators,
+            seed=_seed("classical", n_frames, self.config))
+
+    def score_inputs(self, n_frames: int, inputs: np.ndarray) -> dict[str, np.ndarray]:
+        """Every per-model score (:data:`r3_ops.learning.uncertainty.SCORE_NAMES`) of raw inputs (n, d)."""
+        if inputs.ndim != 2 or inputs.shape[1] != INPUT_DIMS[n_frames] or len(inputs) == 0:
+            raise ValueError(f"score_inputs: inputs of shape {inputs.shape} for {n_frames} frame(s); "
+                             f"expected (n >= 1, {INPUT_DIMS[n_frames]})")
+        x = self.normalisations[n_frames].inputs(inputs)
+        mdn = self.networks[f"mdn_{n_frames}f"]
+        vae = self.networks[f"vae_{n_frames}f"]
+        ensemble = self.networks[f"ensemble_{n_frames}f"]
+        parts: dict[str, list[np.ndarray]] = {}
+        with _torch_settings(self.config.threads), torch.no_grad():
+            for start in range(0, len(x), self.config.score_batch):
+                chunk = torch.from_numpy(x[start:start + self.config.score_batch])
+                pi, mu, variance = (t[0].double().numpy() for t in mdn(chunk.unsqueeze(0)))
+                batch = uncertainty.mixture_scores(pi, mu, variance, baseline=self.config.baseline)
+                batch["vae_reconstruction"] = uncertainty.reconstruction_error(
+                    chunk.numpy(), vae.reconstruct(chunk).numpy())
+                members = chunk.unsqueeze(0).expand(ensemble.head.weight.shape[0], -1, -1)
+                pi_e, mu_e, _ = ensemble(members.contiguous())
+                means = (pi_e.double().unsqueeze(-1) * mu_e.double()).sum(dim=2)
+                batch["ensemble_disagreement"] = uncertainty.ensemble_disagreement(means.numpy())
+                for key, values in batch.items():
+                    parts.setdefault(key, []).append(values)
+        result = {key: np.concatenate(values) for key, values in parts.items()}
+        result.update(self.classical[n_frames].score(x))
+        return {name: result[name] for name in uncertainty.SCORE_NAMES}
+
+    def to_bytes(self) -> bytes:
+        """The whole model set as bytes (module docstring: what is stored)."""
+        payload = {
+            "format": _FORMAT,
+            "config": dataclasses.asdict(self.config),
+            "protocol": self.protocol,
+            "normalisations": {str(n): {k: torch.from_numpy(np.asarray(v)) for k, v in
+                                        dataclasses.asdict(norm).items()}
+                               for n, norm in self.normalisations.items()},
+            "networks": {name: net.state_dict() for name, net in self.networks.items()},
+            "reference_inputs": {str(n): torch.from_numpy(a) for n, a in self.reference_inputs.items()},
+            "training_curves": self.training_curves,
+            "training_seconds": self.training_seconds,
+        }
+        buffer = io.BytesIO()
+        torch.save(payload, buffer)
+        return buffer.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> ModelSet:
+        """Inverse of :meth:`to_bytes`."""
+        payload = torch.load(io.BytesIO(data), weights_only=True)
+        if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
+            found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+            raise ValueError(f"model set bytes: format {found!r}; expected {_FORMAT!r}")
+        raw = dict(payload["config"])
+        raw["vae_hidden"] = tuple(raw["vae_hidden"])
+        config = TrainingConfig(**raw)
+        networks: dict[str, nn.Module] = {}
+        for name, state in payload["networks"].items():
+            kind, frames = name.rsplit("_", 1)
+            network = _network(kind, int(frames.rstrip("f")), config)
+            network.load_state_dict(state)
+            networks[name] = network.eval()
+        normalisations = {int(n): Normalisation(**{k: v.numpy() for k, v in norm.items()})
+                          for n, norm in payload["normalisations"].items()}
+        return cls(config=config, protocol=payload["protocol"], normalisations=normalisations,
+                   networks=networks,
+                   reference_inputs={int(n): a.numpy() for n, a in payload["reference_inputs"].items()},
+                   training_curves={k: list(v) for k, v in payload["training_curves"].items()},
+                   training_seconds=dict(payload["training_seconds"]))
+
+
+def train_on_arrays(train: dict[int, tuple[np.ndarray, np.ndarray]], protocol: str,
+                    config: TrainingConfig, abnormal: dict[int, tuple[np.ndarray, np.ndarray]] | None = None,
+                    progress: Callable[[str], None] | None = None) -> ModelSet:
+    """Every model from raw expert training arrays ``{1: (inputs, targets), 5: (inputs, targets)}``.
+
+    ``abnormal`` (same layout) is used only for ``normalisation="expert_abnormal"``.
+    """
+    for n_frames in FRAMES:
+        if n_frames not in train:
+            raise ValueError(f"train_on_arrays: no {n_frames}-frame training samples")
+    if config.normalisation == "expert_abnormal" and abnormal is None:
+        raise ValueError("train_on_arrays: normalisation 'expert_abnormal' needs abnormal samples")
+    normalisations: dict[int, Normalisation] = {}
+    networks: dict[str, nn.Module] = {}
+    curves: dict[str, list[float]] = {}
+    seconds: dict[str, float] = {}
+    reference: dict[int, np.ndarray] = {}
+    for n_frames in FRAMES:
+        inputs, targets = train[n_frames]
+        if config.normalisation == "expert_abnormal":
+            extra_inputs, extra_targets = abnormal[n_frames]
+            stats_inputs = np.concatenate([inputs, extra_inputs])
+            stats_targets = np.concatenate([targets, extra_targets])
+        else:
+            stats_inputs, stats_targets = inputs, targets
+        norm = Normalisation.fit(stats_inputs, stats_targets)
+        normalisations[n_frames] = norm
+        x, y = norm.inputs(inputs), norm.targets(targets)
+        reference[n_frames] = x
+        for kind in ("mdn", "vae", "ensemble"):
+            name = f"{kind}_{n_frames}f"
+            if progress is not None:
+                progress(f"{protocol}: training {name} on {len(x)} samples")
+            started = time.perf_counter()
+            networks[name], curves[name] = train_network(kind, n_frames, x, y, config, progress)
+            seconds[name] = time.perf_counter() - started
+    started = time.perf_counter()
+    models = ModelSet(config=config, protocol=protocol, normalisations=normalisations,
+                      networks=networks, reference_inputs=reference, training_curves=curves,
+                      training_seconds=seconds)
+    models.training_seconds["classical"] = time.perf_counter() - started
+    return models
+
+
+def train_models(features: pl.DataFrame, protocol: str, config: TrainingConfig,
+                 progress: Callable[[str], None] | None = None) -> ModelSet:
+    """Every model for one protocol (``paper`` or ``blocked``) from the features table.
+
+    Trains on the expert training samples of ``features.sample_arrays`` (1 and 5 frames).
+    """
+    train: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    abnormal: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for n_frames in FRAMES:
+        samples = feature_stage.sample_arrays(features, n_frames, protocol, "train", expert_only=True)
+        train[n_frames] = (samples.inputs, samples.targets)
+        if config.normalisation == "expert_abnormal":
+            test = feature_stage.sample_arrays(features, n_frames, protocol, "test")
+            rows = ~test.index["is_expert"].to_numpy()
+            abnormal[n_frames] = (test.inputs[rows], test.targets[rows])
+    return train_on_arrays(train, protocol, config, abnormal or None, progress)
+
+
+def pack_model_sets(sets: dict[str, ModelSet]) -> bytes:
+    """Model sets per protocol in one zip artefact (``<protocol>.bin`` members)."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_STORED) as archive:
+        for protocol, model_set in sets.items():
+            archive.writestr(f"{protocol}.bin", model_set.to_bytes())
+    return buffer.getvalue()
+
+
+def unpack_model_sets(payload: bytes) -> dict[str, ModelSet]:
+    """The model sets of a :func:`pack_model_sets` artefact, by protocol."""
+    with zipfile.ZipFile(io.BytesIO(payload)) as archive:
+        return {name.removesuffix(".bin"): ModelSet.from_bytes(archive.read(name))
+                for name in archive.namelist()}
+
+
+def _train_protocol(features_ipc: bytes, protocol: str,
+                    training: TrainingConfig) -> bytes:
+    """One protocol's models, in a worker process (one torch thread per process)."""
+    table = pl.read_ipc(io.BytesIO(features_ipc))
+    return train_models(table, protocol, training).to_bytes()
+
+
+def train_protocols(table: pl.DataFrame, training: TrainingConfig,
+                    log=print) -> dict[str, ModelSet]:
+    """Both protocols' models, trained side by side on up to one core each (the protocols are
+    independent; results equal sequential training with one torch thread). One after another
+    on one core, or inside a daemonic process (a Celery worker's pool process may not start
+    children; a worker slot is one core anyway)."""
+    workers = min(len(feature_stage.PROTOCOLS), os.cpu_count() or 1)
+    single = dataclasses.replace(training, threads=1)
+    if workers < 2 or multiprocessing.current_process().daemon:
+        return {p: train_models(table, p, single, progress=log) for p in feature_stage.PROTOCOLS}
+    buffer = io.BytesIO()
+    table.write_ipc(buffer)
+    payload = buffer.getvalue()
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        futures = {p: pool.submit(_train_protocol, payload, p, single) for p in feature_stage.PROTOCOLS}
+        sets = {}
+        for protocol, future in futures.items():
+            sets[protocol] = ModelSet.from_bytes(future.result())
+            log(f"{protocol}: trained in {sum(sets[protocol].training_seconds.values()):.0f} s")
+    return sets

@@ -1,0 +1,1 @@
+"""Point clouds to object lists: ground removal, clustering, GJK hull merge, box fit, detection, detection quality."""

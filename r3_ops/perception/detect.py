@@ -1,0 +1,496 @@
+"""Vehicle detection per frame: point clouds -> object lists (SPEC section 5, issue 4).
+
+Pipeline, each step a function of its own module, its parameters one nested frozen config:
+
+1. :func:`r3_ops.perception.ground.segment_ground` removes ground returns (polar grid, slope-gated);
+2. :func:`r3_ops.perception.clustering.euclidean_clusters` clusters the rest exactly (voxel grid, 3-D);
+3. :func:`r3_ops.perception.clustering.cluster_hulls` gives each cluster's 2-D hull and height range;
+4. :func:`r3_ops.perception.clustering.merge_hulls` joins clusters whose hulls are closer than a threshold (GJK);
+5. :func:`r3_ops.perception.boxfit.fit_boxes` fits a box per merged cluster (batched gradient descent);
+6. :func:`filter_vehicles` keeps the boxes that look like vehicles.
+
+**Non-vehicle filter** (step 6, :class:`VehicleFilter`). A merged cluster is reported when all of
+these hold (heights are above the local ground estimate of step 1, so slopes do not matter):
+
+- at least ``min_points`` points (a handful of stray returns is not an object);
+- its top between ``min_top_m`` and ``max_top_m`` (kerb stones and low bushes are lower than a car
+  seen by a low sensor at 30 m; trees and buildings are taller than trucks); its bottom at most
+  ``bottom_margin_m`` above the lowest height a laser can see at the cluster's range (guard rails,
+  tree crowns and signs float above the road). That height comes from the beam layout: at range
+  r the lowest return kept on an object is ``H + r tan(e)`` for the lowest laser elevation e
+  whose ray is still above the ground-removal threshold there (``H``: sensor height above the
+  local ground); for a low
+  VLP-16 it grows to about 0.5 m at 25 m, so a fixed bottom limit would drop far vehicles. Nearer
+  obstacles raise it further: behind a 0.9 m median barrier or a parked car only the upper part
+  of a vehicle is seen. In each ``shadow_bin_deg`` azimuth bin the steepest line from the sensor
+  over the nearer obstacle points gives the shadow height at the cluster's range; the cluster's
+  expected bottom is the larger of the two, minimised over its bins. Points more than
+  ``GroundConfig.max_height_m`` above the ground never reach clustering: for the project's rig
+  that is 1.95 m, below the lowest tree crowns, so a crown does not join the trunk and cars
+  under it; trucks keep their lower part (their ``z_max`` is then the cut height). A cluster is
+  *tall* when it reaches that ceiling or when at least ``tall_fraction`` of its points lie in
+  ``tall_cell_m`` bird's-eye-view cells that also hold returns above the ceiling (the sparse rings
+  of a far wall may stop below the ceiling). Its top then includes those returns: higher than
+  ``max_top_m`` means a wall, a building or a tree, not a truck. A tall cluster (a truck, or a
+  building whose top the highest laser cannot reach) is fitted with truck priors
+  (``DetectionConfig.tall_boxfit``) and kept only when it looks like a truck: two faces seen, at
+  least ``min_truck_length_m`` of it observed, a box no longer than ``max_truck_length_m`` and at
+  least ``min_truck_width_m`` wide. Measured on the ``small`` preset (within 30 m), tall single
+  faces were facades 40 times for 2 trucks, and tall L shapes shorter than 5.5 m facade corners
+  41 times for no truck, so both are dropped: a truck seen only from behind or only side-on is
+  missed, the price of not reporting facades;
+- the hull's own longer extent at least ``min_observed_m`` (poles and trunks are thinner);
+- the fitted box within vehicle sizes: length ``min_length_m``..``max_length_m`` (cars to
+  articulated trucks), width ``min_width_m``..``max_width_m``;
+- the observed hull extent (before completion with the size prior) not longer than
+  ``max_length_m``: walls and guard rails seen over tens of metres are not vehicles; a long thin
+  hull (one face seen, thinner than ``thin_m``) longer than ``max_low_side_m`` must reach
+  ``min_long_side_top_m`` (a truck's side, not a guard rail or a low wall);
+- fit quality: the valid hull vertices lie within ``max_rms_m`` (RMS) of the box outline (a bush
+  or a pole cluster hull does not look like a rectangle).
+
+Non-finite points are dropped before step 1 (documented repair; the ingest already removes them).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+from numba import njit
+
+from r3_ops.perception.boxfit import BoxFit, BoxFitConfig, fit_boxes
+from r3_ops.perception.clustering import ClusterConfig, Hulls, cluster_points
+from r3_ops.perception.ground import GroundConfig, segment_ground
+from r3_ops.core.schemas import OBJECT_LISTS
+
+OBJECT_COLUMNS: tuple[str, ...] = tuple(name for name in OBJECT_LISTS.names
+                                        if name not in ("scenario", "frame"))
+"""Columns of :func:`detect_frame`'s result (OBJECT_LISTS minus scenario and frame)."""
+
+
+VLP16_ELEVATIONS_DEG: tuple[float, ...] = tuple(float(e) for e in np.linspace(-10.0, 10.0, 16))
+"""VLP-16 Hi-Res laser elevations, deg (sorted; 1.33 degrees apart)."""
+
+HDL64E_ELEVATIONS_DEG: tuple[float, ...] = tuple(
+    float(e) for e in np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.33, 32)]))
+"""Velodyne HDL-64E laser elevations, deg (upper block 1/3 degree apart, lower block 1/2)."""
+
+
+@dataclass(frozen=True)
+class VehicleFilter:
+    """What a vehicle looks like (module docstring, step 6)."""
+
+    version: str = "1"
+    min_points: int = 8
+    """Fewest points of a reported object."""
+    min_top_m: float = 0.85
+    """Lowest acceptable top of the cluster above the local ground, m (a car 30 m from a 0.6 m
+    high VLP-16 shows returns up to about 1 m)."""
+    max_top_m: float = 4.0
+    """Highest acceptable top above the local ground, m (trucks are lower; walls and trees taller)."""
+    tall_cell_m: float = 1.0
+    """Bird's-eye-view cell size of the check above the clustering ceiling, m."""
+    tall_fraction: float = 0.5
+    """A cluster with at least this fraction of its points under returns above the ceiling is tall."""
+    bottom_margin_m: float = 0.3
+    """Largest bottom above the lowest visible height at the cluster's range, m."""
+    shadow_bin_deg: float = 0.5
+    """Azimuth bins of the occlusion shadow test, deg."""
+    shadow_gap_m: float = 0.5
+    """Obstacles at least this much nearer than a cluster can shadow its lower part, m."""
+    min_observed_m: float = 1.0
+    """Shortest acceptable longer extent of the hull itself, m (poles, trunks, bollards)."""
+    min_length_m: float = 2.0
+    """Shortest fitted box, m."""
+    max_length_m: float = 16.0
+    """Longest fitted box and longest observed hull extent, m."""
+    min_width_m: float = 1.0
+    """Narrowest fitted box, m."""
+    max_width_m: float = 3.2
+    """Widest fitted box, m."""
+    thin_m: float = 0.4
+    """A hull thinner than this across the box heading shows one face, m."""
+    max_low_side_m: float = 6.0
+    """Longest single seen face allowed for an object lower than ``min_long_side_top_m``, m."""
+    min_long_side_top_m: float = 2.0
+    """Top above ground a long single-face object must reach (a truck side), m."""
+    min_truck_length_m: float = 5.5
+    """Shortest observed extent of a tall cluster (a truck, two faces seen), m."""
+    max_truck_length_m: float = 11.0
+    """Longest box of a tall cluster seen on two faces, m (a 9.5 m truck; longer is a facade)."""
+    min_truck_width_m: float = 2.0
+    """Narrowest box of a tall cluster, m."""
+    max_rms_m: float = 0.3
+    """Largest RMS distance of the valid hull vertices to the box outline, m."""
+
+
+@dataclass(frozen=True)
+class DetectionConfig:
+    """The detection stage: all steps' parameters. ``version`` covers the nested configs."""
+
+    version: str = "1"
+    ground: GroundConfig = field(default_factory=GroundConfig)
+    cluster: ClusterConfig = field(default_factory=ClusterConfig)
+    boxfit: BoxFitConfig = field(default_factory=BoxFitConfig)
+    tall_boxfit: BoxFitConfig = field(default_factory=lambda: BoxFitConfig(
+        expected_length_m=8.0, expected_width_m=2.4, max_face_width_m=3.2))
+    """Box fitting of clusters reaching the clustering ceiling (truck priors)."""
+    vehicle: VehicleFilter = field(default_factory=VehicleFilter)
+    origin_xy: tuple[float, float] = (0.0, 0.0)
+    """Ego origin O in the points' frame (x, y), m: the viewpoint of the occlusion rule."""
+    sensor_z_m: float = 0.6
+    """Height of the LiDARs in the points' frame, m (0.6 in base_link; 0 in a sensor frame)."""
+    elevations_deg: tuple[float, ...] = VLP16_ELEVATIONS_DEG
+    """Laser elevations of the sensor, deg (the beam layout; order irrelevant)."""
+
+
+DEFAULT = DetectionConfig(ground=GroundConfig(max_height_m=1.95))
+"""The project's rig: three VLP-16 Hi-Res about 0.6 m high, points in ``base_link`` (ground at z 0)."""
+
+KITTI_HDL64E = DetectionConfig(
+    ground=GroundConfig(ground_z_m=-1.73, sector_deg=1.0, range_bin_m=0.5, max_height_m=2.3),
+    cluster=ClusterConfig(tolerance_m=0.35, merge_distance_m=0.3),
+    vehicle=VehicleFilter(min_points=20, min_top_m=0.8),
+    sensor_z_m=0.0,
+    elevations_deg=HDL64E_ELEVATIONS_DEG,
+)
+"""KITTI's roof HDL-64E (64 lasers, 1.73 m high), points in its Velodyne frame (ground at -1.73 m).
+Denser rings allow a finer polar grid."""
+
+
+@njit(cache=True)
+def _cluster_extremes(labels, values, k):
+    lo = np.full(k, np.inf)
+    hi = np.full(k, -np.inf)
+    for i in range(labels.size):
+        j = labels[i]
+        v = values[i]
+        if v < lo[j]:
+            lo[j] = v
+        if v > hi[j]:
+            hi[j] = v
+    return lo, hi
+
+
+@njit(cache=True)
+def _subset_hulls(start, xy, chosen):
+    n = 0
+    for j in chosen:
+        n += start[j + 1] - start[j]
+    new_start = np.zeros(chosen.size + 1, np.int64)
+    out = np.empty((n, 2))
+    h = 0
+    for t in range(chosen.size):
+        j = chosen[t]
+        for v in range(start[j], start[j + 1]):
+            out[h, 0] = xy[v, 0]
+            out[h, 1] = xy[v, 1]
+            h += 1
+        new_start[t + 1] = h
+    return new_start, out
+
+
+@njit(cache=True)
+def _observed_extents(start, xy, yaw):
+    """Extent of each hull along and across its box heading, m."""
+    k = start.size - 1
+    along = np.empty(k)
+    across = np.empty(k)
+    for j in range(k):
+        c = math.cos(yaw[j])
+        s = math.sin(yaw[j])
+        a_lo = np.inf
+        a_hi = -np.inf
+        b_lo = np.inf
+        b_hi = -np.inf
+        for v in range(start[j], start[j + 1]):
+            a = xy[v, 0] * c + xy[v, 1] * s
+            b = -xy[v, 0] * s + xy[v, 1] * c
+            a_lo = min(a_lo, a)
+            a_hi = max(a_hi, a)
+            b_lo = min(b_lo, b)
+            b_hi = max(b_hi, b)
+        along[j] = a_hi - a_lo
+        across[j] = b_hi - b_lo
+    return along, across
+
+
+def lowest_visible_height(range_m: np.ndarray, sensor_height_m: np.ndarray,
+                          elevations_deg: tuple[float, ...], above_m: float = 0.0) -> np.ndarray:
+    """Lowest height above the ground, m, at which a laser ray can hit an object ``range_m`` away
+    and leave a return higher than ``above_m`` (the ground-removal threshold).
+
+    ``sensor_height_m``: the sensor above the local ground there, m. Lower rays have hit the
+    ground before reaching the range, or hit the object below ``above_m``.
+    """
+    r = np.asarray(range_m, dtype=np.float64)[:, None]
+    heights = np.asarray(sensor_height_m, dtype=np.float64)[:, None] \
+        + r * np.tan(np.radians(np.asarray(elevations_deg, dtype=np.float64)))[None, :]
+    return np.where(heights >= above_m, heights, np.inf).min(axis=1)
+
+
+def filter_vehicles(fit: BoxFit, hulls: Hulls, bottom_m: np.ndarray, top_m: np.ndarray,
+                    lowest_visible_m: np.ndarray, tall: np.ndarray, config: VehicleFilter) -> np.ndarray:
+    """Boolean mask (K,) of the fitted boxes that pass the vehicle filter (module docstring).
+
+    ``hulls`` are the fitted clusters' hulls; ``bottom_m`` / ``top_m`` their lowest and highest
+    point above the local ground, m; ``lowest_visible_m`` the lowest visible height at their
+    range (:func:`lowest_visible_height`), m; ``tall`` whether they reach the clustering ceiling.
+    """
+    along, across = _observed_extents(hulls.start, hulls.xy, fit.yaw)
+    observed_long = np.maximum(along, across)
+    single_face = np.minimum(along, across) < config.thin_m
+    truck_like = (~single_face & (observed_long >= config.min_truck_length_m)
+                  & (fit.length <= config.max_truck_length_m) & (fit.width >= config.min_truck_width_m))
+    return ((hulls.point_count >= config.min_points)
+            & (~tall | truck_like)
+            & (observed_long >= config.min_observed_m)
+            & (top_m >= config.min_top_m) & (top_m <= config.max_top_m)
+            & (bottom_m <= lowest_visible_m + config.bottom_margin_m)
+            & (fit.length >= config.min_length_m) & (fit.length <= config.max_length_m)
+            & (fit.width >= config.min_width_m) & (fit.width <= config.max_width_m)
+            & (observed_long <= config.max_length_m)
+            & ~(single_face & (observed_long > config.max_low_side_m)
+                & (top_m < config.min_long_side_top_m))
+            & (fit.rms_m <= config.max_rms_m))
+
+
+def _empty_objects() -> dict[str, np.ndarray]:
+    return {name: np.empty(0, dtype=OBJECT_LISTS.field(name).type.to_pandas_dtype())
+            for name in OBJECT_COLUMNS}
+
+
+def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
+                 timings: dict[str, float] | None = None,
+                 diagnostics: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    """Detected vehicles of one frame (points N x 3, m) as OBJECT_LISTS columns minus scenario/frame.
+
+    Objects are numbered by increasing distance from ``config.origin_xy``. ``timings``, when
+    given, accumulates seconds per step (keys ground, cluster, boxfit, filter). ``diagnostics``,
+    when given, receives per fitted cluster (before the vehicle filter) its box, heights,
+    observed extents, tall flag and ``kept`` (for tuning and inspection).
+    """
+    import time
+
+    clock = time.perf_counter
+    t0 = clock()
+    xyz = np.asarray(xyz, dtype=np.float64)
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        raise ValueError(f"detect_frame: expected an (N, 3) array of points, got shape {xyz.shape}")
+    finite = np.isfinite(xyz).all(axis=1)
+    if not finite.all():
+        xyz = xyz[finite]
+    ground = segment_ground(xyz, config.ground)
+    obstacles = xyz[ground.keep]
+    height = ground.height_above_ground_m[ground.keep]
+    t1 = clock()
+    labels, hulls = cluster_points(obstacles, config.cluster)
+    t2 = clock()
+    k = hulls.point_count.size
+    if k == 0:
+        if timings is not None:
+            for key, dt in (("ground", t1 - t0), ("cluster", t2 - t1), ("boxfit", 0.0), ("filter", 0.0)):
+                timings[key] = timings.get(key, 0.0) + dt
+        return _empty_objects()
+    bottom, top = _cluster_extremes(labels, height, k)
+    ground_z, _ = _cluster_extremes(labels, obstacles[:, 2] - height, k)
+    above = np.isfinite(ground.height_above_ground_m) & ~ground.keep & ~ground.is_ground
+    covered, high_top = _above_ceiling(obstacles, labels, k, xyz[above],
+                                       ground.height_above_ground_m[above], config.vehicle.tall_cell_m)
+    tall = (top >= config.ground.max_height_m - 0.05) | (covered >= config.vehicle.tall_fraction)
+    top = np.where(tall, np.maximum(top, high_top), top)
+    vf = config.vehicle
+    ext = _hull_diameter_bound(hulls)
+    candidate = np.flatnonzero((hulls.point_count >= vf.min_points) & (top >= vf.min_top_m)
+                               & (top <= vf.max_top_m)
+                               & (ext <= vf.max_length_m * math.sqrt(2.0)))
+    start, xy = _subset_hulls(hulls.start, hulls.xy, candidate)
+    chosen = Hulls(start, xy, hulls.z_min[candidate], hulls.z_max[candidate],
+                   hulls.point_count[candidate])
+    fit = fit_boxes(start, xy, config.boxfit, origin=config.origin_xy)
+    tall_chosen = tall[candidate]
+    if tall_chosen.any():
+        rows = np.flatnonzero(tall_chosen)
+        tall_start, tall_xy = _subset_hulls(start, xy, rows)
+        tall_fit = fit_boxes(tall_start, tall_xy, config.tall_boxfit, origin=config.origin_xy)
+        fit = BoxFit(*[_put(a, rows, b) for a, b in zip(fit, tall_fit)])
+    t3 = clock()
+    near = _nearest_range(start, xy, config.origin_xy)
+    lowest = lowest_visible_height(near, config.sensor_z_m - ground_z[candidate], config.elevations_deg,
+                                   config.ground.height_threshold_m)
+    if candidate.size:
+        lowest = np.maximum(lowest, _occluder_shadow(obstacles, height, labels, candidate, near, config))
+    keep = filter_vehicles(fit, chosen, bottom[candidate], top[candidate], lowest, tall_chosen, vf)
+    if diagnostics is not None:
+        along, across = _observed_extents(start, xy, fit.yaw)
+        diagnostics.update(
+            cx=fit.cx, cy=fit.cy, yaw=fit.yaw, length=fit.length, width=fit.width, rms_m=fit.rms_m,
+            point_count=chosen.point_count, bottom_m=bottom[candidate], top_m=top[candidate],
+            lowest_visible_m=lowest, range_m=near, observed_along_m=along,
+            observed_across_m=across, tall=tall_chosen, kept=keep)
+    idx = np.flatnonzero(keep)
+    distance = np.hypot(fit.cx[idx] - config.origin_xy[0], fit.cy[idx] - config.origin_xy[1])
+    idx = idx[np.argsort(distance, kind="stable")]
+    result = {
+        "object_index": np.arange(idx.size, dtype=np.int32),
+        "cx": fit.cx[idx], "cy": fit.cy[idx], "yaw": fit.yaw[idx],
+        "length": fit.length[idx], "width": fit.width[idx],
+        "z_min": chosen.z_min[idx], "z_max": chosen.z_max[idx],
+        "point_count": chosen.point_count[idx].astype(np.int32),
+        "final_loss": fit.loss[idx], "iterations": fit.iterations[idx].astype(np.int32),
+    }
+    t4 = clock()
+    if timings is not None:
+        for key, dt in (("ground", t1 - t0), ("cluster", t2 - t1), ("boxfit", t3 - t2),
+                        ("filter", t4 - t3)):
+            timings[key] = timings.get(key, 0.0) + dt
+    return result
+
+
+def _put(values: np.ndarray, rows: np.ndarray, replacement: np.ndarray) -> np.ndarray:
+    out = values.copy()
+    out[rows] = replacement
+    return out
+
+
+def _occluder_shadow(points: np.ndarray, height: np.ndarray, labels: np.ndarray,
+                     candidate: np.ndarray, near: np.ndarray, config: DetectionConfig) -> np.ndarray:
+    """Lowest height each candidate can be seen at above nearer obstacles (median barriers, cars
+    in front), m above ground."""
+    dx = points[:, 0] - config.origin_xy[0]
+    dy = points[:, 1] - config.origin_xy[1]
+    ranges = np.hypot(dx, dy)
+    n_bins = int(round(360.0 / config.vehicle.shadow_bin_deg))
+    bins = ((np.arctan2(dy, dx) + np.pi) / (2 * np.pi) * n_bins).astype(np.int64) % n_bins
+    sensor_h = config.sensor_z_m - (points[:, 2] - height)
+    slopes = (height - sensor_h) / np.maximum(ranges, 0.1)
+    order = np.argsort(bins * 1.0e4 + np.minimum(ranges, 9.0e3))  # by bin, then range
+    return _shadow_heights(order, bins, ranges, slopes, labels, sensor_h, near, candidate, n_bins,
+                           config.vehicle.shadow_gap_m)
+
+
+def _cell_keys(xy: np.ndarray, cell_m: float) -> np.ndarray:
+    ij = np.floor(xy / cell_m).astype(np.int64) + (1 << 20)
+    return ij[:, 0] * (1 << 21) + ij[:, 1]
+
+
+def _above_ceiling(points: np.ndarray, labels: np.ndarray, k: int, high: np.ndarray,
+                   high_height: np.ndarray, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per cluster: the fraction of its points whose bird's-eye-view cell also holds points above
+    the clustering ceiling, and the highest of those points (m above ground, -inf if none)."""
+    if high.shape[0] == 0 or k == 0:
+        return np.zeros(k), np.full(k, -np.inf)
+    keys = _cell_keys(high[:, :2], cell_m)
+    order = np.argsort(keys, kind="stable")
+    keys = keys[order]
+    first = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+    cell_top = np.maximum.reduceat(high_height[order], first)
+    cell_key = keys[first]
+    point_keys = _cell_keys(points[:, :2], cell_m)
+    j = np.minimum(np.searchsorted(cell_key, point_keys), cell_key.size - 1)
+    found = cell_key[j] == point_keys
+    values = np.where(found, cell_top[j], -np.inf)
+    fraction = np.bincount(labels, weights=found, minlength=k) / np.maximum(
+        np.bincount(labels, minlength=k), 1)
+    return fraction, _cluster_extremes(labels, values, k)[1]
+
+
+@njit(cache=True)
+def _shadow_heights(order, bins, ranges, slopes, labels, point_sensor_h, near, chosen, n_bins, gap):
+    """Per chosen cluster: the lowest height above ground it can be seen at behind the obstacle
+    points nearer to the sensor (their shadow), the minimum over the cluster's azimuth bins, m."""
+    n = order.size
+    start = np.zeros(n_bins + 1, np.int64)
+    for t in range(n):
+        start[bins[order[t]] + 1] += 1
+    for b in range(n_bins):
+        start[b + 1] += start[b]
+    sorted_r = np.empty(n)
+    prefix = np.empty(n)
+    for b in range(n_bins):
+        best = -np.inf
+        for t in range(start[b], start[b + 1]):
+            i = order[t]
+            sorted_r[t] = ranges[i]
+            if slopes[i] > best:
+                best = slopes[i]
+            prefix[t] = best
+    position = np.full(labels.max() + 1 if labels.size else 0, -1, np.int64)
+    for q in range(chosen.size):
+        position[chosen[q]] = q
+    out = np.full(chosen.size, np.inf)
+    for i in range(labels.size):
+        q = position[labels[i]]
+        if q < 0:
+            continue
+        b = bins[i]
+        limit = near[q] - gap
+        lo = start[b]
+        hi = start[b + 1]
+        # last occluder nearer than the limit
+        a, c = lo, hi
+        while a < c:
+            m = (a + c) // 2
+            if sorted_r[m] < limit:
+                a = m + 1
+            else:
+                c = m
+        shadow = 0.0
+        if a > lo:
+            shadow = max(0.0, point_sensor_h[i] + near[q] * prefix[a - 1])
+        if shadow < out[q]:
+            out[q] = shadow
+    return out
+
+
+def _nearest_range(start: np.ndarray, xy: np.ndarray, origin: tuple[float, float]) -> np.ndarray:
+    """Horizontal distance from the origin to each hull's nearest vertex, m."""
+    k = start.size - 1
+    r = np.hypot(xy[:, 0] - origin[0], xy[:, 1] - origin[1])
+    return _cluster_extremes(np.repeat(np.arange(k), np.diff(start)), r, k)[0]
+
+
+def _hull_diameter_bound(hulls: Hulls) -> np.ndarray:
+    """Bounding-box diagonal of each hull, m (an upper bound of its diameter)."""
+    k = hulls.start.size - 1
+    lo, hi = _cluster_extremes(np.repeat(np.arange(k), np.diff(hulls.start)),
+                               hulls.xy[:, 0], k)
+    lo_y, hi_y = _cluster_extremes(np.repeat(np.arange(k), np.diff(hulls.start)),
+                                   hulls.xy[:, 1], k)
+    return np.hypot(hi - lo, hi_y - lo_y)
+
+
+def detect(point_clouds: pa.Table | pl.DataFrame, config: DetectionConfig = DEFAULT) -> pa.Table:
+    """Detect every frame of a point-cloud table (columns scenario, frame, x, y, z at least).
+
+    Returns an OBJECT_LISTS table sorted by scenario, frame, object_index; frames without
+    detections contribute no rows.
+    """
+    frame = point_clouds if isinstance(point_clouds, pl.DataFrame) else pl.from_arrow(point_clouds)
+    missing = {"scenario", "frame", "x", "y", "z"} - set(frame.columns)
+    if missing:
+        raise ValueError(f"detect: point_clouds lacks columns {sorted(missing)}")
+    frame = frame.select("scenario", "frame", "x", "y", "z").sort(["scenario", "frame"],
+                                                                 maintain_order=True)
+    xyz = frame.select("x", "y", "z").to_numpy().astype(np.float64)
+    keys = frame.select("scenario", "frame")
+    bounds = keys.with_row_index("row").group_by(["scenario", "frame"], maintain_order=True).agg(
+        pl.col("row").min().alias("lo"), pl.col("row").max().alias("hi"))
+    parts: dict[str, list[np.ndarray]] = {name: [] for name in OBJECT_LISTS.names}
+    for scenario, frame_number, lo, hi in bounds.iter_rows():
+        objects = detect_frame(xyz[lo: hi + 1], config)
+        n = objects["object_index"].size
+        parts["scenario"].append(np.full(n, scenario, dtype=object))
+        parts["frame"].append(np.full(n, frame_number, dtype=np.int32))
+        for name in OBJECT_COLUMNS:
+            parts[name].append(objects[name])
+    columns = []
+    for name in OBJECT_LISTS.names:
+        kind = OBJECT_LISTS.field(name).type
+        columns.append(pa.array(np.concatenate(parts[name]), type=kind) if parts[name]
+                       else pa.array([], type=kind))
+    return pa.Table.from_arrays(columns, schema=OBJECT_LISTS)

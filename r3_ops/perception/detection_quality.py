@@ -1,0 +1,354 @@
+"""Detection quality against simulator ground truth (issue 4, asset ``logs/detection_quality``).
+
+**Which ground truth counts.** Every ``GROUND_TRUTH`` row is a vehicle (car, SUV, truck).
+Parked cars count as vehicles (``count_parked``, default True): a single-frame detector sees a
+parked car exactly as a stopped one, and the tracker, not the detector, tells them apart; leaving
+them out would score every correct parked-car detection as a false positive. A vehicle is
+*evaluated* when at least ``min_returns`` points of the frame's cloud lie inside its box (grown by
+``box_margin_m``, from ``clearance_m`` above its bottom so that road returns do not count) and its centre range is inside the range bins; the others (occluded, too far,
+parked when not counted) are *ignored*: a detection matched to an ignored vehicle is neither a
+true nor a false positive.
+
+**Matching** (per frame, one-to-one, Hungarian on the pair score; two matchings, reported
+separately): bird's-eye-view IoU of the rotated boxes (shapely) at least ``iou_threshold``;
+centre distance at most ``centre_threshold_m``. True positives and false negatives fall in the
+range bin of the ground-truth centre, false positives in that of the detection's centre
+(detections outside every bin are dropped). Errors of true positives: heading modulo 180 degrees
+(a box's heading is 180-degree ambiguous), absolute length and width differences, centre distance.
+
+:func:`detection_counts` returns raw counts and error sums, so that the counts of several
+partitions can be added before :func:`summarize_quality` turns them into rates and means.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import shapely
+from numba import njit
+from scipy.optimize import linear_sum_assignment
+
+from r3_ops.core.tables import sum_by
+
+COUNT_COLUMNS: tuple[str, ...] = ("tp", "fp", "fn", "heading_error_sum_rad", "length_error_sum_m",
+                                  "width_error_sum_m", "centre_error_sum_m")
+"""Additive columns of :func:`detection_counts`."""
+
+MATCHINGS: tuple[str, ...] = ("iou", "centre")
+
+
+@dataclass(frozen=True)
+class QualityConfig:
+    """How detections are scored (module docstring)."""
+
+    version: str = "1"
+    range_bins_m: tuple[float, ...] = (0.0, 15.0, 30.0, 50.0)
+    """Edges of the range bins (horizontal distance of a box centre from the origin), m."""
+    iou_threshold: float = 0.5
+    """Smallest bird's-eye-view IoU of a match."""
+    centre_threshold_m: float = 1.0
+    """Largest centre distance of a match, m."""
+    min_returns: int = 20
+    """Fewest points inside a ground-truth box for it to be evaluated."""
+    box_margin_m: float = 0.1
+    """Growth of a ground-truth box (each side and the top) when counting its returns, m."""
+    clearance_m: float = 0.2
+    """Returns count from this height above the box bottom: the road under a box's edges is not a
+    return from the vehicle, m."""
+    count_parked: bool = True
+    """Parked cars are vehicles to detect (module docstring)."""
+
+
+def _frame(table) -> pl.DataFrame:
+    if isinstance(table, pl.DataFrame):
+        return table
+    if isinstance(table, pa.Table):
+        return pl.from_arrow(table)
+    return pl.DataFrame(table)
+
+
+@njit(cache=True)
+def _returns_in_boxes(pt_start, px, py, pz, box_frame, bx, by, bz, byaw, bl, bw, bh, margin, clearance):
+    out = np.zeros(bx.size, np.int64)
+    for g in range(bx.size):
+        f = box_frame[g]
+        c = np.cos(byaw[g])
+        s = np.sin(byaw[g])
+        hl = bl[g] / 2 + margin
+        hw = bw[g] / 2 + margin
+        top = bh[g] / 2 + margin
+        bottom = -bh[g] / 2 + clearance
+        n = 0
+        for i in range(pt_start[f], pt_start[f + 1]):
+            dz = pz[i] - bz[g]
+            if dz > top or dz < bottom:
+                continue
+            dx = px[i] - bx[g]
+            dy = py[i] - by[g]
+            if abs(c * dx + s * dy) <= hl and abs(-s * dx + c * dy) <= hw:
+                n += 1
+        out[g] = n
+    return out
+
+
+def returns_in_boxes(ground_truth, point_clouds, margin_m: float = 0.1,
+                     clearance_m: float = 0.2) -> np.ndarray:
+    """Number of points of the same scenario and frame inside each ground-truth box (grown by
+    ``margin_m`` sideways and at the top, from ``clearance_m`` above its bottom), in the row
+    order of ``ground_truth``."""
+    gt = _frame(ground_truth)
+    pts = _frame(point_clouds).select("scenario", "frame", "x", "y", "z")
+    if gt.height == 0:
+        return np.zeros(0, np.int64)
+    keys = pl.concat([gt.select("scenario", "frame"), pts.select("scenario", "frame")]).unique(
+        maintain_order=False).sort(["scenario", "frame"]).with_row_index("frame_id")
+    pts = pts.join(keys, on=["scenario", "frame"]).sort("frame_id")
+    gt_id = gt.select("scenario", "frame").join(keys, on=["scenario", "frame"], how="left",
+                                                maintain_order="left")["frame_id"].to_numpy()
+    counts = np.bincount(pts["frame_id"].to_numpy(), minlength=keys.height)
+    pt_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    col = lambda f, c: f[c].to_numpy().astype(np.float64)  # noqa: E731
+    return _returns_in_boxes(pt_start, col(pts, "x"), col(pts, "y"), col(pts, "z"),
+                             gt_id.astype(np.int64), col(gt, "x"), col(gt, "y"), col(gt, "z"),
+                             col(gt, "theta"), col(gt, "l"), col(gt, "w"), col(gt, "h"),
+                             float(margin_m), float(clearance_m))
+
+
+def box_polygons(cx, cy, yaw, length, width) -> np.ndarray:
+    """Shapely polygons of rotated bird's-eye-view boxes (arrays of equal length)."""
+    cx, cy, yaw, length, width = (np.asarray(a, dtype=np.float64) for a in (cx, cy, yaw, length, width))
+    c, s = np.cos(yaw), np.sin(yaw)
+    corners = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
+    lx = corners[None, :, 0] * length[:, None]
+    ly = corners[None, :, 1] * width[:, None]
+    x = cx[:, None] + c[:, None] * lx - s[:, None] * ly
+    y = cy[:, None] + s[:, None] * lx + c[:, None] * ly
+    return shapely.polygons(np.stack([x, y], axis=-1))
+
+
+def bev_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU matrix (len(a), len(b)) of two arrays of shapely polygons."""
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros((len(a), len(b)))
+    inter = shapely.area(shapely.intersection(a[:, None], b[None, :]))
+    union = shapely.area(a)[:, None] + shapely.area(b)[None, :] - inter
+    return inter / np.maximum(union, 1e-12)
+
+
+def _bin_of(r: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    idx = np.searchsorted(edges, r, side="right") - 1
+    idx[(r < edges[0]) | (r >= edges[-1])] = -1
+    return idx
+
+
+def _match(score: np.ndarray, ok: np.ndarray, maximise: bool) -> tuple[np.ndarray, np.ndarray]:
+    """One-to-one matching over the admissible pairs ``ok``; returns matched (det, gt) indices."""
+    if score.size == 0 or not ok.any():
+        return np.empty(0, np.int64), np.empty(0, np.int64)
+    big = 1e6
+    cost = np.where(ok, -score if maximise else score, big)
+    rows, cols = linear_sum_assignment(cost)
+    keep = ok[rows, cols]
+    return rows[keep], cols[keep]
+
+
+def detection_counts(object_lists, ground_truth, point_clouds,
+                     config: QualityConfig = QualityConfig()) -> pl.DataFrame:
+    """Raw TP/FP/FN counts and error sums per matching (``iou``, ``centre``) and range bin.
+
+    ``object_lists``: OBJECT_LISTS rows; ``ground_truth``: GROUND_TRUTH rows; ``point_clouds``:
+    the frames' points (POINT_CLOUDS, for the returns-per-box filter). One row per matching and
+    bin (bins named like ``0-15``), columns :data:`COUNT_COLUMNS`.
+    """
+    det = _frame(object_lists)
+    gt = _frame(ground_truth)
+    edges = np.asarray(config.range_bins_m, dtype=np.float64)
+    n_bins = edges.size - 1
+    sums = {m: np.zeros((n_bins, len(COUNT_COLUMNS))) for m in MATCHINGS}
+    returns = returns_in_boxes(gt, point_clouds, config.box_margin_m, config.clearance_m)
+    gt = gt.with_columns(pl.Series("returns", returns, dtype=pl.Int64))
+    det_groups = {key: part for key, part in det.group_by(["scenario", "frame"])} if det.height else {}
+    gt_groups = {key: part for key, part in gt.group_by(["scenario", "frame"])} if gt.height else {}
+    for key in sorted(set(det_groups) | set(gt_groups)):  # fixed order: same float sums
+        d = det_groups.get(key)
+        g = gt_groups.get(key)
+        dx = d["cx"].to_numpy() if d is not None else np.empty(0)
+        dy = d["cy"].to_numpy() if d is not None else np.empty(0)
+        d_bin = _bin_of(np.hypot(dx, dy), edges)
+        if g is not None:
+            gx, gy = g["x"].to_numpy(), g["y"].to_numpy()
+            g_bin = _bin_of(np.hypot(gx, gy), edges)
+            evaluated = (g["returns"].to_numpy() >= config.min_returns) & (g_bin >= 0)
+            if not config.count_parked:
+                evaluated &= ~g["parked"].to_numpy()
+        else:
+            gx = gy = np.empty(0)
+            g_bin = np.empty(0, np.int64)
+            evaluated = np.empty(0, bool)
+        if d is not None and g is not None:
+            dpoly = box_polygons(dx, dy, d["yaw"], d["length"], d["width"])
+            gpoly = box_polygons(gx, gy, g["theta"], g["l"], g["w"])
+            iou = bev_iou(dpoly, gpoly)
+            dist = np.hypot(dx[:, None] - gx[None, :], dy[:, None] - gy[None, :])
+        else:
+            iou = dist = np.zeros((dx.size, gx.size))
+        for matching in MATCHINGS:
+            if matching == "iou":
+                rows, cols = _match(iou, iou >= config.iou_threshold, maximise=True)
+            else:
+                rows, cols = _match(dist, dist <= config.centre_threshold_m, maximise=False)
+            table = sums[matching]
+            det_matched = np.zeros(dx.size, bool)
+            det_matched[rows] = True
+            gt_matched = np.zeros(gx.size, bool)
+            gt_matched[cols] = True
+            tp = evaluated[cols]
+            for r, c in zip(rows[tp], cols[tp]):
+                b = g_bin[c]
+                table[b, 0] += 1
+                heading = abs((d["yaw"][int(r)] - g["theta"][int(c)] + np.pi / 2) % np.pi - np.pi / 2)
+                table[b, 3] += heading
+                table[b, 4] += abs(d["length"][int(r)] - g["l"][int(c)])
+                table[b, 5] += abs(d["width"][int(r)] - g["w"][int(c)])
+                table[b, 6] += dist[r, c] if dist.size else 0.0
+            for r in np.flatnonzero(~det_matched & (d_bin >= 0)):
+                table[d_bin[r], 1] += 1
+            for c in np.flatnonzero(~gt_matched & evaluated):
+                table[g_bin[c], 2] += 1
+    labels = [f"{edges[i]:g}-{edges[i + 1]:g}" for i in range(n_bins)]
+    rows_out = []
+    for matching in MATCHINGS:
+        for b, label in enumerate(labels):
+            row = {"matching": matching, "range_bin": label}
+            for j, name in enumerate(COUNT_COLUMNS):
+                row[name] = int(sums[matching][b, j]) if j < 3 else float(sums[matching][b, j])
+            rows_out.append(row)
+    return pl.DataFrame(rows_out, schema={"matching": pl.String, "range_bin": pl.String,
+                                          "tp": pl.Int64, "fp": pl.Int64, "fn": pl.Int64,
+                                          **{c: pl.Float64 for c in COUNT_COLUMNS[3:]}})
+
+
+def summarize_quality(counts: pl.DataFrame) -> pl.DataFrame:
+    """Precision, recall and mean errors per key (every non-count column, e.g. matching, range_bin,
+    and partition columns a caller added), plus a range bin ``all`` summing the bins.
+
+    Columns: the keys, tp, fp, fn, precision, recall, mean_heading_error_deg,
+    mean_length_error_m, mean_width_error_m, mean_size_error_m (mean of the two),
+    mean_centre_error_m. Rates are null where undefined (no detections / no vehicles).
+    """
+    keys = [c for c in counts.columns if c not in COUNT_COLUMNS]
+    totals = sum_by(counts, keys, COUNT_COLUMNS)
+    if "range_bin" in keys:
+        other = [k for k in keys if k != "range_bin"]
+        every = sum_by(totals, other, COUNT_COLUMNS)
+        every = every.with_columns(pl.lit("all").alias("range_bin")).select(totals.columns)
+        totals = pl.concat([totals, every])
+    tp = pl.col("tp").cast(pl.Float64)
+
+    def ratio(num, den):
+        return pl.when(den > 0).then(num / den).otherwise(None)
+
+    return totals.select(
+        *keys, "tp", "fp", "fn",
+        ratio(tp, tp + pl.col("fp")).alias("precision"),
+        ratio(tp, tp + pl.col("fn")).alias("recall"),
+        ratio(pl.col("heading_error_sum_rad") * (180.0 / np.pi), tp).alias("mean_heading_error_deg"),
+        ratio(pl.col("length_error_sum_m"), tp).alias("mean_length_error_m"),
+        ratio(pl.col("width_error_sum_m"), tp).alias("mean_width_error_m"),
+        ratio((pl.col("length_error_sum_m") + pl.col("width_error_sum_m")) / 2, tp).alias("mean_size_error_m"),
+        ratio(pl.col("centre_error_sum_m"), tp).alias("mean_centre_error_m"),
+    )
+
+
+def bev_png(points, objects, ground_truth, extent_m: float = 50.0) -> bytes:
+    """Bird's-eye-view PNG of one frame: points (grey), ground truth (green), detections (red).
+
+    ``points``: an (N, >=2) array or a table with x, y; ``objects``: OBJECT_LISTS rows or
+    :func:`r3_ops.perception.detect.detect_frame`'s dict; ``ground_truth``: GROUND_TRUTH rows (parked cars
+    dashed). ``extent_m``: half width of the square view around the origin.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    if isinstance(points, np.ndarray):
+        xy = points[:, :2]
+    else:
+        p = _frame(points)
+        xy = np.column_stack([p["x"].to_numpy(), p["y"].to_numpy()])
+    det = _frame(objects)
+    gt = _frame(ground_truth)
+    fig = Figure(figsize=(8, 8), dpi=100)
+    ax = fig.add_subplot(1, 1, 1)
+    near = (np.abs(xy[:, 0]) < extent_m) & (np.abs(xy[:, 1]) < extent_m)
+    ax.scatter(xy[near, 0], xy[near, 1], s=0.3, c="0.55", linewidths=0, rasterized=True)
+
+    def outline(polys, color, styles):
+        for poly, style in zip(polys, styles):
+            x, y = np.asarray(poly.exterior.coords).T
+            ax.plot(x, y, color=color, linewidth=1.2, linestyle=style)
+
+    if gt.height:
+        polys = box_polygons(gt["x"], gt["y"], gt["theta"], gt["l"], gt["w"])
+        parked = gt["parked"].to_numpy() if "parked" in gt.columns else np.zeros(gt.height, bool)
+        outline(polys, "tab:green", ["--" if p else "-" for p in parked])
+    if det.height:
+        polys = box_polygons(det["cx"], det["cy"], det["yaw"], det["length"], det["width"])
+        outline(polys, "tab:red", ["-"] * det.height)
+    ax.plot([0], [0], marker="^", color="k")
+    ax.set_xlim(-extent_m, extent_m)
+    ax.set_ylim(-extent_m, extent_m)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m, forward)")
+    ax.set_ylabel("y (m, left)")
+    ax.set_title(f"{det.height} detections (red), {gt.height} ground-truth vehicles (green)")
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png")
+    return buffer.getvalue()
+
+
+def scenario_counts(object_lists: pl.DataFrame, ground_truth: pl.DataFrame,
+                    point_chunks: Iterable[pl.DataFrame], config: QualityConfig = QualityConfig()
+                    ) -> pl.DataFrame:
+    """:func:`detection_counts` over many frames, summed per scenario, matching and range bin.
+
+    ``point_chunks``: POINT_CLOUDS tables of consecutive frames of one scenario each (so a
+    partition's points never sit in memory at once); the detections and truth of each chunk's
+    frames are picked from ``object_lists`` and ``ground_truth``. Rows sorted by scenario,
+    matching and range bin.
+    """
+    parts = []
+    for points in point_chunks:
+        scenario = points["scenario"][0]
+        in_chunk = (pl.col("scenario") == scenario) & pl.col("frame").is_in(
+            points["frame"].unique().implode())
+        parts.append(detection_counts(object_lists.filter(in_chunk), ground_truth.filter(in_chunk),
+                                      points, config).with_columns(scenario=pl.lit(scenario)))
+    if not parts:
+        raise ValueError("detection quality: no frame has points")
+    keys = ["scenario", "matching", "range_bin"]
+    return sum_by(pl.concat(parts), keys, COUNT_COLUMNS).sort(keys)
+
+
+def quality_by(counts: pl.DataFrame, by: Sequence[str]) -> pl.DataFrame:
+    """Precision, recall and errors of ``counts`` rows summed per group of ``by``."""
+    return summarize_quality(sum_by(counts, list(by), COUNT_COLUMNS).sort(list(by)))
+
+
+def preview_frame(points: pl.DataFrame, offset: int = 20) -> int:
+    """The frame a bird's-eye view shows of a chunk of one scenario's frames: ``offset`` frames
+    in (two seconds at 10 Hz, once tracks have formed), or the chunk's last frame."""
+    return int(points["frame"].min()) + min(offset, points["frame"].n_unique() - 1)
+
+
+def frame_bev_png(points: pl.DataFrame, object_lists: pl.DataFrame, ground_truth: pl.DataFrame,
+                  scenario: str, frame: int) -> bytes:
+    """:func:`bev_png` of one scenario's frame, picked from whole tables."""
+    pick = (pl.col("scenario") == scenario) & (pl.col("frame") == frame)
+    return bev_png(points.filter(pick), object_lists.filter(pick), ground_truth.filter(pick))

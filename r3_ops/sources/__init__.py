@@ -1,0 +1,1 @@
+"""Where data enters: MCAP logs (streaming frame assembly) and the R3 light release."""

@@ -1,0 +1,1 @@
+"""Object lists to tracks: the EKF tracker and tracking quality."""
