@@ -55,7 +55,7 @@ Non-finite points are dropped before step 1 (documented repair; the ingest alrea
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import polars as pl
@@ -160,6 +160,14 @@ KITTI_HDL64E = DetectionConfig(
 )
 """KITTI's roof HDL-64E (64 lasers, 1.73 m high), points in its Velodyne frame (ground at -1.73 m).
 Denser rings allow a finer polar grid."""
+
+
+def rig_config(rig, config: DetectionConfig = DEFAULT) -> DetectionConfig:
+    """``config`` for the sensors of ``rig`` (:class:`r3_ops.rigs.Rig`): where the ground is under
+    the origin, the sensor height and the beam layout; every other parameter is the same for
+    every rig."""
+    return replace(config, ground=replace(config.ground, ground_z_m=rig.ground_z_m),
+                   sensor_z_m=rig.sensor_z_m, elevations_deg=rig.elevations_deg)
 
 
 @njit(cache=True)
