@@ -1,4 +1,4 @@
-"""The ``r3`` command: ``r3 simulate``, ``r3 materialize``, ``r3 metrics``.
+"""The ``r3`` command: ``r3 simulate``, ``r3 materialize``, ``r3 metrics``, ``r3 evaluate-lidar``.
 
 Runs against the persistent Dagster instance in ``$DAGSTER_HOME`` (default ``./.dagster``), so
 every run shows up in the UI afterwards: in-process (``R3_DEPLOYMENT=local``, the default) or as
@@ -90,6 +90,22 @@ def _metrics(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate_lidar(args: argparse.Namespace) -> int:
+    from r3_ops import lidar_eval
+    from r3_ops.rigs import load_rig
+
+    try:
+        results = lidar_eval.evaluate(args.dir, args.out, load_rig(args.rig) if args.rig else None)
+    except ValueError as error:
+        print(error, file=sys.stderr)
+        return 1
+    print(lidar_eval.format_summary(lidar_eval.summary(results),
+                                    lidar_eval.false_positive_table(results)))
+    if args.out:
+        print(f"\n(bird's-eye views and summary.csv in {Path(args.out).resolve()})")
+    return 0
+
+
 def _at_least_one(text: str) -> int:
     if not text.isdigit() or int(text) < 1:
         raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 1")
@@ -152,6 +168,22 @@ def main(argv: list[str] | None = None) -> int:
                               "expert scenarios held out) or paper (random 80/20 frames). "
                               "Default: both")
     metrics.set_defaults(run=_metrics)
+
+    evaluate = commands.add_parser(
+        "evaluate-lidar", help="score the detector on recorded LiDAR with labelled boxes",
+        description="Run the production detector on every labelled sweep of DIR (a source "
+                    "folder, points/ + labels/ or KITTI's velodyne/ + label_2/ + calib/, or a "
+                    "folder of such sources) with each source's rig (r3_ops/rigs/*.toml) and "
+                    "print recall and precision of vehicles with >= 20 points per source and "
+                    "range bin (BEV IoU >= 0.5 and centre <= 2 m), heading and size errors, "
+                    "false positives by the label they sit on and seconds per sweep.")
+    evaluate.add_argument("dir", metavar="DIR", help="a source folder or a folder of sources")
+    evaluate.add_argument("--out", metavar="DIR", default=None,
+                          help="write a bird's-eye-view PNG per sweep and summary.csv here")
+    evaluate.add_argument("--rig", metavar="FILE", default=None,
+                          help="a rig TOML file for every source (default: the shipped rig "
+                               "matching each source's folder name)")
+    evaluate.set_defaults(run=_evaluate_lidar)
 
     args = parser.parse_args(argv)
     return args.run(args)

@@ -50,6 +50,16 @@ these hold (heights are above the local ground estimate of step 1, so slopes do 
   or a pole cluster hull does not look like a rectangle).
 
 Non-finite points are dropped before step 1 (documented repair; the ingest already removes them).
+
+**Rigs and real data (issue 12).** One configuration serves every rig: :func:`rig_config` takes
+the ground height, sensor height, beam layout and ego body box from a :class:`r3_ops.rigs.Rig`
+(returns inside the body box are dropped first). Changes measured on the recorded sources
+(``r3 evaluate-lidar``): returns above the ceiling make a cluster tall only when they continue
+its surface (within ``tall_gap_m`` plus the ring spacing), so a crown over a parked car does not;
+reaching the ceiling makes it tall only where no laser could see above it; a tall cluster whose
+top the highest laser could reach and that is no higher than ``max_top_m`` is judged by the
+vehicle sizes (a van, truck or bus), not the facade rules; hulls longer than a car
+(``max_car_length_m``) must be as high as a van; bushes are told by their interior returns.
 """
 
 from __future__ import annotations
@@ -96,6 +106,12 @@ class VehicleFilter:
     """Bird's-eye-view cell size of the check above the clustering ceiling, m."""
     tall_fraction: float = 0.5
     """A cluster with at least this fraction of its points under returns above the ceiling is tall."""
+    tall_gap_m: float = 0.5
+    """Returns above the ceiling count over a cell only when they start at most this much (plus
+    the ring spacing there) above the cell's highest obstacle point, m: a truck's or a wall's
+    face continues above the ceiling; a tree crown or a sign over a parked car floats above its
+    roof (street-tree crowns are kept at least 2.4-2.5 m above footways, e.g. the London Tree
+    Officers' Association and US municipal clearance codes, car roofs are at 1.4-1.9 m)."""
     bottom_margin_m: float = 0.3
     """Largest bottom above the lowest visible height at the cluster's range, m."""
     shadow_bin_deg: float = 0.5
@@ -106,24 +122,44 @@ class VehicleFilter:
     """Shortest acceptable longer extent of the hull itself, m (poles, trunks, bollards)."""
     min_length_m: float = 2.0
     """Shortest fitted box, m."""
-    max_length_m: float = 16.0
-    """Longest fitted box and longest observed hull extent, m."""
+    max_length_m: float = 18.75
+    """Longest fitted box and longest observed hull extent, m (EU type-approval limit of an
+    articulated vehicle, Directive 96/53/EC annex I)."""
     min_width_m: float = 1.0
     """Narrowest fitted box, m."""
     max_width_m: float = 3.2
-    """Widest fitted box, m."""
+    """Widest fitted box, m (EU limit 2.55 m, Directive 96/53/EC, plus mirrors and fit error)."""
     thin_m: float = 0.4
     """A hull thinner than this across the box heading shows one face, m."""
     max_low_side_m: float = 6.0
     """Longest single seen face allowed for an object lower than ``min_long_side_top_m``, m."""
     min_long_side_top_m: float = 2.0
     """Top above ground a long single-face object must reach (a truck side), m."""
+    max_car_length_m: float = 6.5
+    """Longest car-height vehicle, m: the longest pickups (Ford F-150 SuperCrew 6.5 ft bed 6.36 m,
+    RAM 1500 crew cab 6.14 m) are about 2.0 m high; longer vehicles are vans, trucks and buses,
+    at least ``min_long_vehicle_top_m`` high. Longer, lower hulls are hedges, walls, fences."""
+    min_long_vehicle_top_m: float = 2.3
+    """Top a hull longer than ``max_car_length_m`` must reach, m (long-wheelbase vans are 2.5 m
+    and more, e.g. Mercedes Sprinter 7.4 m long, 2.4-2.8 m high; buses about 3 m)."""
     min_truck_length_m: float = 5.5
     """Shortest observed extent of a tall cluster (a truck, two faces seen), m."""
-    max_truck_length_m: float = 11.0
-    """Longest box of a tall cluster seen on two faces, m (a 9.5 m truck; longer is a facade)."""
+    max_truck_length_m: float = 12.0
+    """Longest box of a tall cluster seen on two faces whose top is not seen, m (EU limit of a
+    rigid vehicle, 12 m, Directive 96/53/EC; longer is a facade)."""
+
     min_truck_width_m: float = 2.0
     """Narrowest box of a tall cluster, m."""
+    interior_below_m: float = 0.7
+    """Only returns lower than this above the ground are tested for being interior, m: below a
+    car's bonnet (leading edges about 0.7-1.0 m high) a sensor sees body panels only, while a
+    roof sensor sees the bonnet and roof inside the box outline."""
+    interior_depth_m: float = 0.35
+    """Depth inside the box outline beyond which a return is interior, m."""
+    max_interior_fraction: float = 0.6
+    """Largest fraction of interior returns (below ``interior_below_m``) of a vehicle. Measured
+    on the real sources (within 30 m): vehicles 0-0.3 (a few partly seen ones to 0.77),
+    bushes and hedges 0.1-0.9."""
     max_rms_m: float = 0.3
     """Largest RMS distance of the valid hull vertices to the box outline, m."""
 
@@ -146,20 +182,14 @@ class DetectionConfig:
     """Height of the LiDARs in the points' frame, m (0.6 in base_link; 0 in a sensor frame)."""
     elevations_deg: tuple[float, ...] = VLP16_ELEVATIONS_DEG
     """Laser elevations of the sensor, deg (the beam layout; order irrelevant)."""
+    ego_body: tuple[float, float, float, float, float, float] | None = None
+    """Ego body box (x_min, x_max, y_min, y_max, z_min, z_max) in the points' frame, m: returns
+    inside are the car itself and are dropped first (the rig's self-filter); None: none."""
 
 
 DEFAULT = DetectionConfig(ground=GroundConfig(max_height_m=1.95))
 """The project's rig: three VLP-16 Hi-Res about 0.6 m high, points in ``base_link`` (ground at z 0)."""
 
-KITTI_HDL64E = DetectionConfig(
-    ground=GroundConfig(ground_z_m=-1.73, sector_deg=1.0, range_bin_m=0.5, max_height_m=2.3),
-    cluster=ClusterConfig(tolerance_m=0.35, merge_distance_m=0.3),
-    vehicle=VehicleFilter(min_points=20, min_top_m=0.8),
-    sensor_z_m=0.0,
-    elevations_deg=HDL64E_ELEVATIONS_DEG,
-)
-"""KITTI's roof HDL-64E (64 lasers, 1.73 m high), points in its Velodyne frame (ground at -1.73 m).
-Denser rings allow a finer polar grid."""
 
 
 def rig_config(rig, config: DetectionConfig = DEFAULT) -> DetectionConfig:
@@ -167,7 +197,8 @@ def rig_config(rig, config: DetectionConfig = DEFAULT) -> DetectionConfig:
     the origin, the sensor height and the beam layout; every other parameter is the same for
     every rig."""
     return replace(config, ground=replace(config.ground, ground_z_m=rig.ground_z_m),
-                   sensor_z_m=rig.sensor_z_m, elevations_deg=rig.elevations_deg)
+                   sensor_z_m=rig.sensor_z_m, elevations_deg=rig.elevations_deg,
+                   ego_body=rig.body)
 
 
 @njit(cache=True)
@@ -256,6 +287,7 @@ def filter_vehicles(fit: BoxFit, hulls: Hulls, bottom_m: np.ndarray, top_m: np.n
                   & (fit.length <= config.max_truck_length_m) & (fit.width >= config.min_truck_width_m))
     return ((hulls.point_count >= config.min_points)
             & (~tall | truck_like)
+            & ~((observed_long > config.max_car_length_m) & (top_m < config.min_long_vehicle_top_m))
             & (observed_long >= config.min_observed_m)
             & (top_m >= config.min_top_m) & (top_m <= config.max_top_m)
             & (bottom_m <= lowest_visible_m + config.bottom_margin_m)
@@ -292,6 +324,10 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     finite = np.isfinite(xyz).all(axis=1)
     if not finite.all():
         xyz = xyz[finite]
+    if config.ego_body is not None:
+        x0, x1, y0, y1, z0, z1 = config.ego_body
+        xyz = xyz[~((xyz[:, 0] > x0) & (xyz[:, 0] < x1) & (xyz[:, 1] > y0) & (xyz[:, 1] < y1)
+                    & (xyz[:, 2] > z0) & (xyz[:, 2] < z1))]
     ground = segment_ground(xyz, config.ground)
     obstacles = xyz[ground.keep]
     height = ground.height_above_ground_m[ground.keep]
@@ -307,10 +343,25 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     bottom, top = _cluster_extremes(labels, height, k)
     ground_z, _ = _cluster_extremes(labels, obstacles[:, 2] - height, k)
     above = np.isfinite(ground.height_above_ground_m) & ~ground.keep & ~ground.is_ground
+    ceiling = config.ground.max_height_m
+    sensor_h = config.sensor_z_m - (obstacles[:, 2] - height)
+    gap = config.vehicle.tall_gap_m + _ring_spacing_at(
+        np.hypot(obstacles[:, 0] - config.origin_xy[0], obstacles[:, 1] - config.origin_xy[1]),
+        ceiling - sensor_h, config.elevations_deg)
     covered, high_top = _above_ceiling(obstacles, labels, k, xyz[above],
-                                       ground.height_above_ground_m[above], config.vehicle.tall_cell_m)
-    tall = (top >= config.ground.max_height_m - 0.05) | (covered >= config.vehicle.tall_fraction)
+                                       ground.height_above_ground_m[above], config.vehicle.tall_cell_m,
+                                       height, gap)
+    # at the ceiling with no laser able to see above it there: tall (a truck at close range)
+    near_all = _cluster_extremes(labels, np.hypot(obstacles[:, 0] - config.origin_xy[0],
+                                                  obstacles[:, 1] - config.origin_xy[1]), k)[0]
+    sensor_k = config.sensor_z_m - _cluster_extremes(labels, obstacles[:, 2] - height, k)[0]
+    highest_ray = sensor_k + near_all * math.tan(math.radians(max(config.elevations_deg)))
+    blind_above = highest_ray <= ceiling + config.vehicle.tall_gap_m
+    tall = ((top >= ceiling - 0.05) & blind_above) | (covered >= config.vehicle.tall_fraction)
     top = np.where(tall, np.maximum(top, high_top), top)
+    # a tall cluster whose top was within the lasers' reach and is no higher than a vehicle
+    # (max_top_m) has a known height: a truck, bus or van, judged by the vehicle sizes
+    tall = tall & ~((highest_ray >= config.vehicle.max_top_m) & (top <= config.vehicle.max_top_m))
     vf = config.vehicle
     ext = _hull_diameter_bound(hulls)
     candidate = np.flatnonzero((hulls.point_count >= vf.min_points) & (top >= vf.min_top_m)
@@ -333,13 +384,16 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     if candidate.size:
         lowest = np.maximum(lowest, _occluder_shadow(obstacles, height, labels, candidate, near, config))
     keep = filter_vehicles(fit, chosen, bottom[candidate], top[candidate], lowest, tall_chosen, vf)
+    below = height < vf.interior_below_m
+    interior = _interior_fraction(obstacles[below], labels[below], k, candidate, fit, vf.interior_depth_m)
+    keep &= interior <= vf.max_interior_fraction
     if diagnostics is not None:
         along, across = _observed_extents(start, xy, fit.yaw)
         diagnostics.update(
             cx=fit.cx, cy=fit.cy, yaw=fit.yaw, length=fit.length, width=fit.width, rms_m=fit.rms_m,
             point_count=chosen.point_count, bottom_m=bottom[candidate], top_m=top[candidate],
             lowest_visible_m=lowest, range_m=near, observed_along_m=along,
-            observed_across_m=across, tall=tall_chosen, kept=keep)
+            observed_across_m=across, tall=tall_chosen, interior_fraction=interior, kept=keep)
     idx = np.flatnonzero(keep)
     distance = np.hypot(fit.cx[idx] - config.origin_xy[0], fit.cy[idx] - config.origin_xy[1])
     idx = idx[np.argsort(distance, kind="stable")]
@@ -357,6 +411,26 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
                         ("filter", t4 - t3)):
             timings[key] = timings.get(key, 0.0) + dt
     return result
+
+
+def _interior_fraction(points: np.ndarray, labels: np.ndarray, k: int, candidate: np.ndarray,
+                       fit: BoxFit, depth_m: float) -> np.ndarray:
+    """Per candidate: the fraction of its points farther than ``depth_m`` inside its box from the
+    box outline (bird's-eye view). A vehicle's returns lie on its body panels; a laser ray goes
+    deep into foliage, so a bush or a hedge fills its box."""
+    position = np.full(k, -1, np.int64)
+    position[candidate] = np.arange(candidate.size)
+    q = position[labels]
+    mine = q >= 0
+    q = q[mine]
+    dx = points[mine, 0] - fit.cx[q]
+    dy = points[mine, 1] - fit.cy[q]
+    c, s = np.cos(fit.yaw[q]), np.sin(fit.yaw[q])
+    u = np.abs(c * dx + s * dy)
+    v = np.abs(-s * dx + c * dy)
+    depth = np.minimum(fit.length[q] / 2 - u, fit.width[q] / 2 - v)
+    deep = np.bincount(q, weights=depth > depth_m, minlength=candidate.size)
+    return deep / np.maximum(np.bincount(q, minlength=candidate.size), 1)
 
 
 def _put(values: np.ndarray, rows: np.ndarray, replacement: np.ndarray) -> np.ndarray:
@@ -386,10 +460,25 @@ def _cell_keys(xy: np.ndarray, cell_m: float) -> np.ndarray:
     return ij[:, 0] * (1 << 21) + ij[:, 1]
 
 
+def _ring_spacing_at(range_m: np.ndarray, rise_m: np.ndarray,
+                     elevations_deg: tuple[float, ...]) -> np.ndarray:
+    """Vertical distance between the two laser rings bracketing a height ``rise_m`` above the
+    sensor at horizontal range ``range_m``, m (the largest gap a surface's returns can show)."""
+    tangents = np.tan(np.radians(np.sort(np.asarray(elevations_deg, dtype=np.float64))))
+    if tangents.size < 2:
+        return np.zeros_like(range_m)
+    r = np.maximum(range_m, 0.1)
+    i = np.clip(np.searchsorted(tangents, rise_m / r), 1, tangents.size - 1)
+    return r * (tangents[i] - tangents[i - 1])
+
+
 def _above_ceiling(points: np.ndarray, labels: np.ndarray, k: int, high: np.ndarray,
-                   high_height: np.ndarray, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
+                   high_height: np.ndarray, cell_m: float, point_height: np.ndarray,
+                   gap_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per cluster: the fraction of its points whose bird's-eye-view cell also holds points above
-    the clustering ceiling, and the highest of those points (m above ground, -inf if none)."""
+    the clustering ceiling that start at most ``gap_m`` (per point) above the cell's highest
+    obstacle point (a surface continuing upwards, not a crown floating over a roof), and the
+    highest of those points (m above ground, -inf if none)."""
     if high.shape[0] == 0 or k == 0:
         return np.zeros(k), np.full(k, -np.inf)
     keys = _cell_keys(high[:, :2], cell_m)
@@ -397,10 +486,15 @@ def _above_ceiling(points: np.ndarray, labels: np.ndarray, k: int, high: np.ndar
     keys = keys[order]
     first = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
     cell_top = np.maximum.reduceat(high_height[order], first)
+    cell_bottom = np.minimum.reduceat(high_height[order], first)
     cell_key = keys[first]
     point_keys = _cell_keys(points[:, :2], cell_m)
     j = np.minimum(np.searchsorted(cell_key, point_keys), cell_key.size - 1)
     found = cell_key[j] == point_keys
+    # the highest obstacle point of each cell holding high returns
+    obstacle_top = np.full(cell_key.size, -np.inf)
+    np.maximum.at(obstacle_top, j[found], point_height[found])
+    found &= cell_bottom[j] - obstacle_top[j] <= gap_m
     values = np.where(found, cell_top[j], -np.inf)
     fraction = np.bincount(labels, weights=found, minlength=k) / np.maximum(
         np.bincount(labels, minlength=k), 1)

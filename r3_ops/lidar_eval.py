@@ -279,13 +279,16 @@ def evaluate_source(folder: str | Path, rig: Rig | None = None,
     folder = Path(folder)
     rig = rig or rig_for_source(folder)
     detector = rig_config(rig, detection)
-    detect_frame(np.random.default_rng(0).uniform(-5, 5, (200, 3)), detector)  # compile first
+    warm = True
     edges = np.asarray(config.range_bins_m, dtype=np.float64)
     bin_names = [f"{edges[i]:g}-{edges[i + 1]:g}" for i in range(edges.size - 1)]
     rows, fp_rows = [], []
     result = SourceResult(folder.name, rig, pl.DataFrame(), pl.DataFrame())
     for sweep in read_source(folder):
         xyz = sweep.points[:, :3].astype(np.float64)
+        if warm:  # the first call compiles the numba kernels: not part of the time per sweep
+            detect_frame(xyz, detector)
+            warm = False
         started = time.perf_counter()
         objects = detect_frame(xyz, detector)
         result.seconds.append(time.perf_counter() - started)

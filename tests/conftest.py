@@ -30,7 +30,7 @@ def release_archive() -> Path:
 
 @pytest.fixture(scope="session")
 def real_lidar_dir() -> Path:
-    """Real KITTI sweeps with labelled vehicles, ../shared/data/real-lidar."""
+    """Real LiDAR sources with labelled boxes (KITTI, SUSTech, PandaSet), ../shared/data/real-lidar."""
     return shared_path("data/real-lidar")
 
 

@@ -1,7 +1,8 @@
 """Detection end to end (r3_ops.detect) and its scoring (r3_ops.detection_quality).
 
 Simulated: the crowned, sloped road of test_ground with cars, a parked car, a truck and clutter.
-Real: KITTI sweeps with labelled vehicles (HDL-64E parameters), via the ``real_lidar_dir`` fixture.
+Real: KITTI sweeps with labelled vehicles (the KITTI rig file, one configuration for every rig),
+via the ``real_lidar_dir`` fixture; every real source is scored in test_lidar_eval.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ import pyarrow as pa
 import pytest
 from test_ground import VEHICLES, road_frame, road_height
 
-from r3_ops.detect import DEFAULT, KITTI_HDL64E, OBJECT_COLUMNS, detect, detect_frame
+from r3_ops.detect import DEFAULT, OBJECT_COLUMNS, detect, detect_frame, rig_config
+from r3_ops.rigs import RIG_DIR, load_rig
 from r3_ops.detection_quality import (QualityConfig, bev_iou, bev_png, box_polygons, detection_counts,
                                       returns_in_boxes, summarize_quality)
 from r3_ops.schemas import GROUND_TRUTH, OBJECT_LISTS, POINT_CLOUDS
@@ -182,7 +184,7 @@ def _kitti_frames(root: Path):
 def test_kitti_vehicles_within_30m_are_detected(real_lidar_dir):
     found, total, clearly_visible_missed, report = 0, 0, [], []
     for name, points, labels in _kitti_frames(real_lidar_dir):
-        objects = detect_frame(points, KITTI_HDL64E)
+        objects = detect_frame(points, rig_config(load_rig(RIG_DIR / "kitti_hdl64e.toml")))
         for label in labels:
             distance = np.hypot(label["x"], label["y"])
             if distance > 30.0:
