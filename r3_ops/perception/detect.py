@@ -65,6 +65,7 @@ vehicle sizes (a van, truck or bus), not the facade rules; hulls longer than a c
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -314,10 +315,62 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     when given, receives per fitted cluster (before the vehicle filter) its box, heights,
     observed extents, tall flag and ``kept`` (for tuning and inspection).
     """
-    import time
-
     clock = time.perf_counter
     t0 = clock()
+    xyz = _usable_points(xyz, config)
+    ground = segment_ground(xyz, config.ground)
+    obstacles = xyz[ground.keep]
+    height = ground.height_above_ground_m[ground.keep]
+    t1 = clock()
+    labels, hulls = cluster_points(obstacles, config.cluster)
+    t2 = clock()
+    k = hulls.point_count.size
+    if k == 0:
+        _add_timings(timings, ground=t1 - t0, cluster=t2 - t1, boxfit=0.0, filter=0.0)
+        return _empty_objects()
+    bottom, top = _cluster_extremes(labels, height, k)
+    ground_z, _ = _cluster_extremes(labels, obstacles[:, 2] - height, k)
+    tall, top = _tall_clusters(xyz, ground, obstacles, height, labels, top, config)
+    vf = config.vehicle
+    ext = _hull_diameter_bound(hulls)
+    candidate = np.flatnonzero((hulls.point_count >= vf.min_points) & (top >= vf.min_top_m)
+                               & (top <= vf.max_top_m)
+                               & (ext <= vf.max_length_m * math.sqrt(2.0)))
+    start, xy = _subset_hulls(hulls.start, hulls.xy, candidate)
+    chosen = Hulls(start, xy, hulls.z_min[candidate], hulls.z_max[candidate],
+                   hulls.point_count[candidate])
+    tall_chosen = tall[candidate]
+    fit = _fit_candidate_boxes(start, xy, tall_chosen, config)
+    t3 = clock()
+    near = _nearest_range(start, xy, config.origin_xy)
+    lowest = lowest_visible_height(near, config.sensor_z_m - ground_z[candidate], config.elevations_deg,
+                                   config.ground.height_threshold_m)
+    if candidate.size:
+        lowest = np.maximum(lowest, _occluder_shadow(obstacles, height, labels, candidate, near, config))
+    keep = filter_vehicles(fit, chosen, bottom[candidate], top[candidate], lowest, tall_chosen, vf)
+    below = height < vf.interior_below_m
+    interior = _interior_fraction(obstacles[below], labels[below], k, candidate, fit, vf.interior_depth_m)
+    keep &= interior <= vf.max_interior_fraction
+    if diagnostics is not None:
+        along, across = _observed_extents(start, xy, fit.yaw)
+        diagnostics.update(
+            cx=fit.cx, cy=fit.cy, yaw=fit.yaw, length=fit.length, width=fit.width, rms_m=fit.rms_m,
+            point_count=chosen.point_count, bottom_m=bottom[candidate], top_m=top[candidate],
+            lowest_visible_m=lowest, range_m=near, observed_along_m=along,
+            observed_across_m=across, tall=tall_chosen, interior_fraction=interior, kept=keep)
+    result = _objects(fit, chosen, keep, config.origin_xy)
+    _add_timings(timings, ground=t1 - t0, cluster=t2 - t1, boxfit=t3 - t2, filter=clock() - t3)
+    return result
+
+
+def _add_timings(timings: dict[str, float] | None, **seconds: float) -> None:
+    if timings is not None:
+        for key, dt in seconds.items():
+            timings[key] = timings.get(key, 0.0) + dt
+
+
+def _usable_points(xyz: np.ndarray, config: DetectionConfig) -> np.ndarray:
+    """The frame's finite points outside the ego body box, float64 (N, 3)."""
     xyz = np.asarray(xyz, dtype=np.float64)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise ValueError(f"detect_frame: expected an (N, 3) array of points, got shape {xyz.shape}")
@@ -328,20 +381,15 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
         x0, x1, y0, y1, z0, z1 = config.ego_body
         xyz = xyz[~((xyz[:, 0] > x0) & (xyz[:, 0] < x1) & (xyz[:, 1] > y0) & (xyz[:, 1] < y1)
                     & (xyz[:, 2] > z0) & (xyz[:, 2] < z1))]
-    ground = segment_ground(xyz, config.ground)
-    obstacles = xyz[ground.keep]
-    height = ground.height_above_ground_m[ground.keep]
-    t1 = clock()
-    labels, hulls = cluster_points(obstacles, config.cluster)
-    t2 = clock()
-    k = hulls.point_count.size
-    if k == 0:
-        if timings is not None:
-            for key, dt in (("ground", t1 - t0), ("cluster", t2 - t1), ("boxfit", 0.0), ("filter", 0.0)):
-                timings[key] = timings.get(key, 0.0) + dt
-        return _empty_objects()
-    bottom, top = _cluster_extremes(labels, height, k)
-    ground_z, _ = _cluster_extremes(labels, obstacles[:, 2] - height, k)
+    return xyz
+
+
+def _tall_clusters(xyz: np.ndarray, ground, obstacles: np.ndarray, height: np.ndarray,
+                   labels: np.ndarray, top: np.ndarray, config: DetectionConfig
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Which clusters are taller than the clustering ceiling, and their tops raised to the
+    returns above it that continue their surface."""
+    k = top.size
     above = np.isfinite(ground.height_above_ground_m) & ~ground.keep & ~ground.is_ground
     ceiling = config.ground.max_height_m
     sensor_h = config.sensor_z_m - (obstacles[:, 2] - height)
@@ -362,42 +410,27 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     # a tall cluster whose top was within the lasers' reach and is no higher than a vehicle
     # (max_top_m) has a known height: a truck, bus or van, judged by the vehicle sizes
     tall = tall & ~((highest_ray >= config.vehicle.max_top_m) & (top <= config.vehicle.max_top_m))
-    vf = config.vehicle
-    ext = _hull_diameter_bound(hulls)
-    candidate = np.flatnonzero((hulls.point_count >= vf.min_points) & (top >= vf.min_top_m)
-                               & (top <= vf.max_top_m)
-                               & (ext <= vf.max_length_m * math.sqrt(2.0)))
-    start, xy = _subset_hulls(hulls.start, hulls.xy, candidate)
-    chosen = Hulls(start, xy, hulls.z_min[candidate], hulls.z_max[candidate],
-                   hulls.point_count[candidate])
+    return tall, top
+
+
+def _fit_candidate_boxes(start: np.ndarray, xy: np.ndarray, tall: np.ndarray,
+                         config: DetectionConfig) -> BoxFit:
+    """Boxes of the candidate hulls: the car-sized prior, the truck prior for tall ones."""
     fit = fit_boxes(start, xy, config.boxfit, origin=config.origin_xy)
-    tall_chosen = tall[candidate]
-    if tall_chosen.any():
-        rows = np.flatnonzero(tall_chosen)
+    if tall.any():
+        rows = np.flatnonzero(tall)
         tall_start, tall_xy = _subset_hulls(start, xy, rows)
         tall_fit = fit_boxes(tall_start, tall_xy, config.tall_boxfit, origin=config.origin_xy)
         fit = BoxFit(*[_put(a, rows, b) for a, b in zip(fit, tall_fit)])
-    t3 = clock()
-    near = _nearest_range(start, xy, config.origin_xy)
-    lowest = lowest_visible_height(near, config.sensor_z_m - ground_z[candidate], config.elevations_deg,
-                                   config.ground.height_threshold_m)
-    if candidate.size:
-        lowest = np.maximum(lowest, _occluder_shadow(obstacles, height, labels, candidate, near, config))
-    keep = filter_vehicles(fit, chosen, bottom[candidate], top[candidate], lowest, tall_chosen, vf)
-    below = height < vf.interior_below_m
-    interior = _interior_fraction(obstacles[below], labels[below], k, candidate, fit, vf.interior_depth_m)
-    keep &= interior <= vf.max_interior_fraction
-    if diagnostics is not None:
-        along, across = _observed_extents(start, xy, fit.yaw)
-        diagnostics.update(
-            cx=fit.cx, cy=fit.cy, yaw=fit.yaw, length=fit.length, width=fit.width, rms_m=fit.rms_m,
-            point_count=chosen.point_count, bottom_m=bottom[candidate], top_m=top[candidate],
-            lowest_visible_m=lowest, range_m=near, observed_along_m=along,
-            observed_across_m=across, tall=tall_chosen, interior_fraction=interior, kept=keep)
+    return fit
+
+
+def _objects(fit: BoxFit, chosen: Hulls, keep: np.ndarray, origin_xy) -> dict[str, np.ndarray]:
+    """OBJECT_LISTS columns of the kept boxes, nearest first."""
     idx = np.flatnonzero(keep)
-    distance = np.hypot(fit.cx[idx] - config.origin_xy[0], fit.cy[idx] - config.origin_xy[1])
+    distance = np.hypot(fit.cx[idx] - origin_xy[0], fit.cy[idx] - origin_xy[1])
     idx = idx[np.argsort(distance, kind="stable")]
-    result = {
+    return {
         "object_index": np.arange(idx.size, dtype=np.int32),
         "cx": fit.cx[idx], "cy": fit.cy[idx], "yaw": fit.yaw[idx],
         "length": fit.length[idx], "width": fit.width[idx],
@@ -405,12 +438,6 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
         "point_count": chosen.point_count[idx].astype(np.int32),
         "final_loss": fit.loss[idx], "iterations": fit.iterations[idx].astype(np.int32),
     }
-    t4 = clock()
-    if timings is not None:
-        for key, dt in (("ground", t1 - t0), ("cluster", t2 - t1), ("boxfit", t3 - t2),
-                        ("filter", t4 - t3)):
-            timings[key] = timings.get(key, 0.0) + dt
-    return result
 
 
 def _interior_fraction(points: np.ndarray, labels: np.ndarray, k: int, candidate: np.ndarray,
