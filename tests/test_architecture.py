@@ -86,3 +86,15 @@ def test_no_function_is_longer_than_80_lines_outside_numba_kernels():
                     if lines > MAX_FUNCTION_LINES:
                         long.append(f"{path.relative_to(REPO)}:{node.lineno} {node.name} ({lines})")
     assert long == []
+
+
+def test_import_map_of_the_architecture_doc_is_current():
+    """docs/ARCHITECTURE.md's picture equals the one drawn from today's imports."""
+    sys.path.insert(0, str(REPO / "docs"))
+    try:
+        import import_map
+    finally:
+        sys.path.pop(0)
+    text = import_map.ARCHITECTURE.read_text()
+    assert import_map.current_block(text) == import_map.block(), \
+        "run `python docs/import_map.py --write`"
