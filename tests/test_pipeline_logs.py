@@ -80,11 +80,44 @@ def test_tracks_share_the_release_schema(tiny_pipeline):
     assert [c for c in tracks.columns if c in TRACKS.names] == TRACKS.names
 
 
-def test_logs_metric_table_covers_both_protocols(tiny_pipeline):
+def test_logs_metric_table_equals_scikit_learn_on_the_stored_scores(tiny_pipeline):
+    """Every cell of the logs metric table is scikit-learn's AUROC / AUPR of the stored scores
+    (abnormal frames of the category positive, expert test frames negative), for both
+    protocols and every score at 1 and 5 frames; the Markdown table names every score."""
+    from sklearn.metrics import average_precision_score, roc_auc_score
+
+    from r3_ops.core.categories import CATEGORY_NAMES
+    from r3_ops.learning.scores import score_columns
+
     root = tiny_pipeline["root"]
     table = pl.read_parquet(root / "logs/metric_table.parquet")
+    scores = pl.read_parquet(root / "logs/scores.parquet")
     assert set(table["protocol"]) == {"blocked", "paper"}
-    assert (root / "logs/metric_table_blocked.md").read_text().count("|") > 20
+    checked = 0
+    for protocol in ("blocked", "paper"):
+        mine = scores.filter(pl.col("protocol") == protocol)
+        rows = table.filter(pl.col("protocol") == protocol)
+        assert sorted(f"{s}_{n}f" for s, n in rows.select("score", "frames").iter_rows()) \
+            == sorted(score_columns())
+        expert = mine["is_expert"].to_numpy()
+        assert rows["n_expert"].unique().to_list() == [int(expert.sum())]
+        for score, frames, *_ in rows.iter_rows():
+            values = mine[f"{score}_{frames}f"].to_numpy()
+            for category in CATEGORY_NAMES:
+                positive = mine[category].to_numpy() & ~expert
+                cell = rows.filter((pl.col("score") == score) & (pl.col("frames") == frames))
+                if not positive.any():
+                    assert cell[f"{category}_auroc"].item() is None
+                    continue
+                keep = positive | expert
+                assert cell[f"{category}_auroc"].item() == pytest.approx(
+                    roc_auc_score(positive[keep], values[keep]), abs=1e-12)
+                assert cell[f"{category}_aupr"].item() == pytest.approx(
+                    average_precision_score(positive[keep], values[keep]), abs=1e-12)
+                checked += 1
+    assert checked >= 2 * len(score_columns()) * 4   # the tiny preset has every category
+    markdown = (root / "logs/metric_table_blocked.md").read_text()
+    assert all(f"{s}" in markdown for s in table["score"].unique())
 
 
 def test_checks_pass_on_the_tiny_preset(tiny_pipeline):
