@@ -41,12 +41,12 @@ def build_resources(settings: Settings) -> dict:
     root = settings.data_root
     raw_folder = settings.raw_folder or str(Path(DataRoot(root).raw_dir()))
     return {
-        "io_manager": TableIOManager(root=root),
+        "io_manager": TableIOManager(root=root, allow_shrink=settings.allow_shrink),
         "artefact_io_manager": ArtefactIOManager(root=root),
         "raw": RawLogs(folder=raw_folder, simulate=settings.simulate, preset=settings.preset,
                        seed=settings.seed),
         "release_source": ReleaseSource(path=settings.release_path),
-        "dataset": Dataset(root=root),
+        "dataset": Dataset(root=root, allow_shrink=settings.allow_shrink),
     }
 
 

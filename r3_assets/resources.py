@@ -12,7 +12,8 @@ import pyarrow as pa
 from r3_ops.core.schemas import TABLE_SCHEMAS
 from storage.io_managers import ParquetIOManager
 from storage.layout import DataRoot
-from storage.parquet import write_bytes_atomic
+from storage.io_managers import partition_metadata
+from storage.parquet import TableStream, commit_partition, write_bytes_atomic
 from r3_ops.sources.catalogue import LogFile, discover_logs
 
 if TYPE_CHECKING:
@@ -64,9 +65,11 @@ def _open_release(path: str, mtime_ns: int, config) -> "release.Release":
 
 
 class Dataset(dg.ConfigurableResource):
-    """The data root, for results that are files rather than tables (CSV, Markdown, PNG)."""
+    """The data root, for results that are files rather than tables (CSV, Markdown, PNG), and
+    for multi-assets that commit several tables of a partition as one unit."""
 
     root: str
+    allow_shrink: bool = False
 
     @property
     def data_root(self) -> DataRoot:
@@ -78,3 +81,17 @@ class Dataset(dg.ConfigurableResource):
         path = root.result_path(source, name)
         write_bytes_atomic(root, path, payload.encode() if isinstance(payload, str) else payload)
         return root.uri_of(path)
+
+    def commit_partition(self, source: str, partition_key: str, group: str,
+                         streams: dict[str, TableStream]) -> list[dg.MaterializeResult]:
+        """Write ``streams`` (``{table: stream}``, in this order) as partition ``partition_key``
+        of ``<source>/<table>``, each with its declared schema, committed together through
+        the group manifest of ``group`` (:func:`storage.parquet.commit_partition`); one
+        ``MaterializeResult`` per table, for the multi-asset to yield after the commit."""
+        written = commit_partition(
+            self.data_root, source, partition_key,
+            {table: (stream, TABLE_SCHEMAS[table]) for table, stream in streams.items()},
+            group=group, allow_shrink=self.allow_shrink)
+        return [dg.MaterializeResult(asset_key=[source, table],
+                                     metadata=partition_metadata(written[table], stream))
+                for table, stream in streams.items()]

@@ -10,6 +10,7 @@
 | ``R3_TRAINING`` | training preset: ``full`` (SPEC section 7) or ``quick`` (few epochs, for tests) | ``full`` |
 | ``R3_DEPLOYMENT`` | ``local`` (multiprocess executor) or ``cluster`` (Celery workers, see ``r3_assets.deployment``) | ``local`` |
 | ``R3_BROKER`` | Celery broker and result backend URL for ``cluster`` | ``redis://127.0.0.1:56379/0`` |
+| ``R3_ALLOW_SHRINK`` | ``1``: a write may replace a partition by an empty or much smaller one (refused otherwise, :mod:`storage.parquet`) | unset |
 | ``R3_NIGHTLY_CRON`` | when the ``nightly_reprocessing`` schedule ticks (cron, UTC) | ``0 2 * * *`` |
 
 Stage parameters are not settings: they are code (:mod:`r3_assets.stages`).
@@ -37,6 +38,7 @@ class Settings:
     deployment: str = "local"
     broker: str = DEFAULT_BROKER
     nightly_cron: str = DEFAULT_CRON
+    allow_shrink: bool = False
 
     @property
     def simulate(self) -> bool:
@@ -71,4 +73,5 @@ def load_settings() -> Settings:
         deployment=deployment,
         broker=os.environ.get("R3_BROKER", DEFAULT_BROKER),
         nightly_cron=os.environ.get("R3_NIGHTLY_CRON", DEFAULT_CRON),
+        allow_shrink=os.environ.get("R3_ALLOW_SHRINK", "") == "1",
     )

@@ -15,8 +15,9 @@ import polars as pl
 import pyarrow as pa
 
 from storage.layout import DataRoot
-from storage.parquet import (TableStream, partition_files, read_bytes, scan_partitions,
-                             write_bytes_atomic, write_partition, write_table_atomic)
+from storage.parquet import (TableStream, WrittenPartition, partition_files, read_bytes,
+                             scan_partitions, write_bytes_atomic, write_partition,
+                             write_table_atomic)
 
 
 def _source_table(context: dg.OutputContext | dg.InputContext) -> tuple[str, str]:
@@ -37,13 +38,27 @@ def _schema_of(declared: pa.Schema | None, table: str, obj: object) -> pa.Schema
     raise ValueError(f"table {table!r} has no declared schema; a stream needs one")
 
 
+def partition_metadata(written: WrittenPartition, stream: object = None) -> dict:
+    """The metadata of a written partition (plus a :class:`TableStream`'s own, computed now
+    that the stream has been consumed)."""
+    extra = stream.metadata() if isinstance(stream, TableStream) and stream.metadata else {}
+    return {**extra,
+            "path": dg.MetadataValue.path(written.path),
+            "rows": dg.MetadataValue.int(written.rows),
+            "bytes": dg.MetadataValue.int(written.bytes),
+            "files": dg.MetadataValue.int(len(written.files))}
+
+
 class ParquetIOManager(dg.ConfigurableIOManager):
     """Tables (pyarrow / polars, or a stream of per-frame pyarrow tables) as Parquet.
 
     :meth:`table_schema` gives a table's declared schema (None: taken from the data); the
-    pipeline's IO manager (:class:`r3_assets.resources.TableIOManager`) declares its tables."""
+    pipeline's IO manager (:class:`r3_assets.resources.TableIOManager`) declares its tables.
+    ``allow_shrink``: replace a partition even by an empty or much smaller one
+    (:class:`storage.parquet.ShrinkRefused` otherwise)."""
 
     root: str
+    allow_shrink: bool = False
 
     def table_schema(self, table: str) -> pa.Schema | None:
         """The declared schema of ``table`` (None here: the schema of what is written)."""
@@ -67,17 +82,10 @@ class ParquetIOManager(dg.ConfigurableIOManager):
             context.add_output_metadata({"path": dg.MetadataValue.path(root.uri_of(path)),
                                          "rows": dg.MetadataValue.int(rows)})
             return
-        scenarios = obj.scenarios if isinstance(obj, TableStream) else ()
         written = write_partition(root, source, table, context.asset_partition_key, obj,
-                                  _schema_of(self.table_schema(table), table, obj), scenarios=scenarios)
-        if isinstance(obj, TableStream) and obj.metadata is not None:
-            context.add_output_metadata(obj.metadata())
-        context.add_output_metadata({
-            "path": dg.MetadataValue.path(written.path),
-            "rows": dg.MetadataValue.int(written.rows),
-            "bytes": dg.MetadataValue.int(written.bytes),
-            "files": dg.MetadataValue.int(len(written.files)),
-        })
+                                  _schema_of(self.table_schema(table), table, obj),
+                                  allow_shrink=self.allow_shrink)
+        context.add_output_metadata(partition_metadata(written, obj))
 
     def load_input(self, context: dg.InputContext) -> pl.LazyFrame:
         source, table = _source_table(context)

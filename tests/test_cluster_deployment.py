@@ -31,7 +31,8 @@ from r3_assets.settings import Settings
 from r3_ops.core.categories import PARTITION_KEYS
 from r3_ops.core.schemas import TABLE_SCHEMAS
 from storage.layout import DataRoot
-from storage.parquet import committed_partition, partition_files, scan_partitions
+from storage.parquet import (GRACE_S, committed_partition, partition_files, scan_partitions,
+                             sweep_partition)
 
 REPO = Path(__file__).resolve().parents[1]
 CLUSTER_SH = REPO / "deploy" / "cluster" / "cluster.sh"
@@ -255,12 +256,17 @@ def test_rewriting_a_partition_on_s3_commits_one_new_version(cluster_chain, loca
     after = committed_partition(root, "logs", "tracks", key)
     assert before is not None and after is not None
     assert before[0] != after[0] and before[1] == after[1]  # a new version of the same files
-    versions = root.filesystem.get_file_info(pafs.FileSelector(
-        root.path(".objects", "logs", "tracks"), recursive=True))
-    prefix = root.partition_dir("logs", "tracks", key).removeprefix(root.base).strip("/")
-    mine = {i.path.rsplit("/scenario=", 1)[0] for i in versions
-            if i.path.endswith(".parquet") and prefix in i.path}
-    assert len(mine) == 1  # the old version was dropped after the switch
+
+    def versions() -> set[str]:
+        infos = root.filesystem.get_file_info(pafs.FileSelector(
+            root.path(".objects", "logs", "tracks"), recursive=True))
+        prefix = root.partition_dir("logs", "tracks", key).removeprefix(root.base).strip("/")
+        return {i.path.rsplit("/scenario=", 1)[0] for i in infos
+                if i.path.endswith(".parquet") and prefix in i.path}
+
+    assert versions() == {before[0], after[0]}  # the old one stays for the grace period
+    sweep_partition(root, "logs", "tracks", key, now=time.time() + GRACE_S + 1)
+    assert versions() == {after[0]}  # and is dropped after it
     tracks = _tables(cluster_chain["root"], [key], ("tracks",))["tracks"]
     expected = local_chain["tables"]["tracks"].filter(pl.col("location") + "/"
                                                       + pl.col("road_type") + "/"
@@ -285,8 +291,9 @@ def test_worker_killed_mid_step_fails_the_run_keeps_the_earlier_output_and_a_rer
                        broker=cluster["env"]["R3_BROKER"])
     data = DataRoot(str(root))
     key = KILL_PARTITION
-    target = Path(data.partition_dir("logs", "point_clouds", key))
-    committed = target.stat().st_ino  # a commit renames a new folder into place
+    committed = committed_partition(data, "logs", "point_clouds", key)
+    versions = Path(data.path(".objects", data.hive_path("logs", "point_clouds", key)))
+    earlier = set(versions.iterdir())
     every_before = {k: partition_files(data, "logs", t, k) for k in PARTITION_KEYS
                     for t in KILL_TABLES}
     started = time.time()
@@ -307,13 +314,13 @@ def test_worker_killed_mid_step_fails_the_run_keeps_the_earlier_output_and_a_rer
                 victim = int(worker.split("@")[0].rsplit("-", 1)[1])
             time.sleep(0.05)
         assert victim is not None, "no worker took the ingest step"
-        # ... is killed once point clouds are being written into staging
-        staging = root / ".staging"
+        # ... is killed once point clouds are being written into a new version
         while time.time() < deadline and not future.done():
-            if staging.exists() and any(staging.rglob("part-0.parquet")):
+            if any(any(v.rglob("part-0.parquet")) for v in set(versions.iterdir()) - earlier):
                 break
             time.sleep(0.01)
-        assert target.stat().st_ino == committed, "the ingest step finished before the kill"
+        assert committed_partition(data, "logs", "point_clouds", key) == committed, \
+            "the ingest step finished before the kill"
         parent = int((cluster["state"] / f"worker-{victim}.pid").read_text())
         children = _children(parent)  # the prefork pool process executing the step
         assert children, "the worker has no pool process"
@@ -328,7 +335,7 @@ def test_worker_killed_mid_step_fails_the_run_keeps_the_earlier_output_and_a_rer
     error = failures[0].event_log_entry.dagster_event.event_specific_data.error
     assert "logs_ingest" in error.to_string() and "WorkerLost" in error.to_string()
     # the killed step left no partial partition: every partition still holds its earlier files
-    assert target.stat().st_ino == committed
+    assert committed_partition(data, "logs", "point_clouds", key) == committed
     assert {k: partition_files(data, "logs", t, k) for k in PARTITION_KEYS
             for t in KILL_TABLES} == every_before
     kept = _tables(str(root), list(PARTITION_KEYS), KILL_TABLES)
@@ -338,7 +345,7 @@ def test_worker_killed_mid_step_fails_the_run_keeps_the_earlier_output_and_a_rer
     # the worker's pool replaces the killed process; a rerun completes with the same output
     rerun = run_backfill(settings, cluster_instance, KILL_CHAIN, [key], 1, lambda line: None)
     assert rerun[0].success, rerun[0].errors
-    assert target.stat().st_ino != committed
+    assert committed_partition(data, "logs", "point_clouds", key) != committed
     tables = _tables(str(root), list(PARTITION_KEYS), KILL_TABLES)
     for table in KILL_TABLES:
         assert tables[table].equals(local_chain["tables"][table]), table

@@ -18,6 +18,8 @@ from r3_assets.runtime.materialize import materialize
 from r3_assets.settings import Settings
 from r3_ops.core.categories import PARTITION_KEYS
 from r3_ops.sources.catalogue import discover_logs
+from storage.layout import DataRoot
+from storage.parquet import committed_partition, scan_partitions, scan_table
 
 REPO = Path(__file__).resolve().parents[1]
 TINY_SELECTION = "*logs/metric_table,*logs/perception_quality"
@@ -53,17 +55,17 @@ def test_point_clouds_hold_every_frame_of_every_log(tiny_pipeline):
     root = tiny_pipeline["root"]
     logs = discover_logs(root / "raw")
     assert {log.partition_key for log in logs} == set(PARTITION_KEYS)
-    ego = pl.scan_parquet(root / "logs/ego_states", hive_partitioning=True)
+    ego = scan_table(DataRoot(str(root)), "logs", "ego_states")
     per_scenario = dict(ego.group_by("scenario").agg(pl.len()).collect().iter_rows())
     assert per_scenario == {log.scenario: log.n_frames for log in logs}
-    points = pl.scan_parquet(root / "logs/point_clouds", hive_partitioning=True)
+    points = scan_table(DataRoot(str(root)), "logs", "point_clouds")
     frames = points.select(pl.struct("scenario", "frame").n_unique()).collect().item()
     assert frames == sum(log.n_frames for log in logs)
 
 
 def test_hive_layout_prunes_to_one_scenario_and_frame(tiny_pipeline):
     root = tiny_pipeline["root"]
-    points = pl.scan_parquet(root / "logs/point_clouds", hive_partitioning=True)
+    points = scan_table(DataRoot(str(root)), "logs", "point_clouds")
     one = points.filter((pl.col("hazards") == "near_collision")
                         & (pl.col("road_type") == "crossroad") & (pl.col("frame") == 5)).collect()
     assert one.height > 1000
@@ -75,7 +77,7 @@ def test_tracks_share_the_release_schema(tiny_pipeline):
     from r3_ops.core.schemas import TRACKS
 
     root = tiny_pipeline["root"]
-    tracks = pl.scan_parquet(root / "logs/tracks", hive_partitioning=True).collect()
+    tracks = scan_table(DataRoot(str(root)), "logs", "tracks").collect()
     assert tracks.height > 0
     assert [c for c in tracks.columns if c in TRACKS.names] == TRACKS.names
 
@@ -117,23 +119,25 @@ def test_killed_materialization_leaves_no_partial_partition(tmp_path, release_ar
     env = {**os.environ, "R3_DATA": str(tmp_path / "data"), "R3_PRESET": "tiny",
            "DAGSTER_HOME": str(tmp_path / "home"), "R3_RELEASE": str(release_archive)}
     args = ("materialize", "--select", "raw_logs,logs/point_clouds", "--partition", key)
-    staging = tmp_path / "data" / ".staging"
-    target = tmp_path / "data/logs/point_clouds/location=urban/road_type=any/hazards=expert"
+    data = DataRoot(str(tmp_path / "data"))
+    versions = Path(data.path(".objects", data.hive_path("logs", "point_clouds", key)))
     process = _r3(*args, env=env)
     deadline = time.time() + 300
-    # wait until point clouds are being written into staging, then kill the process
+    # wait until point clouds are being written into a new version, then kill the process
     while time.time() < deadline and process.poll() is None:
-        if staging.exists() and any(staging.rglob("part-0.parquet")):
+        if versions.exists() and any(versions.rglob("part-0.parquet")):
             break
         time.sleep(0.05)
     assert process.poll() is None, process.stdout.read()
     os.kill(process.pid, signal.SIGKILL)
     process.wait()
-    assert not target.exists(), "a killed run left a partial partition"
+    assert all(committed_partition(data, "logs", table, key) is None
+               for table in ("point_clouds", "ego_states", "ground_truth")), \
+        "a killed run left a partial partition"
     rerun = _r3(*args, env=env)
     output, _ = rerun.communicate(timeout=600)
     assert rerun.returncode == 0, output
-    frames = pl.scan_parquet(target, hive_partitioning=True).select(
+    frames = scan_partitions(data, "logs", "point_clouds", [key]).select(
         pl.struct("scenario", "frame").n_unique()).collect().item()
     logs = [log for log in discover_logs(tmp_path / "data/raw") if log.partition_key == key]
     assert frames == sum(log.n_frames for log in logs) > 0

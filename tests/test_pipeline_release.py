@@ -10,6 +10,8 @@ from r3_assets.definitions import build_definitions
 from r3_assets.runtime.materialize import materialize
 from r3_assets.settings import Settings
 from r3_ops.core.categories import CATEGORY_NAMES
+from storage.layout import DataRoot
+from storage.parquet import scan_table
 
 PARTITIONS = ["unknown/any/expert", "fmtc/straight/dangerous_lane_changing+near_collision",
               "fmtc/crossroad/unstable_driving"]
@@ -26,7 +28,7 @@ def test_release_chain_materializes_to_a_metric_table(tmp_path, release_archive,
                        echo=lines.append), "\n".join(lines)
     assert len(lines) == len(PARTITIONS) + 1  # a progress line per partition, then the fan-in
 
-    ego = pl.scan_parquet(tmp_path / "data/release/ego_states", hive_partitioning=True)
+    ego = scan_table(DataRoot(str(tmp_path / "data")), "release", "ego_states")
     frames = ego.group_by("hazards").agg(pl.len()).collect()
     assert dict(frames.iter_rows()) == {"expert": 2200, "dangerous_lane_changing+near_collision": 860,
                                         "unstable_driving": 1380}

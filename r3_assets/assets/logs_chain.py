@@ -9,7 +9,7 @@ import pyarrow as pa
 
 from r3_assets.metadata import describe, image, markdown_table
 from r3_assets.partitions import categories
-from r3_assets.resources import RawLogs
+from r3_assets.resources import Dataset, RawLogs
 from r3_assets.stages import Stages
 from r3_assets.versions import code_version, parameters
 from r3_ops.core.schemas import EGO_STATES, GROUND_TRUTH
@@ -37,9 +37,10 @@ def _scenarios(ego_states: pl.LazyFrame) -> list[str]:
     return sorted(ego_states.select(pl.col("scenario").unique()).collect()["scenario"].to_list())
 
 
-def _out(table: str, stages: Stages, description: str) -> dg.AssetOut:
-    return dg.AssetOut(key=["logs", table], code_version=code_version(stages.ingest),
-                       kinds={"parquet"}, description=description)
+def _spec(table: str, stages: Stages, description: str) -> dg.AssetSpec:
+    return dg.AssetSpec(key=["logs", table], code_version=code_version(stages.ingest),
+                        kinds={"parquet"}, description=description, deps=["raw_logs"],
+                        group_name="logs", partitions_def=categories)
 
 
 def ingest_asset(stages: Stages) -> dg.AssetsDefinition:
@@ -47,19 +48,21 @@ def ingest_asset(stages: Stages) -> dg.AssetsDefinition:
     log, committed together."""
 
     @dg.multi_asset(
-        outs={"point_clouds": _out("point_clouds", stages, "One row per LiDAR point in "
-                                   "base_link, hive partitioned."),
-              "ego_states": _out("ego_states", stages, "Ego state, lanes and decision per frame."),
-              "ground_truth": _out("ground_truth", stages, "Simulator ground-truth objects per "
-                                   "frame (empty for real logs).")},
-        partitions_def=categories, group_name="logs", deps=["raw_logs"], pool="heavy",
+        specs=[_spec("point_clouds", stages, "One row per LiDAR point in base_link, one file "
+                     "per scenario."),
+               _spec("ego_states", stages, "Ego state, lanes and decision per frame."),
+               _spec("ground_truth", stages, "Simulator ground-truth objects per frame (empty "
+                     "for real logs).")],
+        partitions_def=categories, pool="heavy",
     )
-    def logs_ingest(context: dg.AssetExecutionContext, raw: RawLogs):
-        """Frame assembly of every log in the partition, streamed to Parquet frame by frame."""
+    def logs_ingest(context: dg.AssetExecutionContext, raw: RawLogs, dataset: Dataset):
+        """Frame assembly of every log in the partition, streamed to Parquet frame by frame;
+        the three tables are committed as one unit (no materialization before the commit)."""
         opened = [ingest.open_log(log.path, stages.ingest)
                   for log in raw.logs_for(context.partition_key)]
         names = tuple(log.scenario for log in opened)
         stats: list[dict] = []
+        tables: dict[str, pa.Table] = {}
 
         def frames() -> Iterator[pa.Table]:
             for number, log in enumerate(opened, start=1):
@@ -76,17 +79,24 @@ def ingest_asset(stages: Stages) -> dg.AssetsDefinition:
                     "scenarios": dg.MetadataValue.int(len(opened)),
                     "parameters": dg.MetadataValue.json(parameters(stages.ingest))}
 
-        yield dg.Output(TableStream(frames(), names, totals), output_name="point_clouds")
-        ego = pa.concat_tables([log.ego_states for log in opened]) if opened \
-            else EGO_STATES.empty_table()
-        truth = pa.concat_tables([log.ground_truth for log in opened]) if opened \
-            else GROUND_TRUTH.empty_table()
-        incomplete = int((~pa.compute.fill_null(ego.column("complete"), False).to_numpy(
-            zero_copy_only=False)).sum()) if ego.num_rows else 0
-        yield dg.Output(TableStream([ego], names), output_name="ego_states",
-                        metadata=describe(ego, incomplete_frames=dg.MetadataValue.int(incomplete)))
-        yield dg.Output(TableStream([truth], names), output_name="ground_truth",
-                        metadata=describe(truth))
+        def after_frames(table: str, empty: pa.Schema) -> Iterator[pa.Table]:
+            """The per-log table ``table``, known once the frames have streamed."""
+            tables[table] = pa.concat_tables([getattr(log, table) for log in opened]) \
+                if opened else empty.empty_table()
+            yield tables[table]
+
+        def ego_metadata() -> dict:
+            ego = tables["ego_states"]
+            incomplete = int((~pa.compute.fill_null(ego.column("complete"), False).to_numpy(
+                zero_copy_only=False)).sum()) if ego.num_rows else 0
+            return describe(ego, incomplete_frames=dg.MetadataValue.int(incomplete))
+
+        yield from dataset.commit_partition("logs", context.partition_key, "ingest", {
+            "point_clouds": TableStream(frames(), names, totals),
+            "ego_states": TableStream(after_frames("ego_states", EGO_STATES), names,
+                                      ego_metadata),
+            "ground_truth": TableStream(after_frames("ground_truth", GROUND_TRUTH), names,
+                                        lambda: describe(tables["ground_truth"]))})
 
     return logs_ingest
 

@@ -6,7 +6,7 @@ import dagster as dg
 
 from r3_assets.metadata import describe
 from r3_assets.partitions import categories
-from r3_assets.resources import ReleaseSource
+from r3_assets.resources import Dataset, ReleaseSource
 from r3_assets.stages import Stages
 from r3_assets.versions import code_version, parameters
 from storage.parquet import TableStream
@@ -16,19 +16,22 @@ def build_release_import(stages: Stages) -> dg.AssetsDefinition:
     """``release/ego_states`` and ``release/tracks`` parsed with ``stages.release``."""
     config = stages.release
 
+    def spec(table: str, description: str) -> dg.AssetSpec:
+        return dg.AssetSpec(key=["release", table], code_version=code_version(config),
+                            kinds={"parquet"}, description=description, group_name="release",
+                            partitions_def=categories)
+
     @dg.multi_asset(
-        outs={
-            "ego_states": dg.AssetOut(key=["release", "ego_states"], code_version=code_version(config),
-                                      kinds={"parquet"}, description="Ego state, lanes and decision "
-                                      "per frame of the R3 light release."),
-            "tracks": dg.AssetOut(key=["release", "tracks"], code_version=code_version(config),
-                                  kinds={"parquet"}, description="The release's tracked objects "
-                                  "(x, y, theta, v, ax, omega, l, w, age, id) per frame."),
-        },
-        partitions_def=categories, group_name="release",
+        specs=[spec("ego_states", "Ego state, lanes and decision per frame of the R3 light "
+                    "release."),
+               spec("tracks", "The release's tracked objects (x, y, theta, v, ax, omega, l, w, "
+                    "age, id) per frame.")],
+        partitions_def=categories,
     )
-    def release_import(context: dg.AssetExecutionContext, release_source: ReleaseSource):
-        """Every release scenario of the partition, parsed from its frame JSON."""
+    def release_import(context: dg.AssetExecutionContext, release_source: ReleaseSource,
+                       dataset: Dataset):
+        """Every release scenario of the partition, parsed from its frame JSON; both tables
+        committed as one unit."""
         key = context.partition_key
         opened = release_source.open(config)
         chosen = [s for s in opened.scenarios() if s.partition_key == key]
@@ -40,9 +43,8 @@ def build_release_import(stages: Stages) -> dg.AssetsDefinition:
         common = {"summary_frames": dg.MetadataValue.int(expected),
                   "source_path": dg.MetadataValue.path(release_source.path),
                   "parameters": dg.MetadataValue.json(parameters(config))}
-        yield dg.Output(TableStream([ego], names), output_name="ego_states",
-                        metadata=describe(ego, **common))
-        yield dg.Output(TableStream([tracks], names), output_name="tracks",
-                        metadata=describe(tracks, **common))
+        yield from dataset.commit_partition("release", key, "import", {
+            "ego_states": TableStream([ego], names, lambda: describe(ego, **common)),
+            "tracks": TableStream([tracks], names, lambda: describe(tracks, **common))})
 
     return release_import

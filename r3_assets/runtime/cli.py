@@ -35,6 +35,8 @@ def _instance():
 
 
 def _materialize(args: argparse.Namespace) -> int:
+    if args.allow_shrink:  # before the definitions load the settings
+        os.environ["R3_ALLOW_SHRINK"] = "1"
     from r3_assets.definitions import defs
     from r3_assets.planning import plan_runs, resolve_selection, stale_plan
     from r3_assets.runtime.materialize import materialize
@@ -140,6 +142,9 @@ def main(argv: list[str] | None = None) -> int:
                              help="R3_DEPLOYMENT=cluster only: partition runs in flight at once, "
                                   "so their steps spread over the workers (an integer >= 1). "
                                   "Default: two per worker that answers a ping")
+    materialize.add_argument("--allow-shrink", action="store_true",
+                             help="let a partition be replaced by an empty one or one with "
+                                  "under half its rows (refused otherwise; R3_ALLOW_SHRINK=1)")
     materialize.set_defaults(run=_materialize)
 
     metrics = commands.add_parser("metrics", help="print the metric table",
