@@ -22,7 +22,12 @@ class FrameCount:
     """Frames of a table must equal what the source's summaries declare for the partition."""
 
     resource_key: str
-    expected: Callable[[dg.AssetCheckExecutionContext], int]
+    expected: Callable[[dg.AssetCheckExecutionContext], dict[str, int]]
+    """scenario -> n_frames of the partition's summaries."""
+
+
+COMPLETE = "complete"
+"""The ego-state flag of a frame with every input present (r3_ops.core.schemas.EGO_STATES)."""
 
 
 def _schema(table: pl.LazyFrame, schema: pa.Schema) -> dict:
@@ -42,12 +47,31 @@ def _non_empty(table: pl.LazyFrame, must_have_rows: bool) -> dict:
 
 
 def _finite(table: pl.LazyFrame) -> dict:
-    floats = [n for n, t in table.collect_schema().items() if t.is_float()]
+    """No NaN/inf in a float column; in a table with a ``complete`` flag (ego states: an
+    incomplete frame may lack INS values), none in a row flagged complete."""
+    schema = table.collect_schema()
+    floats = [n for n, t in schema.items() if t.is_float()]
     if not floats:
         return {"passed": True, "metadata": {"columns": 0}}
+    if schema.get(COMPLETE) == pl.Boolean:
+        table = table.filter(pl.col(COMPLETE))
     bad = table.select([(~pl.col(c).is_finite()).sum().alias(c) for c in floats]).collect()
     offenders = {c: int(bad[c][0]) for c in floats if bad[c][0]}
     return {"passed": not offenders, "metadata": {"non_finite": dg.MetadataValue.json(offenders)}}
+
+
+def _frame_count(table: pl.LazyFrame, wanted: Mapping[str, int]) -> dict:
+    """Rows (one per frame) per scenario equal the source's summary (``wanted``: scenario ->
+    n_frames)."""
+    counts = dict(table.group_by("scenario").agg(pl.len())
+                  .collect().iter_rows())
+    wrong = {name: {"frames": counts.get(name, 0), "summary_frames": n}
+             for name, n in wanted.items() if counts.get(name, 0) != n}
+    wrong |= {name: {"frames": n, "summary_frames": 0}
+              for name, n in counts.items() if name not in wanted}
+    return {"passed": not wrong, "metadata": {
+        "frames": sum(counts.values()), "summary_frames": sum(wanted.values()),
+        "wrong_scenarios": dg.MetadataValue.json(dict(sorted(wrong.items())))}}
 
 
 def _value_ranges(table: pl.LazyFrame, ranges: Mapping[str, tuple[float, float]]) -> dict:
@@ -78,12 +102,14 @@ def table_checks(key: list[str], schema: pa.Schema | None = None,
     if schema is not None:
         described["schema"] = "Columns and types equal the declared table schema."
     described["non_empty"] = "The table has rows (a warning only where empty is possible)."
-    described["finite"] = "No NaN or infinite value in any float column."
+    described["finite"] = ("No NaN or infinite value in any float column (of a frame flagged "
+                           "complete, where the table has that flag).")
     if value_ranges:
         described["value_ranges"] = "Physical ranges: " + ", ".join(
             f"{low} <= {c} <= {high}" for c, (low, high) in value_ranges.items())
     if frame_count is not None:
-        described["frame_count"] = "Frames equal the sum of n_frames of the partition's summaries."
+        described["frame_count"] = ("Every scenario's frames equal n_frames of its summary (a "
+                                    "dropped frame fails).")
     ins = {"table": dg.AssetIn(asset_key)}
     match_name = None
     if frames_match is not None:
@@ -91,7 +117,10 @@ def table_checks(key: list[str], schema: pa.Schema | None = None,
         match_name = f"frames_match_{upstream_key[-1]}"
         described[match_name] = description
         ins["upstream"] = dg.AssetIn(dg.AssetKey(upstream_key))
-    specs = [dg.AssetCheckSpec(name, asset=asset_key, description=description,
+    # blocking: a result of severity ERROR that fails makes the step fail after every result is
+    # recorded (Dagster's execute_step raises DagsterAssetCheckFailedError naming the checks),
+    # so the run fails and its downstream does not run; a failed WARN result does not
+    specs = [dg.AssetCheckSpec(name, asset=asset_key, description=description, blocking=True,
                                partitions_def=categories if partitioned else None,
                                additional_deps=[ins["upstream"].key] if name == match_name
                                else None)
@@ -107,10 +136,7 @@ def table_checks(key: list[str], schema: pa.Schema | None = None,
         if value_ranges:
             results["value_ranges"] = _value_ranges(table, value_ranges)
         if frame_count is not None:
-            frames = table.select(pl.len()).collect().item()
-            wanted = frame_count.expected(context)
-            results["frame_count"] = {"passed": frames == wanted,
-                                      "metadata": {"frames": frames, "summary_frames": wanted}}
+            results["frame_count"] = _frame_count(table, frame_count.expected(context))
         if upstream is not None:
             mine, theirs = _frames(table), _frames(upstream)
             results[match_name] = {"passed": mine == theirs,
@@ -134,15 +160,15 @@ def table_checks(key: list[str], schema: pa.Schema | None = None,
     return checks
 
 
-def _log_frames(context: dg.AssetCheckExecutionContext) -> int:
+def _log_frames(context: dg.AssetCheckExecutionContext) -> dict[str, int]:
     raw: RawLogs = context.resources.raw
-    return sum(log.n_frames for log in raw.logs_for(context.partition_key))
+    return {log.scenario: log.n_frames for log in raw.logs_for(context.partition_key)}
 
 
-def _release_frames(context: dg.AssetCheckExecutionContext) -> int:
+def _release_frames(context: dg.AssetCheckExecutionContext) -> dict[str, int]:
     source: ReleaseSource = context.resources.release_source
-    return sum(s.n_frames for s in source.open().scenarios()
-               if s.partition_key == context.partition_key)
+    return {s.name: s.n_frames for s in source.open().scenarios()
+            if s.partition_key == context.partition_key}
 
 
 def ingest_checks() -> list[dg.AssetChecksDefinition]:

@@ -75,3 +75,71 @@ def test_schema_check_names_missing_and_retyped_columns():
 def test_empty_table_fails_non_empty_with_the_chosen_severity(tmp_path, must_have_rows, severity):
     evaluations, _ = _evaluate(_tracks(0), tmp_path, must_have_rows=must_have_rows)
     assert evaluations["non_empty"] == (False, severity)
+
+
+def _ego(rows: int, **columns) -> pa.Table:
+    from r3_ops.core.schemas import EGO_STATES
+
+    values = {f.name: [0.0 if pa.types.is_floating(f.type) else 0] * rows for f in EGO_STATES}
+    values.update(scenario=["s1"] * rows, frame=list(range(rows)), complete=[True] * rows,
+                  has_front_right=[True] * rows, has_rear=[True] * rows, has_lanes=[True] * rows)
+    values.update(columns)
+    return pa.table(values, schema=EGO_STATES)
+
+
+def _ego_evaluations(table: pa.Table, tmp_path, summary_frames: int) -> tuple[dict, bool]:
+    """The ego-state checks (with a frame count against ``summary_frames`` of scenario s1) on
+    ``table``: ``{check: (passed, severity)}`` and whether the run succeeded."""
+    from r3_assets.checks import FrameCount
+    from r3_ops.core.schemas import EGO_STATES
+
+    @dg.asset(key=["logs", "ego_states"], partitions_def=categories)
+    def ego_states() -> pa.Table:
+        return table
+
+    checks = table_checks(["logs", "ego_states"], EGO_STATES, {"speed_mps": (-60.0, 60.0)},
+                          frame_count=FrameCount("summaries", lambda _: {"s1": summary_frames}))
+    with dg.DagsterInstance.ephemeral() as instance:
+        result = dg.materialize([ego_states, checks], partition_key=KEY, instance=instance,
+                                resources={"io_manager": TableIOManager(
+                                    root=str(tmp_path / "data")),
+                                    "summaries": dg.ResourceDefinition.none_resource()},
+                                raise_on_error=False)
+        evaluations = {e.check_name: (e.passed, e.severity)
+                       for e in result.get_asset_check_evaluations()}
+    return evaluations, result.success
+
+
+def test_nan_ins_values_in_a_complete_frame_fail_the_run(tmp_path):
+    evaluations, success = _ego_evaluations(_ego(3, latitude_deg=[1.0, math.nan, 1.0]),
+                                            tmp_path, 3)
+    assert evaluations["finite"] == (False, dg.AssetCheckSeverity.ERROR)
+    assert evaluations["frame_count"][0]
+    assert not success
+
+
+def test_nan_ins_values_in_a_frame_flagged_incomplete_pass(tmp_path):
+    table = _ego(3, latitude_deg=[1.0, math.nan, 1.0], complete=[True, False, True])
+    evaluations, success = _ego_evaluations(table, tmp_path, 3)
+    assert all(passed for passed, _ in evaluations.values()), evaluations
+    assert success
+
+
+def test_frames_dropped_by_a_clock_step_fail_frame_count_and_the_run(tmp_path):
+    evaluations, success = _ego_evaluations(_ego(20), tmp_path, 30)  # 10 of 30 frames lost
+    assert evaluations["frame_count"] == (False, dg.AssetCheckSeverity.ERROR)
+    assert {name for name, (passed, _) in evaluations.items() if not passed} == {"frame_count"}
+    assert not success
+
+
+def test_frame_count_names_the_scenario_and_its_counts():
+    import polars as pl
+
+    from r3_assets.checks import _frame_count
+
+    table = pl.DataFrame({"scenario": ["s1"] * 20 + ["s2"] * 5, "frame": [*range(20), *range(5)]})
+    result = _frame_count(table.lazy(), {"s1": 30, "s2": 5, "s3": 4})
+    assert not result["passed"]
+    assert result["metadata"]["wrong_scenarios"].data == {
+        "s1": {"frames": 20, "summary_frames": 30}, "s3": {"frames": 0, "summary_frames": 4}}
+    assert (result["metadata"]["frames"], result["metadata"]["summary_frames"]) == (25, 39)
