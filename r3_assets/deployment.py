@@ -17,6 +17,7 @@ are the same in both modes.
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
@@ -60,6 +61,42 @@ def executor_for(settings: Settings) -> dg.ExecutorDefinition:
         return celery_executor.configured({"broker": settings.broker, "backend": settings.broker,
                                            "config_source": source})
     raise ValueError(f"deployment {settings.deployment!r}: expected local or cluster")
+
+CONSOLE_LEVEL = "INFO"
+"""Console level of runs: the stages' own progress lines (``context.log.info``), not Dagster's
+DEBUG events."""
+
+_SUMMARIZED = ("STEP_FAILURE", "PIPELINE_FAILURE")
+"""Dagster events whose console record (the whole traceback, once per step and again for the
+run) ``r3 materialize`` replaces by its one-line summary of the root cause."""
+
+
+class _DropSummarized(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        event = (getattr(record, "dagster_meta", None) or {}).get("dagster_event")
+        return event is None or event.event_type_value not in _SUMMARIZED
+
+
+@dg.logger(description="Dagster's console logger at INFO, without the step and run failure "
+                       "tracebacks (r3 materialize prints each failure's root cause).")
+def console_logger(init_context: dg.InitLoggerContext) -> logging.Logger:
+    from dagster._utils.log import create_console_logger
+
+    logger = create_console_logger("dagster", CONSOLE_LEVEL)
+    for handler in logger.handlers:
+        handler.addFilter(_DropSummarized())
+    return logger
+
+
+def with_console_logger(job: dg.JobDefinition) -> dg.JobDefinition:
+    """``job`` logging to :func:`console_logger` (the runs ``r3 materialize`` executes)."""
+    return job.with_logger_defs({"console": console_logger})
+
+
+CONSOLE_RUN_CONFIG = {"loggers": {"console": {}}}
+"""Run config that switches :func:`console_logger` on (Dagster instantiates a job's loggers
+only when the run config names them)."""
+
 
 def instance_yaml(deployment: str) -> Path:
     """The ``dagster.yaml`` template of a deployment (copy it into ``$DAGSTER_HOME``)."""

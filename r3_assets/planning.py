@@ -154,3 +154,14 @@ def stale_plan(defs: dg.Definitions, instance: dg.DagsterInstance,
                     per_partition.setdefault(child, set()).update(per_partition[key])
                     changed |= len(per_partition[child]) != before
     return plan_runs(defs, set(per_partition) | unpartitioned, per_partition=per_partition)
+
+
+def failed_dependencies(defs: dg.Definitions, step: Step, failed: Sequence[Step]) -> list[Step]:
+    """The failed runs among ``failed`` that ``step`` reads from: an asset of theirs is upstream
+    of one of ``step``'s, for the same partition or across the fan-in (either unpartitioned)."""
+    graph = defs.resolve_asset_graph()
+    upstream = set(dg.AssetSelection.assets(*step.asset_keys).upstream().resolve(graph)) \
+        - set(step.asset_keys)
+    return [f for f in failed if upstream & set(f.asset_keys)
+            and (None in (f.partition_key, step.partition_key)
+                 or f.partition_key == step.partition_key)]

@@ -22,3 +22,10 @@ concurrency:
     # heavy steps (simulation, ingest, detection, training: pool "heavy") at most two at once
     # across all workers
     default_limit: 2
+# The daemon (`dagster-daemon run`) watches runs: see deploy/dagster.yaml for the values.
+run_monitoring:
+  enabled: true
+  start_timeout_seconds: 180
+  cancel_timeout_seconds: 180
+  max_resume_run_attempts: 0       # the default run launcher cannot resume a crashed run
+  free_slots_after_run_end_seconds: 60

@@ -12,24 +12,26 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import os
+import signal
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 
 import dagster as dg
 
 from r3_assets.definitions import build_definitions
-from r3_assets.deployment import CELERY_QUEUE
-from r3_assets.planning import Step, plan_runs, resolve_selection
-from r3_assets.runtime.materialize import progress_line
+from r3_assets.deployment import CELERY_QUEUE, CONSOLE_RUN_CONFIG, console_logger
+from r3_assets.planning import Step, failed_dependencies, plan_runs, resolve_selection
+from r3_assets.runtime.runs import (RunOutcome, failure_lines, outcome_line, owner_tags, skipped,
+                                    summary_lines)
 from r3_assets.settings import Settings
 
 
 def cluster_definitions(**fields) -> dg.Definitions:
     """The definitions built from ``Settings(**fields)`` (the target of the reconstructable
     pointer a Celery worker loads; call :func:`reconstructable_job` instead)."""
-    return build_definitions(Settings(**fields))
+    return dg.Definitions.merge(build_definitions(Settings(**fields)),
+                                dg.Definitions(loggers={"console": console_logger}))
 
 
 def reconstructable_job(settings: Settings) -> dg.ReconstructableJob:
@@ -73,32 +75,39 @@ def celery_workers(broker: str, timeout: float = 5.0) -> list[str]:
 
 
 
-@dataclass(frozen=True)
-class RunOutcome:
-    """One run of a backfill: its partition and assets, and the failed steps' errors."""
-
-    partition_key: str | None
-    asset_keys: tuple[str, ...]
-    run_id: str
-    success: bool
-    seconds: float
-    errors: tuple[str, ...] = ()
-
-
 def _execute(settings: Settings, instance_ref, step, tags: dict) -> RunOutcome:
-    """One run (in a child process: Dagster's run orchestration is not thread-safe)."""
+    """One run (in a child process: Dagster's run orchestration is not thread-safe), tagged
+    with this process as its owner."""
     started = time.perf_counter()
-    run_tags = dict(tags)
+    run_tags = {**tags, **owner_tags(cli_pid=os.getppid())}
     if step.partition_key is not None:
         run_tags["dagster/partition"] = step.partition_key
     with dg.DagsterInstance.from_ref(instance_ref) as instance, \
             dg.execute_job(reconstructable_job(settings), instance, tags=run_tags,
-                           asset_selection=list(step.asset_keys), raise_on_error=False) as result:
-        errors = tuple(f"{event.step_key}: {event.step_failure_data.error.message.strip()}"
-                       if event.step_failure_data.error else f"{event.step_key}: failed"
-                       for event in result.all_events if event.is_step_failure)
+                           run_config=CONSOLE_RUN_CONFIG, asset_selection=list(step.asset_keys),
+                           raise_on_error=False) as result:
         return RunOutcome(step.partition_key, tuple(k.to_user_string() for k in step.asset_keys),
-                          result.run_id, result.success, time.perf_counter() - started, errors)
+                          result.run_id, result.success, time.perf_counter() - started,
+                          tuple(failure_lines(result.all_events)))
+
+
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """After Ctrl-C: interrupt the run processes (each cancels its Celery steps and ends its
+    run), kill those still there after ``STOP_GRACE_S``, drop the queued runs."""
+    children = multiprocessing.active_children()
+    for child in children:
+        os.kill(child.pid, signal.SIGINT)
+    deadline = time.time() + STOP_GRACE_S
+    for child in children:
+        child.join(max(0.0, deadline - time.time()))
+        if child.is_alive():
+            child.kill()
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
+STOP_GRACE_S = 10.0
+"""Seconds a run process gets to end its run after Ctrl-C (Dagster's Celery executor revokes
+the run's tasks and reports the run canceled; a few broker round trips)."""
 
 
 def run_backfill(settings: Settings, instance: dg.DagsterInstance, selection: str | None = None,
@@ -110,14 +119,16 @@ def run_backfill(settings: Settings, instance: dg.DagsterInstance, selection: st
     once (default: two per Celery worker that answers, so a worker always finds a queued step
     while a run waits between two dependent steps; one locally), then the unpartitioned assets
     in one run; each run's steps go to
-    ``settings.deployment``'s executor. One progress line per run, in plan order. Stops before
-    the unpartitioned run when a partition failed. Returns the outcome of every run started.
+    ``settings.deployment``'s executor. One progress line per run, in plan order; a run that
+    reads from a failed one is skipped (the unpartitioned run when a partition it needs failed),
+    then :func:`~r3_assets.runtime.runs.summary_lines`. Returns the outcome of every run of
+    the plan (skipped ones with ``needed``).
     In cluster mode, first checks that a Celery worker answers (:func:`celery_workers`)."""
 
     if parallel is not None and parallel < 1:
         raise ValueError(f"parallel={parallel}: expected at least 1")
+    defs = build_definitions(settings)
     if plan is None:
-        defs = build_definitions(settings)
         plan = plan_runs(defs, resolve_selection(defs, selection), partitions)
     if settings.deployment == "cluster":
         workers = celery_workers(settings.broker)
@@ -130,10 +141,7 @@ def run_backfill(settings: Settings, instance: dg.DagsterInstance, selection: st
 
     def report(outcome: RunOutcome) -> RunOutcome:
         outcomes.append(outcome)
-        echo(progress_line(len(outcomes), len(plan), outcome.partition_key, outcome.asset_keys,
-                           outcome.success, outcome.seconds))
-        for error in outcome.errors:
-            echo(f"    {error}")
+        echo(outcome_line(len(outcomes), len(plan), outcome))
         return outcome
 
     # create the instance's pool limits before runs start together (two runs creating the same
@@ -145,14 +153,24 @@ def run_backfill(settings: Settings, instance: dg.DagsterInstance, selection: st
         if pool_name not in storage.get_concurrency_keys():
             storage.initialize_concurrency_limit_to_default(pool_name)
     ref = instance.get_ref()
-    with ProcessPoolExecutor(max_workers=parallel,
-                             mp_context=multiprocessing.get_context("fork")) as pool:
+    pool = ProcessPoolExecutor(max_workers=parallel,
+                               mp_context=multiprocessing.get_context("fork"))
+    try:
         futures = [pool.submit(_execute, settings, ref, step, tags) for step in partitioned]
-        for future in futures:
-            report(future.result())
-        if all(o.success for o in outcomes):
-            for step in rest:
-                report(pool.submit(_execute, settings, ref, step, tags).result())
+        failed = [step for step, future in zip(partitioned, futures)
+                  if not report(future.result()).success]
+        for step in rest:
+            needed = failed_dependencies(defs, step, failed)
+            outcome = report(skipped(step, needed) if needed else
+                             pool.submit(_execute, settings, ref, step, tags).result())
+            if not outcome.success:
+                failed.append(step)
+    except KeyboardInterrupt:
+        _stop(pool)
+        raise
+    pool.shutdown(wait=True)
+    for line in summary_lines(outcomes):
+        echo(line)
     return outcomes
 
 

@@ -35,17 +35,38 @@ def _instance():
 
 
 def _materialize(args: argparse.Namespace) -> int:
-    from r3_assets.definitions import defs
-    from r3_assets.planning import plan_runs, resolve_selection, stale_plan
-    from r3_assets.runtime.materialize import materialize
     from r3_assets.settings import load_settings
 
-    settings = load_settings()
+    try:
+        settings = load_settings()
+    except ValueError as error:  # a bad environment variable, named by the message
+        print(error, file=sys.stderr)
+        return 2
     if args.parallel is not None and settings.deployment != "cluster":
         print("--parallel needs R3_DEPLOYMENT=cluster (local runs go one after another)",
               file=sys.stderr)
         return 2
     instance = _instance()
+    try:
+        return _materialize_plan(args, settings, instance)
+    except KeyboardInterrupt:
+        from r3_assets.runtime.runs import cancel_runs_of
+
+        canceled = cancel_runs_of(instance, os.getpid())
+        print(f"interrupted: {len(canceled)} run(s) marked canceled, their pool slots freed",
+              file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(130)  # a step may still compute in a worker thread: do not wait for it
+
+
+def _materialize_plan(args: argparse.Namespace, settings, instance) -> int:
+    from r3_assets.definitions import defs
+    from r3_assets.planning import plan_runs, resolve_selection, stale_plan
+    from r3_assets.runtime.materialize import materialize
+    from r3_assets.runtime.runs import reap_orphaned_runs
+
+    for run_id in reap_orphaned_runs(instance):
+        print(f"run {run_id}: its process is gone; marked failed, its pool slots freed")
     if args.stale:
         plan = stale_plan(defs, instance, args.select)
         if not plan:

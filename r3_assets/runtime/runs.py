@@ -1,0 +1,187 @@
+"""Runs this machine started and their ends: who owns a run, runs whose process is gone, the
+root cause of a failed run.
+
+Every run ``r3 materialize`` launches carries :func:`owner_tags` (host, pid and start time of the
+process executing it, pid of the ``r3`` command). A run whose process died without a word
+(``kill -9``, a power cut) stays STARTED for ever in Dagster's storage and keeps its concurrency
+slots (pool ``heavy``), so every later run waits for them: :func:`reap_orphaned_runs` (called by
+``r3 materialize`` on start) marks such runs failed and frees their slots. Runs launched by the
+daemon are watched by Dagster's own run monitoring (``run_monitoring`` in ``deploy/*dagster.yaml``).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import dagster as dg
+from dagster._utils.error import SerializableErrorInfo
+
+HOST_TAG = "r3/host"
+PID_TAG = "r3/pid"
+PID_START_TAG = "r3/pid_start"
+CLI_PID_TAG = "r3/cli_pid"
+
+UNFINISHED = [dg.DagsterRunStatus.NOT_STARTED, dg.DagsterRunStatus.STARTING,
+              dg.DagsterRunStatus.STARTED, dg.DagsterRunStatus.CANCELING]
+"""Statuses of a run whose process should still be alive (Dagster's in-progress statuses
+without QUEUED: a queued run has no process yet)."""
+
+
+def _start_ticks(pid: int) -> str:
+    """The start time of process ``pid`` in clock ticks since boot (field 22 of
+    ``/proc/<pid>/stat``, see proc(5)), so a reused pid is not taken for the run's process;
+    ``""`` without ``/proc`` or when the process does not exist."""
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            text = stat.read()
+    except OSError:
+        return ""
+    return text.rsplit(")", 1)[1].split()[19]  # fields after "pid (comm)" start at field 3
+
+
+def owner_tags(cli_pid: int | None = None) -> dict[str, str]:
+    """Tags naming the process that executes a run (this one) and the ``r3`` command that
+    launched it (``cli_pid``, default this process)."""
+    pid = os.getpid()
+    return {HOST_TAG: socket.gethostname(), PID_TAG: str(pid), PID_START_TAG: _start_ticks(pid),
+            CLI_PID_TAG: str(cli_pid or pid)}
+
+
+def _alive(pid: int, start_ticks: str) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass  # exists, another user's
+    return not start_ticks or _start_ticks(pid) in ("", start_ticks)
+
+
+def _unfinished_runs_of_this_host(instance: dg.DagsterInstance) -> list[dg.DagsterRun]:
+    return list(instance.get_runs(filters=dg.RunsFilter(
+        statuses=UNFINISHED, tags={HOST_TAG: socket.gethostname()})))
+
+
+def _end(instance: dg.DagsterInstance, run: dg.DagsterRun, message: str, canceled: bool) -> None:
+    if canceled:
+        instance.report_run_canceled(run, message=message)
+    else:
+        instance.report_run_failed(run, message=message)
+    instance.event_log_storage.free_concurrency_slots_for_run(run.run_id)
+
+
+def free_slots_of_finished_runs(instance: dg.DagsterInstance) -> list[str]:
+    """Free the concurrency slots still held (or waited for) by runs that have finished; the ids
+    of those runs. (Dagster's daemon does the same after ``free_slots_after_run_end_seconds``.)"""
+    storage = instance.event_log_storage
+    if not storage.supports_global_concurrency_limits:
+        return []
+    holders = storage.get_concurrency_run_ids()
+    if not holders:
+        return []
+    finished = [r.run_id for r in instance.get_runs(filters=dg.RunsFilter(
+        run_ids=sorted(holders), statuses=[s for s in dg.DagsterRunStatus
+                                           if s not in UNFINISHED
+                                           and s != dg.DagsterRunStatus.QUEUED]))]
+    for run_id in finished:
+        storage.free_concurrency_slots_for_run(run_id)
+    return finished
+
+
+def reap_orphaned_runs(instance: dg.DagsterInstance) -> list[str]:
+    """Mark failed every unfinished run of this host whose process (``r3/pid``) is gone, free
+    the slots of those and of every finished run; the ids of the runs marked failed."""
+    reaped = []
+    for run in _unfinished_runs_of_this_host(instance):
+        pid = run.tags.get(PID_TAG, "")
+        if not pid.isdigit() or _alive(int(pid), run.tags.get(PID_START_TAG, "")):
+            continue
+        _end(instance, run, f"The process executing this run (pid {pid} on "
+             f"{run.tags[HOST_TAG]}) is gone; marked failed by r3 materialize.", canceled=False)
+        reaped.append(run.run_id)
+    free_slots_of_finished_runs(instance)
+    return reaped
+
+
+def cancel_runs_of(instance: dg.DagsterInstance, cli_pid: int) -> list[str]:
+    """Mark canceled every unfinished run the ``r3`` command ``cli_pid`` launched on this host
+    (after Ctrl-C) and free their slots; their ids."""
+    canceled = []
+    for run in _unfinished_runs_of_this_host(instance):
+        if run.tags.get(CLI_PID_TAG) == str(cli_pid):
+            _end(instance, run, "Interrupted (Ctrl-C) in r3 materialize.", canceled=True)
+            canceled.append(run.run_id)
+    return canceled
+
+
+def root_cause(error: SerializableErrorInfo | None) -> str:
+    """The message of the exception that made a step fail, on one line: Dagster wraps the
+    user's exception in ``DagsterExecutionStepExecutionError`` (and other ``Dagster*Error``
+    wrappers); the ``cause`` chain leads past them to it. The walk stops at the first exception
+    that is not Dagster's own: its message names the file, topic or frame (the project's rule),
+    where its own cause is often a library's bare error raised ``from``."""
+    if error is None:
+        return "failed (no error recorded)"
+    while error.cause is not None and (error.cls_name or "").startswith("Dagster"):
+        error = error.cause
+    text = ""
+    for line in (line.strip() for line in error.message.splitlines()):
+        if line:
+            text += (" " if text.endswith(":") else "; " if text else "") + line
+    return text or error.cls_name or "failed"
+
+
+def failure_lines(events: Iterable[dg.DagsterEvent]) -> list[str]:
+    """``<step>: <root cause>`` for every failed step among a run's events."""
+    return [f"{event.step_key}: {root_cause(event.step_failure_data.error)}"
+            for event in events if event.is_step_failure]
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """One run of a plan: its partition and assets, and the failed steps' root causes; a run
+    not started because a run it reads from failed has ``needed`` (those runs' partitions)."""
+
+    partition_key: str | None
+    asset_keys: tuple[str, ...]
+    run_id: str
+    success: bool
+    seconds: float
+    errors: tuple[str, ...] = ()
+    needed: tuple[str, ...] = ()
+
+
+def _name(partition_key: str | None) -> str:
+    return partition_key or "(all partitions)"
+
+
+def skipped(step, needed: Sequence) -> RunOutcome:
+    """The outcome of ``step`` (a :class:`~r3_assets.planning.Step`) not run because the runs
+    ``needed`` failed."""
+    return RunOutcome(step.partition_key, tuple(k.to_user_string() for k in step.asset_keys),
+                      "", False, 0.0, needed=tuple(_name(n.partition_key) for n in needed))
+
+
+def outcome_line(number: int, total: int, outcome: RunOutcome) -> str:
+    """``[3/14] fmtc/any/expert: raw_logs, logs/point_clouds ... ok (12.3 s)`` (or FAILED, or
+    SKIPPED with the failed runs it needs)."""
+    head = f"[{number}/{total}] {_name(outcome.partition_key)}: {', '.join(outcome.asset_keys)}"
+    if outcome.needed:
+        return f"{head} ... SKIPPED (needs {len(outcome.needed)} failed run(s))"
+    return (f"{head} ... {'ok' if outcome.success else 'FAILED'} ({outcome.seconds:.1f} s)")
+
+
+def summary_lines(outcomes: Sequence[RunOutcome]) -> list[str]:
+    """What a plan's end prints: the skipped runs, then one line per failed run with the root
+    cause of each failed step (last, where a terminal shows it)."""
+    failed = [o for o in outcomes if not o.success and not o.needed]
+    lines = [f"skipped {_name(o.partition_key)}: it reads from failed "
+             f"{', '.join(o.needed)}" for o in outcomes if o.needed]
+    if failed:
+        lines.append(f"{len(failed)} of {len(outcomes)} runs FAILED:")
+        lines += [f"  {_name(o.partition_key)}: {' | '.join(o.errors) or 'failed'}"
+                  for o in failed]
+    return lines

@@ -1,0 +1,103 @@
+"""``r3 materialize``'s failures (r3_assets.runtime): every partition that can run runs, the
+fan-in run that needs a failed partition is skipped and says so, the root cause of each failed
+partition is printed last on one line and Dagster's tracebacks are not; a failed ERROR check
+fails its run and names the check."""
+
+from __future__ import annotations
+
+import dagster as dg
+import pyarrow as pa
+
+from r3_assets.checks import table_checks
+from r3_assets.runtime.materialize import materialize
+from r3_assets.runtime.runs import root_cause
+
+PARTITIONS = dg.StaticPartitionsDefinition(["a", "b", "c"])
+
+
+def _defs() -> dg.Definitions:
+    @dg.asset(partitions_def=PARTITIONS)
+    def frames(context) -> int:
+        if context.partition_key == "b":
+            try:
+                {}["frame 7"]
+            except KeyError as error:
+                raise ValueError("b.mcap: frame 7: timestamp goes back 2.5 s") from error
+        return 1
+
+    @dg.asset(deps=[frames])
+    def fan_in() -> None:
+        return None
+
+    @dg.asset
+    def unrelated() -> None:
+        return None
+
+    return dg.Definitions(assets=[frames, fan_in, unrelated])
+
+
+def test_every_partition_runs_the_dependent_fan_in_is_skipped_and_the_cause_comes_last(
+        dagster_instance, capfd):
+    lines: list[str] = []
+    ok = materialize(_defs(), dagster_instance, echo=lines.append)
+    assert not ok
+    assert [line.split(" ... ")[1].split(" ")[0] for line in lines[:4]] == [
+        "ok", "FAILED", "ok", "SKIPPED"]
+    assert lines[0].startswith("[1/4] a: frames") and lines[2].startswith("[3/4] c: frames")
+    assert "fan_in" in lines[3] and "unrelated" in lines[3]
+    assert lines[4] == "skipped (all partitions): it reads from failed b"
+    assert lines[-2:] == ["1 of 4 runs FAILED:",
+                          "  b: frames: ValueError: b.mcap: frame 7: timestamp goes back 2.5 s"]
+    runs = {r.tags.get("dagster/partition"): r.status for r in dagster_instance.get_runs()}
+    assert runs == {"a": dg.DagsterRunStatus.SUCCESS, "b": dg.DagsterRunStatus.FAILURE,
+                    "c": dg.DagsterRunStatus.SUCCESS}
+    console = capfd.readouterr()
+    assert "DagsterExecutionStepExecutionError" not in console.out + console.err
+    assert "Traceback" not in console.out + console.err
+    assert "Stack Trace" not in console.out + console.err
+
+
+def test_root_cause_stops_at_the_users_exception():
+    try:
+        try:
+            raise KeyError("x")
+        except KeyError as inner:
+            raise ValueError("log.mcap: topic /ins: frame 3: NaN latitude\nsecond line") \
+                from inner
+    except ValueError:
+        import sys
+
+        from dagster._utils.error import serializable_error_info_from_exc_info
+
+        user = serializable_error_info_from_exc_info(sys.exc_info())
+    wrapper = user._replace(cls_name="DagsterExecutionStepExecutionError",
+                            message="Error occurred while executing op \"x\":", cause=user)
+    assert root_cause(wrapper) == \
+        "ValueError: log.mcap: topic /ins: frame 3: NaN latitude; second line"
+    assert root_cause(None) == "failed (no error recorded)"
+
+
+def test_a_failed_error_check_fails_the_run_and_names_the_check(dagster_instance, tmp_path):
+    from r3_assets.partitions import categories
+    from r3_assets.resources import TableIOManager
+    from r3_ops.core.categories import PARTITION_KEYS
+    from r3_ops.core.schemas import TRACKS
+
+    @dg.asset(key=["logs", "tracks"], partitions_def=categories)
+    def tracks() -> pa.Table:
+        columns = {f.name: [0] * 2 for f in TRACKS}
+        columns.update(scenario=["s1", "s1"], frame=[0, 1], l=[4.5, 4.5], w=[1.8, 1.8],
+                       v=[5.0, 99.0])  # 99 m/s is out of range
+        return pa.table(columns, schema=TRACKS)
+
+    defs = dg.Definitions(
+        assets=[tracks], asset_checks=[table_checks(["logs", "tracks"], TRACKS,
+                                                    {"v": (-60.0, 60.0)})],
+        resources={"io_manager": TableIOManager(root=str(tmp_path / "data"))})
+    lines: list[str] = []
+    ok = materialize(defs, dagster_instance, partitions=[PARTITION_KEYS[0]], echo=lines.append)
+    assert not ok
+    assert lines[0].startswith(f"[1/1] {PARTITION_KEYS[0]}: logs/tracks ... FAILED")
+    assert lines[-1].endswith("1 blocking asset check failed with ERROR severity: "
+                              "logs/tracks: value_ranges"), lines
+    assert lines[-1].startswith(f"  {PARTITION_KEYS[0]}: logs__tracks__checks: ")
