@@ -375,3 +375,45 @@ def test_cluster_mode_without_workers_is_a_clear_error(tmp_path):
     assert done.returncode == 1
     assert "no Celery worker answered" in done.stderr and broker in done.stderr, done.stderr
     assert not (tmp_path / "data" / "raw").exists()  # nothing was run
+
+
+def test_cluster_servers_refuse_unauthenticated_local_users_and_dagster_is_no_superuser(cluster):
+    """Every local user reaches loopback: PostgreSQL (TCP and socket) and Redis refuse a client
+    without the password; Dagster's role cannot run programs on the server; the secrets and the
+    env file are readable by their owner only."""
+    from urllib.parse import urlsplit
+
+    import sqlalchemy
+
+    state, values = cluster["state"], cluster["env"]
+    pg = urlsplit(values["R3_POSTGRES_URL"])
+    psql = str(sorted(Path("/usr/lib/postgresql").glob("*/bin/psql"))[-1])
+    no_password = {k: v for k, v in os.environ.items() if not k.startswith("PG")}
+    for host in ("127.0.0.1", str(state / "pg")):
+        for user in ("dagster", "postgres"):
+            done = subprocess.run([psql, "-w", "-h", host, "-p", str(pg.port), "-U", user,
+                                   "-d", "postgres", "-c", "SELECT 1"], env=no_password,
+                                  capture_output=True, text=True, timeout=60)
+            assert done.returncode != 0 and "no password supplied" in done.stderr, \
+                (host, user, done.stdout, done.stderr)
+    broker = urlsplit(values["R3_BROKER"])
+    assert broker.hostname == "127.0.0.1" and broker.password
+    refused = subprocess.run(["redis-cli", "-h", "127.0.0.1", "-p", str(broker.port), "SET",
+                              "k", "v"], capture_output=True, text=True, timeout=60)
+    assert "NOAUTH" in refused.stdout + refused.stderr
+    engine = sqlalchemy.create_engine(values["R3_POSTGRES_URL"])
+    try:
+        with engine.connect() as connection:
+            flags = connection.execute(sqlalchemy.text(
+                "SELECT rolsuper, rolcreaterole, rolcreatedb FROM pg_roles "
+                "WHERE rolname = current_user")).one()
+            owner = connection.execute(sqlalchemy.text(
+                "SELECT pg_get_userbyid(datdba) FROM pg_database "
+                "WHERE datname = current_database()")).scalar()
+    finally:
+        engine.dispose()
+    assert (pg.username, tuple(flags), owner) == ("dagster", (False, False, False), "dagster")
+    for path in [state / "env", *(state / "secrets").iterdir()]:
+        assert path.stat().st_mode & 0o777 == 0o600, path
+    assert values["R3_POSTGRES_URL"].split(":")[2].split("@")[0] == \
+        (state / "secrets" / "pg_dagster").read_text()

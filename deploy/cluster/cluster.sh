@@ -2,6 +2,15 @@
 # A cluster on this machine, loopback only: PostgreSQL (Dagster run/event/schedule storage),
 # Redis (Celery broker and result backend) and Celery worker processes executing Dagster steps.
 #
+# Every local user reaches 127.0.0.1, so both servers demand a password. PostgreSQL: scram-sha-256
+# on its socket and on 127.0.0.1 (pg_hba.conf); Dagster connects as the role "dagster", which
+# owns the database "dagster" and is no superuser (a superuser runs programs as the server's
+# account, e.g. COPY ... FROM PROGRAM); the bootstrap superuser "postgres" has a random password
+# of its own that Dagster never sees. Redis: bound to 127.0.0.1, protected mode, requirepass
+# (in a 0600 config file, not on the command line where `ps` shows it). The secrets are made
+# once into <dir>/secrets/ (mode 0600); <dir>/env (0600) carries them in R3_BROKER and
+# R3_POSTGRES_URL.
+#
 #   deploy/cluster/cluster.sh up      start everything, write <dir>/env (source it to use it)
 #   deploy/cluster/cluster.sh down    stop the workers, Redis and PostgreSQL (data is kept)
 #
@@ -30,17 +39,81 @@ as_postgres() {
   if [ "$(id -u)" = 0 ]; then runuser -u postgres -- "$@"; else "$@"; fi
 }
 
+secret() {
+  # <dir>/secrets/$1: 24 random bytes as 48 hex digits (192 bits; safe in URLs and SQL
+  # literals), made once, mode 0600
+  local file="$DIR/secrets/$1"
+  if [ ! -s "$file" ]; then
+    (umask 077; od -An -N24 -tx1 /dev/urandom | tr -d ' \n' >"$file")
+  fi
+  chmod 600 "$file"
+  cat "$file"
+}
+
 write_env() {
-  cat >"$DIR/env" <<EOF
+  (umask 077; cat >"$DIR/env" <<EOF
 export R3_DEPLOYMENT=cluster
-export R3_BROKER=redis://127.0.0.1:$REDIS_PORT/0
-export R3_POSTGRES_URL=postgresql+psycopg2://r3@127.0.0.1:$PG_PORT/r3
+export R3_BROKER=redis://:$(secret redis)@127.0.0.1:$REDIS_PORT/0
+export R3_POSTGRES_URL=postgresql+psycopg2://dagster:$(secret pg_dagster)@127.0.0.1:$PG_PORT/dagster
 export DAGSTER_HOME=$DIR/dagster_home
 EOF
+  )
+  chmod 600 "$DIR/env"
+}
+
+as_superuser() {
+  # psql as the bootstrap superuser over 127.0.0.1, its password from a 0600 pgpass file
+  PGPASSFILE="$DIR/secrets/pgpass" "$PG_BIN/psql" -h 127.0.0.1 -p "$PG_PORT" -U postgres \
+    -d postgres -v ON_ERROR_STOP=1 -tA "$@"
+}
+
+init_postgres() {
+  # a new cluster where every connection needs a password; the superuser's comes from a file
+  # the postgres account reads once
+  local pwfile
+  mkdir -p "$DIR/pg"
+  pwfile="$(mktemp)"
+  secret pg_superuser >"$pwfile"
+  if [ "$(id -u)" = 0 ]; then chown postgres: "$DIR/pg" "$pwfile"; fi
+  as_postgres "$PG_BIN/initdb" -D "$DIR/pg" -U postgres --pwfile="$pwfile" \
+    --auth-local=scram-sha-256 --auth-host=scram-sha-256 -E UTF8 >"$DIR/logs/initdb.log"
+  rm -f "$pwfile"
+}
+
+setup_database() {
+  # the role Dagster uses: LOGIN with a password, no superuser, no role or database creation;
+  # it owns the database "dagster" (Dagster creates its tables there)
+  local password
+  password="$(secret pg_dagster)"
+  if ! as_superuser -c "SELECT 1 FROM pg_roles WHERE rolname = 'dagster'" | grep -q 1; then
+    as_superuser -c "CREATE ROLE dagster LOGIN NOSUPERUSER NOCREATEDB NOCREATEROLE" >/dev/null
+  fi
+  as_superuser -c "ALTER ROLE dagster PASSWORD '$password'" >/dev/null
+  if ! as_superuser -c "SELECT 1 FROM pg_database WHERE datname = 'dagster'" | grep -q 1; then
+    as_superuser -c "CREATE DATABASE dagster OWNER dagster" >/dev/null
+  fi
+  as_superuser -c "REVOKE ALL ON DATABASE dagster FROM PUBLIC" >/dev/null
+}
+
+write_redis_conf() {
+  (umask 077; cat >"$DIR/redis.conf" <<EOF
+bind 127.0.0.1
+port $REDIS_PORT
+protected-mode yes
+requirepass $(secret redis)
+dir $DIR/redis
+save ""
+appendonly no
+daemonize yes
+pidfile $DIR/redis.pid
+logfile $DIR/logs/redis.log
+EOF
+  )
 }
 
 up() {
-  mkdir -p "$DIR/dagster_home" "$DIR/redis" "$DIR/logs"
+  mkdir -p "$DIR/dagster_home" "$DIR/redis" "$DIR/logs" "$DIR/secrets"
+  chmod 700 "$DIR/secrets"
   [ -f "$DIR/.gitignore" ] || echo "*" >"$DIR/.gitignore"
   cp "$REPO/deploy/cluster/dagster.yaml" "$DIR/dagster_home/dagster.yaml"
   write_env
@@ -48,26 +121,27 @@ up() {
   . "$DIR/env"
 
   if [ ! -f "$DIR/pg/PG_VERSION" ]; then
-    mkdir -p "$DIR/pg"
-    [ "$(id -u)" = 0 ] && chown postgres: "$DIR/pg"
-    as_postgres "$PG_BIN/initdb" -D "$DIR/pg" -U r3 --auth=trust -E UTF8 >"$DIR/logs/initdb.log"
+    init_postgres
+  elif as_postgres grep -Eq '^[^#]*[[:space:]]trust([[:space:]]|$)' "$DIR/pg/pg_hba.conf"; then
+    echo "$DIR/pg was made by an older cluster.sh that trusts every local user: run" \
+      "'$0 down', remove $DIR/pg and run '$0 up' again" >&2
+    exit 1
   fi
+  (umask 077; echo "127.0.0.1:$PG_PORT:*:postgres:$(secret pg_superuser)" >"$DIR/secrets/pgpass")
   [ "$(id -u)" = 0 ] && chown postgres: "$DIR/logs"
   if ! as_postgres "$PG_BIN/pg_ctl" -D "$DIR/pg" status >/dev/null 2>&1; then
     as_postgres "$PG_BIN/pg_ctl" -D "$DIR/pg" -w -t 60 -l "$DIR/logs/postgres.log" \
       -o "-c listen_addresses=127.0.0.1 -p $PG_PORT -k $DIR/pg -c max_connections=200" start >/dev/null
   fi
-  "$PG_BIN/psql" -h 127.0.0.1 -p "$PG_PORT" -U r3 -d postgres -tAc \
-    "SELECT 1 FROM pg_database WHERE datname = 'r3'" | grep -q 1 \
-    || "$PG_BIN/createdb" -h 127.0.0.1 -p "$PG_PORT" -U r3 r3
+  setup_database
 
+  write_redis_conf
   if ! { [ -f "$DIR/redis.pid" ] && kill -0 "$(cat "$DIR/redis.pid")" 2>/dev/null; }; then
-    redis-server --bind 127.0.0.1 --port "$REDIS_PORT" --protected-mode yes --dir "$DIR/redis" \
-      --save "" --appendonly no --daemonize yes --pidfile "$DIR/redis.pid" \
-      --logfile "$DIR/logs/redis.log"
+    redis-server "$DIR/redis.conf"
   fi
   for _ in $(seq 100); do
-    redis-cli -h 127.0.0.1 -p "$REDIS_PORT" ping 2>/dev/null | grep -q PONG && break
+    REDISCLI_AUTH="$(secret redis)" redis-cli --no-auth-warning -h 127.0.0.1 -p "$REDIS_PORT" \
+      ping 2>/dev/null | grep -q PONG && break
     sleep 0.1
   done
 
