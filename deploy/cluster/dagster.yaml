@@ -1,6 +1,7 @@
 # Cluster instance ($DAGSTER_HOME/dagster.yaml with R3_DEPLOYMENT=cluster): runs, events and
-# schedules in PostgreSQL (R3_POSTGRES_URL, e.g. postgresql+psycopg2://r3@127.0.0.1:55432/r3); runs
-# launched from the UI, sensors and schedules wait in a queue that the daemon drains.
+# schedules in PostgreSQL (R3_POSTGRES_URL, as cluster.sh writes it to .cluster/env:
+# postgresql+psycopg2://dagster:PASSWORD@127.0.0.1:55432/dagster); runs launched from the UI,
+# sensors and schedules wait in a queue that the daemon drains.
 telemetry:
   enabled: false
 storage:
