@@ -101,3 +101,26 @@ def test_a_failed_error_check_fails_the_run_and_names_the_check(dagster_instance
     assert lines[-1].endswith("1 blocking asset check failed with ERROR severity: "
                               "logs/tracks: value_ranges"), lines
     assert lines[-1].startswith(f"  {PARTITION_KEYS[0]}: logs__tracks__checks: ")
+
+
+def test_a_failed_non_blocking_error_check_fails_the_command_a_warning_does_not(
+        dagster_instance):
+    @dg.asset
+    def model() -> int:
+        return 1
+
+    @dg.asset_check(asset=model)
+    def loss_decreased() -> dg.AssetCheckResult:
+        return dg.AssetCheckResult(passed=False)  # severity ERROR, the default
+
+    @dg.asset_check(asset=model)
+    def few_epochs() -> dg.AssetCheckResult:
+        return dg.AssetCheckResult(passed=False, severity=dg.AssetCheckSeverity.WARN)
+
+    lines: list[str] = []
+    ok = materialize(dg.Definitions(assets=[model], asset_checks=[loss_decreased, few_epochs]),
+                     dagster_instance, echo=lines.append)
+    assert not ok
+    assert lines[0].startswith("[1/1] (all partitions): model ... FAILED")
+    assert lines[1:] == ["1 of 1 runs FAILED:",
+                         "  (all partitions): check model:loss_decreased failed (ERROR)"]

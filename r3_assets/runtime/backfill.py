@@ -86,9 +86,9 @@ def _execute(settings: Settings, instance_ref, step, tags: dict) -> RunOutcome:
             dg.execute_job(reconstructable_job(settings), instance, tags=run_tags,
                            run_config=CONSOLE_RUN_CONFIG, asset_selection=list(step.asset_keys),
                            raise_on_error=False) as result:
+        errors = tuple(failure_lines(result.all_events)) or (() if result.success else ("failed",))
         return RunOutcome(step.partition_key, tuple(k.to_user_string() for k in step.asset_keys),
-                          result.run_id, result.success, time.perf_counter() - started,
-                          tuple(failure_lines(result.all_events)))
+                          result.run_id, not errors, time.perf_counter() - started, errors)
 
 
 def _stop(pool: ProcessPoolExecutor) -> None:

@@ -44,9 +44,9 @@ def run_step(job: dg.JobDefinition, instance: dg.DagsterInstance, step: Step) ->
         instance=instance, asset_selection=list(step.asset_keys),
         partition_key=step.partition_key, raise_on_error=False, run_config=CONSOLE_RUN_CONFIG,
         tags={"r3/cli": "materialize", **owner_tags()}))
+    errors = tuple(failure_lines(result.all_events)) or (() if result.success else ("failed",))
     return RunOutcome(step.partition_key, tuple(k.to_user_string() for k in step.asset_keys),
-                      result.run_id, result.success, time.perf_counter() - started,
-                      tuple(failure_lines(result.all_events)))
+                      result.run_id, not errors, time.perf_counter() - started, errors)
 
 
 def materialize(defs: dg.Definitions, instance: dg.DagsterInstance,

@@ -135,9 +135,21 @@ def root_cause(error: SerializableErrorInfo | None) -> str:
 
 
 def failure_lines(events: Iterable[dg.DagsterEvent]) -> list[str]:
-    """``<step>: <root cause>`` for every failed step among a run's events."""
-    return [f"{event.step_key}: {root_cause(event.step_failure_data.error)}"
-            for event in events if event.is_step_failure]
+    """``<step>: <root cause>`` for every failed step among a run's events, and
+    ``check <asset>:<check> failed (ERROR)`` for every failed ERROR check that did not fail its
+    step (a check that is not blocking, e.g. a plain ``@asset_check``): the run counts as failed
+    for ``r3 materialize`` either way."""
+    lines = []
+    for event in events:
+        if event.is_step_failure:
+            lines.append(f"{event.step_key}: {root_cause(event.step_failure_data.error)}")
+        elif event.event_type == dg.DagsterEventType.ASSET_CHECK_EVALUATION:
+            check = event.event_specific_data
+            if not check.passed and check.severity == dg.AssetCheckSeverity.ERROR \
+                    and not check.blocking:
+                lines.append(f"check {check.asset_key.to_user_string()}:{check.check_name} "
+                             f"failed (ERROR)")
+    return lines
 
 
 @dataclass(frozen=True)
