@@ -1,6 +1,7 @@
 # Cluster instance ($DAGSTER_HOME/dagster.yaml with R3_DEPLOYMENT=cluster): runs, events and
-# schedules in PostgreSQL (R3_POSTGRES_URL, e.g. postgresql+psycopg2://r3@127.0.0.1:55432/r3); runs
-# launched from the UI, sensors and schedules wait in a queue that the daemon drains.
+# schedules in PostgreSQL (R3_POSTGRES_URL, as cluster.sh writes it to .cluster/env:
+# postgresql+psycopg2://dagster:PASSWORD@127.0.0.1:55432/dagster); runs launched from the UI,
+# sensors and schedules wait in a queue that the daemon drains.
 telemetry:
   enabled: false
 storage:
@@ -22,3 +23,10 @@ concurrency:
     # heavy steps (simulation, ingest, detection, training: pool "heavy") at most two at once
     # across all workers
     default_limit: 2
+# The daemon (`dagster-daemon run`) watches runs: see deploy/dagster.yaml for the values.
+run_monitoring:
+  enabled: true
+  start_timeout_seconds: 180
+  cancel_timeout_seconds: 180
+  max_resume_run_attempts: 0       # the default run launcher cannot resume a crashed run
+  free_slots_after_run_end_seconds: 60
