@@ -519,3 +519,33 @@ def test_duplicated_and_backward_stamps_are_dropped_and_counted(tmp_path):
     np.testing.assert_allclose(frame_points(points, 2, 0)[0],
                                to_base_link("front_left", written["sweeps"][("front_left", 1)][1]),
                                rtol=1e-6, atol=2e-5)
+
+
+def test_nan_ins_values_mark_the_frame_incomplete_and_are_counted(tmp_path, monkeypatch):
+    good = ins_signals
+
+    def signals(t_s: float) -> dict[str, float]:
+        # the INS samples at 187 ms and 207 ms (bracketing frame 3 at 200 ms) report NaN speed
+        values = good(t_s)
+        return {**values, "speed_mps": math.nan} if 0.18 < t_s < 0.21 else values
+
+    monkeypatch.setattr(f"{__name__}.ins_signals", signals)
+    path = tmp_path / "nan_ins.mcap"
+    write_log(path, points=20)
+    _, ego, _, stats = read_log(path)
+    assert ego["complete"].to_pylist() == [True, True, False, True, True, True]
+    assert math.isnan(ego["speed_mps"][2].as_py())
+    assert stats["frames_with_nonfinite_ins"] == 1 and stats["incomplete_frames"] == 1
+    assert stats["frames_without_ins"] == 0  # covered by samples, but the values are unusable
+
+
+@pytest.mark.parametrize("name", ["../../../../../../outside/x", "a/b", "..", "abnormal\0x",
+                                  "near_collision", "location=fmtc"])
+def test_scenario_name_outside_the_character_set_is_an_error_naming_file_and_name(
+        tmp_path, monkeypatch, name):
+    monkeypatch.setitem(SUMMARY, "data_name", name)
+    path = tmp_path / "bad_name.mcap"
+    write_log(path, frames=2, points=10)
+    with pytest.raises(ValueError) as error:
+        open_log(path)
+    assert str(path) in str(error.value) and repr(name) in str(error.value)

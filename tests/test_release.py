@@ -256,3 +256,25 @@ def test_corrupt_archive_header_and_gzip_data_are_clear_errors(small_source, tmp
 def test_not_a_release_folder_is_rejected(tmp_path):
     with pytest.raises(ValueError, match="not an R3 release folder"):
         open_release(tmp_path)
+
+
+@pytest.mark.parametrize("name", ["../../../../../../outside/x", "a/b", "..", "abnormal\0x",
+                                  "fmtc", "hazards=near_collision", ""])
+def test_unsafe_data_name_is_rejected_naming_the_summary_and_the_name(small_release, name):
+    path = small_release / "dataset/abnormal/scenario_001/summary.json"
+    summary = json.loads(path.read_text())
+    path.write_text(json.dumps({**summary, "data_name": name}))
+    with pytest.raises(ValueError) as error:
+        open_release(small_release)
+    message = str(error.value)
+    assert "scenario_001/summary.json" in message and repr(name) in message
+
+
+def test_unknown_hazard_flag_is_rejected_naming_the_flag(small_release):
+    path = small_release / "dataset/abnormal/scenario_009/summary.json"
+    summary = json.loads(path.read_text())
+    summary["hazard"]["wrong_way_driving"] = True
+    path.write_text(json.dumps(summary))
+    with pytest.raises(ValueError, match=r"scenario_009/summary\.json: .*unknown hazard flags "
+                                         r"\['wrong_way_driving'\]"):
+        open_release(small_release)

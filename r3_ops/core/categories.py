@@ -16,6 +16,7 @@ Rules (deterministic, documented in docs/ARCHITECTURE.md):
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from typing import Any
 
@@ -68,6 +69,42 @@ ABNORMAL_KEYS: tuple[str, ...] = tuple(k for k in PARTITION_KEYS if not k.endswi
 
 _ROAD_ALIASES = {"straight": "straight", "cross": "crossroad", "crossroad": "crossroad"}
 
+SCENARIO_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
+"""Characters a scenario name (``data_name``) may use: it becomes a file name (``<name>.mcap``)
+and a folder (``scenario=<name>``), so no separator, no ``=``, no leading dot (hence no ``..``),
+no NUL or other control character (issue 17)."""
+
+SCENARIO_NAME_MAX = 128
+"""Longest scenario name, characters (release names are ~21; far below the 255-byte file name
+limit of ext4 even with ``.summary.json`` appended)."""
+
+RESERVED_NAMES: frozenset[str] = frozenset(
+    part for key in PARTITION_KEYS for segment in key.split("/") for part in segment.split("+"))
+"""Partition folder names (``fmtc``, ``any``, ``expert``, ``near_collision``, ...): a scenario
+named like one would be confused with a partition folder of the raw log tree."""
+
+
+def check_scenario_name(name: Any) -> str:
+    """``name`` if it is a valid scenario name (:data:`SCENARIO_NAME`, not reserved), else a
+    ``ValueError`` naming it (callers prefix the file)."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"scenario name {name!r} is not a non-empty string")
+    if len(name) > SCENARIO_NAME_MAX or not SCENARIO_NAME.fullmatch(name):
+        raise ValueError(f"scenario name {name!r} is not allowed: it must match "
+                         f"{SCENARIO_NAME.pattern} (at most {SCENARIO_NAME_MAX} characters; no "
+                         f"path separator, '..' or control character)")
+    if name in RESERVED_NAMES:
+        raise ValueError(f"scenario name {name!r} is not allowed: it is a partition folder name")
+    return name
+
+
+def _unknown_flags(name: Any, group: str, flags: Mapping[str, Any], known) -> None:
+    """Flags set in ``group`` that the vocabulary does not know are an error naming them."""
+    unknown = sorted(str(k) for k, v in flags.items() if _flag(v) and str(k).lower() not in known)
+    if unknown:
+        raise ValueError(f"scenario {name!r}: unknown {group} flags {unknown} (known: "
+                         f"{sorted(known)})")
+
 
 def _flag(value: Any) -> bool:
     """A summary flag as a bool (MCAP metadata flattens booleans to strings)."""
@@ -90,10 +127,13 @@ def partition_key(summary: Mapping[str, Any]) -> str:
     name = summary.get("data_name", "<unnamed>")
     if data_type == "expert":
         flags = _group(summary, "location")
+        _unknown_flags(name, "location", flags, LOCATIONS)
         set_flags = {k.lower() for k, v in flags.items() if _flag(v)}
         location = next((loc for loc in LOCATIONS if loc in set_flags), "unknown")
         return f"{location}/any/expert"
     if data_type == "abnormal":
+        _unknown_flags(name, "road", _group(summary, "road"), _ROAD_ALIASES)
+        _unknown_flags(name, "hazard", _group(summary, "hazard"), HAZARDS)
         roads = [_ROAD_ALIASES[k.lower()] for k, v in _group(summary, "road").items()
                  if _flag(v) and k.lower() in _ROAD_ALIASES]
         if len(roads) != 1:

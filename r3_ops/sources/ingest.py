@@ -36,6 +36,8 @@ documented and counted in :attr:`LogIngest.stats`:
                                need no repair
 ``unused_sweeps``              front-right / rear sweeps no frame was matched with
 ``unmatched_ground_truth``     ground-truth messages not within ``max_sensor_offset_s`` of a frame
+``frames_with_nonfinite_ins``  frames whose INS values (interpolated or held) include a NaN/inf:
+                               kept with those values, but incomplete (never ``complete=true``)
 =============================  =================================================================
 
 Errors: truncated file (no footer / summary), a chunk failing its CRC or its decompression, a
@@ -65,6 +67,7 @@ from mcap.reader import SeekingReader
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
+from r3_ops.core.categories import check_scenario_name
 from r3_ops.core.schemas import EGO_STATES, GROUND_TRUTH, LANE_COLUMNS, POINT_CLOUDS
 from r3_ops.logformat.contract import (BASE_FRAME, DECISION_TOPIC, FIX_TOPIC, GROUND_TRUTH_TOPIC,
                                       IMU_TOPIC, LANES_TOPIC, LIDAR_TOPICS, METADATA_NAME,
@@ -99,6 +102,7 @@ STAT_KEYS: tuple[str, ...] = (
     "duplicate_messages", "out_of_order_messages", "frames_without_front_right",
     "frames_without_rear", "frames_without_lanes", "frames_without_ins", "unused_sweeps",
     "ground_truth_objects", "unmatched_ground_truth", "messages", "bytes",
+    "frames_with_nonfinite_ins",
 )
 
 
@@ -605,9 +609,11 @@ class FrameAssembler:
             values, ok = _interpolate(self._ins[topic], t, self._gap_ns, self._circular[topic])
             ins_values.update(zip(cols, values))
             ins_ok &= ok
+        finite = all(math.isfinite(v) for v in ins_values.values())
         lane = _latest(self._lanes, t)
         decision = _latest(self._decisions, t)
-        complete = all(has) and lane is not None and ins_ok and nonempty
+        complete = all(has) and lane is not None and ins_ok and finite and nonempty
+        stats["frames_with_nonfinite_ins"] += ins_ok and not finite
         stats["frames_without_front_right"] += not has[0]
         stats["frames_without_rear"] += not has[1]
         stats["frames_without_lanes"] += lane is None
@@ -687,7 +693,10 @@ class LogIngest:
         self.summary: dict[str, str] = self._read_metadata()
         if "data_name" not in self.summary:
             raise ValueError(f"{self.path}: metadata {METADATA_NAME!r} has no 'data_name'")
-        self.scenario: str = self.summary["data_name"]
+        try:
+            self.scenario: str = check_scenario_name(self.summary["data_name"])
+        except ValueError as error:
+            raise ValueError(f"{self.path}: metadata {METADATA_NAME!r}: {error}") from error
         self._check_topics(summary)
         self._read_extrinsics()
 

@@ -60,7 +60,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from r3_ops.core.categories import partition_key
+from r3_ops.core.categories import check_scenario_name, partition_key
 from r3_ops.core.schemas import EGO_STATES, LANE_COLUMNS, OBJECT_FIELDS, TRACKS
 
 __all__ = ["ReleaseConfig", "ReleaseScenario", "Release", "open_release"]
@@ -371,10 +371,8 @@ def _read_summary(store: _DirectoryStore | _ArchiveStore, folder: str) -> Releas
         raise ValueError(f"{where}: n_frames {n_frames!r} is not a non-negative integer")
     if n_frames == 0:
         raise ValueError(f"{where}: n_frames is 0 (a scenario with no frames)")
-    name = summary["data_name"]
-    if not isinstance(name, str) or not name:
-        raise ValueError(f"{where}: data_name {name!r} is not a non-empty string")
     try:
+        name = check_scenario_name(summary["data_name"])
         key = partition_key(summary)
     except ValueError as error:
         raise ValueError(f"{where}: {error}") from error
