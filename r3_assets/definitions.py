@@ -1,4 +1,4 @@
-"""The ``Definitions`` object: every asset, check, schedule, sensor and resource.
+"""The ``Definitions`` object: every asset, check, sensor and resource.
 
 ``build_definitions(settings)`` makes them for explicit settings (tests use temporary roots);
 ``defs`` is built from the environment (``r3_assets.settings``) for the UI and the CLI.
@@ -12,8 +12,9 @@ import dagster as dg
 
 from r3_assets.assets.learning_chain import build_learning_assets
 from r3_assets.assets.logs_chain import build_logs_assets
-from r3_assets.assets.release_import import build_release_import
-from r3_assets.automation import build_new_logs_sensor, build_nightly_schedule
+from r3_assets.assets.release_import import build_release_import, build_release_source
+from r3_assets.automation import (build_new_logs_sensor, build_nightly_sensor, nightly_condition,
+                                  observe_condition)
 from r3_assets.checks import ingest_checks, learning_checks, perception_checks
 from r3_assets.deployment import executor_for
 from r3_assets.assets.raw_logs import build_raw_logs
@@ -25,10 +26,17 @@ from storage.layout import DataRoot
 
 
 def build_assets(settings: Settings, stages: Stages) -> list:
-    """All asset definitions, in chain order."""
-    return [build_raw_logs(settings), *build_logs_assets(stages),
-            *build_learning_assets("logs", stages),
-            build_release_import(stages), *build_learning_assets("release", stages)]
+    """All asset definitions, in chain order, with their automation conditions (the observable
+    inputs observed, everything else reprocessed, at the nightly cron tick)."""
+    observe = observe_condition(settings.nightly_cron)
+    nightly = nightly_condition(settings.nightly_cron)
+    assets = [build_raw_logs(settings, observe if not settings.simulate else None),
+              *build_logs_assets(stages), *build_learning_assets("logs", stages),
+              build_release_source(observe), build_release_import(stages),
+              *build_learning_assets("release", stages)]
+    return [a.with_attributes(automation_condition=nightly)
+            if isinstance(a, dg.AssetsDefinition) and a.is_materializable else a
+            for a in assets]
 
 
 def build_checks() -> list:
@@ -58,16 +66,15 @@ def build_definitions(settings: Settings | None = None,
     stages = stages or stages_for(settings)
     assets = build_assets(settings, stages)
 
-    def logs_chain(observe: bool) -> list[dg.AssetKey]:
-        keys = [key for a in assets for key in a.keys
+    def logs_chain() -> list[dg.AssetKey]:
+        return [key for a in assets if isinstance(a, dg.AssetsDefinition) for key in a.keys
                 if key.path[0] == "logs" and a.partitions_def is not None]
-        return ([dg.AssetKey("raw_logs")] if observe else []) + keys
 
     resources = build_resources(settings)
     return dg.Definitions(
         assets=assets, asset_checks=build_checks(), resources=resources,
-        schedules=[build_nightly_schedule(assets, resources, settings.nightly_cron)],
-        sensors=[build_new_logs_sensor(logs_chain, observe=not settings.simulate)],
+        sensors=[build_nightly_sensor(),
+                 build_new_logs_sensor(logs_chain, observe=not settings.simulate)],
         executor=executor_for(settings),
     )
 

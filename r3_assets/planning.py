@@ -3,7 +3,9 @@
 Dagster has no "materialize only what is stale" command; :func:`stale_plan` asks Dagster's own
 stale-status resolver, per asset and partition, for the stale or missing ones and adds their
 downstream within the selection (Dagster marks those stale one hop at a time, as soon as their
-upstream reruns). The nightly schedule and ``r3 materialize`` both run these plans.
+upstream reruns). ``r3 materialize --stale`` observes the inputs (:func:`observe_sources`)
+and runs this plan; the nightly automation (``r3_assets.automation``) uses Dagster's own
+automation conditions.
 """
 
 from __future__ import annotations
@@ -108,9 +110,21 @@ def plan_runs(defs: dg.Definitions, keys: set[dg.AssetKey],
     return [Step(s.partition_key, tuple(_topological(defs, set(s.asset_keys)))) for s in steps]
 
 
+def observe_sources(defs: dg.Definitions, instance: dg.DagsterInstance) -> list[dg.AssetKey]:
+    """Observe every observable source asset (the raw log folder with ``R3_RAW``, the release),
+    so that staleness sees changed inputs; returns their keys."""
+    from dagster._core.definitions.observe import observe
+
+    sources = [a for a in defs.assets if isinstance(a, dg.SourceAsset) and a.is_observable]
+    if sources:
+        observe(sources, instance=instance, resources=defs.resources)
+    return [a.key for a in sources]
+
+
 def stale_plan(defs: dg.Definitions, instance: dg.DagsterInstance,
                selection: str | None = None) -> list[Step]:
-    """Exactly the asset partitions Dagster reports as stale or missing, as runs."""
+    """Exactly the asset partitions Dagster reports as stale or missing, as runs (observe the
+    inputs first with :func:`observe_sources`, or changed inputs go unseen)."""
     from dagster._core.asset_graph_view.asset_graph_view import AssetGraphView, TemporalContext
     from dagster._core.definitions.data_version import CachingStaleStatusResolver, StaleStatus
     from dagster._time import get_current_datetime

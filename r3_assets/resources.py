@@ -13,7 +13,7 @@ from r3_ops.core.schemas import TABLE_SCHEMAS
 from storage.io_managers import ParquetIOManager
 from storage.layout import DataRoot
 from storage.parquet import write_bytes_atomic
-from r3_ops.sources.catalogue import LogFile, discover_logs
+from r3_ops.sources.catalogue import LogFile, LogScan, scan_logs
 
 if TYPE_CHECKING:
     from r3_ops.sources import release
@@ -36,11 +36,14 @@ class RawLogs(dg.ConfigurableResource):
     preset: str = "small"
     seed: int = 0
 
+    def scan(self) -> LogScan:
+        """The folder's good, quarantined and still-being-written logs (empty when absent)."""
+        return scan_logs(self.folder)
+
     def logs_for(self, partition_key: str) -> list[LogFile]:
-        """The logs of one partition (by their ``r3.scenario`` metadata)."""
-        if not Path(self.folder).exists():
-            return []
-        return [log for log in discover_logs(self.folder) if log.partition_key == partition_key]
+        """The good logs of one partition (by their ``r3.scenario`` metadata); quarantined and
+        half-written files are skipped (:meth:`scan` lists them)."""
+        return [log for log in self.scan().logs if log.partition_key == partition_key]
 
 
 class ReleaseSource(dg.ConfigurableResource):

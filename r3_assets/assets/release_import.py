@@ -11,6 +11,25 @@ from r3_assets.stages import Stages
 from r3_assets.versions import code_version, parameters
 from storage.parquet import TableStream
 
+RELEASE_SOURCE = dg.AssetKey(["release", "source"])
+
+
+def build_release_source(automation_condition: dg.AutomationCondition | None = None):
+    """``release/source``: the release archive or folder, observed (its data version is
+    :func:`~r3_ops.sources.release.release_fingerprint`: name, size, modification time), so a
+    changed release makes the release chain stale."""
+
+    @dg.observable_source_asset(key=RELEASE_SOURCE, group_name="release",
+                                automation_condition=automation_condition,
+                                description="The R3 light release (R3_RELEASE), observed: "
+                                            "name, size and modification time of its files.")
+    def release_source_observation(release_source: ReleaseSource) -> dg.DataVersion:
+        from r3_ops.sources.release import release_fingerprint
+
+        return dg.DataVersion(release_fingerprint(release_source.path))
+
+    return release_source_observation
+
 
 def build_release_import(stages: Stages) -> dg.AssetsDefinition:
     """``release/ego_states`` and ``release/tracks`` parsed with ``stages.release``."""
@@ -25,7 +44,7 @@ def build_release_import(stages: Stages) -> dg.AssetsDefinition:
                                   kinds={"parquet"}, description="The release's tracked objects "
                                   "(x, y, theta, v, ax, omega, l, w, age, id) per frame."),
         },
-        partitions_def=categories, group_name="release",
+        partitions_def=categories, group_name="release", deps=[RELEASE_SOURCE],
     )
     def release_import(context: dg.AssetExecutionContext, release_source: ReleaseSource):
         """Every release scenario of the partition, parsed from its frame JSON."""

@@ -36,7 +36,7 @@ def _instance():
 
 def _materialize(args: argparse.Namespace) -> int:
     from r3_assets.definitions import defs
-    from r3_assets.planning import plan_runs, resolve_selection, stale_plan
+    from r3_assets.planning import observe_sources, plan_runs, resolve_selection, stale_plan
     from r3_assets.runtime.materialize import materialize
     from r3_assets.settings import load_settings
 
@@ -47,6 +47,7 @@ def _materialize(args: argparse.Namespace) -> int:
         return 2
     instance = _instance()
     if args.stale:
+        observe_sources(defs, instance)  # changed logs or release count as stale inputs
         plan = stale_plan(defs, instance, args.select)
         if not plan:
             print("nothing is stale or missing")

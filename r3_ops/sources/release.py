@@ -46,6 +46,7 @@ location flags goes to ``fmtc``, the one without any to ``unknown``; see that mo
 from __future__ import annotations
 
 import gzip
+import hashlib
 import io
 import json
 import os
@@ -63,7 +64,7 @@ import pyarrow as pa
 from r3_ops.core.categories import check_scenario_name, partition_key
 from r3_ops.core.schemas import EGO_STATES, LANE_COLUMNS, OBJECT_FIELDS, TRACKS
 
-__all__ = ["ReleaseConfig", "ReleaseScenario", "Release", "open_release"]
+__all__ = ["ReleaseConfig", "ReleaseScenario", "Release", "open_release", "release_fingerprint"]
 
 GROUPS: tuple[str, ...] = ("expert", "abnormal")
 """The release's top-level folders, one per ``data_type``."""
@@ -287,6 +288,22 @@ def open_release(path: str | os.PathLike[str], config: ReleaseConfig = ReleaseCo
     except BaseException:
         store.close()
         raise
+
+
+def release_fingerprint(path: str | os.PathLike[str]) -> str:
+    """A data version of the release at ``path`` without reading it: for an archive its name,
+    size and modification time; for a folder every file's relative name, size and modification
+    time (a few thousand ``stat`` calls for the R3 light release). ``"absent"`` when missing."""
+    path = Path(path)
+    if path.is_file():
+        stat = path.stat()
+        entries = [(path.name, stat.st_size, stat.st_mtime_ns)]
+    elif path.is_dir():
+        entries = [(str(p.relative_to(path)), p.stat().st_size, p.stat().st_mtime_ns)
+                   for p in sorted(path.rglob("*")) if p.is_file()]
+    else:
+        return "absent"
+    return hashlib.sha256(json.dumps(entries).encode()).hexdigest()[:16]
 
 
 class Release:
