@@ -12,8 +12,8 @@ from r3_ops.tracking import track
 from r3_ops.core.schemas import EGO_STATES, GROUND_TRUTH, OBJECT_LISTS, TRACKS
 from r3_ops.sim.synthetic import integrate_motion, scene_from_world, synthetic_traffic
 from r3_ops.tracking.tracking_quality import (COUNT_COLUMNS, NoiseConfig, QualityConfig,
-                                              noisy_detections, summarize_quality,
-                                              tracking_quality)
+                                              detector_and_reference_quality, noisy_detections,
+                                              summarize_quality, tracking_quality)
 
 
 def _two_car_truth() -> pa.Table:
@@ -173,8 +173,58 @@ def test_tracker_on_noisy_ground_truth_of_a_multilane_road_meets_the_targets():
     assert row["yaw_rate_rmse_rps"] <= 0.05
 
 
-def test_tracking_quality_rejects_tracks_of_an_unknown_scenario():
+def test_tracking_quality_rejects_tracks_of_a_scenario_not_scored():
     truth = _two_car_truth()
     tracks = _as_tracks(truth).with_columns(pl.lit("other").alias("scenario"))
-    with pytest.raises(ValueError, match="'other' has no ground truth"):
-        tracking_quality(tracks, truth)
+    with pytest.raises(ValueError, match="'other' is not one of the scenarios scored"):
+        tracking_quality(tracks, truth, scenarios=["q"])
+
+
+def test_empty_road_counts_every_track_row_as_a_false_positive():
+    """A hand-built empty road: no truth row at all, 40 ghost track rows within range."""
+    ghost = _as_tracks(_two_car_truth()).filter(pl.col("id") == 0)
+    no_truth = pl.from_arrow(GROUND_TRUTH.empty_table())
+    rows = tracking_quality(ghost, no_truth)
+    assert rows["scenario"].to_list() == ["q"]
+    row = rows.row(0, named=True)
+    assert row["num_objects"] == 0 and row["num_false_positives"] == 40
+    assert row["num_predictions"] == 40 and row["num_matches"] == 0
+    assert row["mota"] is None and row["idf1"] == 0.0
+    quiet = tracking_quality(ghost.clear(), no_truth, scenarios=["q"]).row(0, named=True)
+    assert quiet["num_false_positives"] == 0 and quiet["idf1"] is None  # nothing at all
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_simulated_partition_scores_every_scenario_empty_roads_included(tmp_path, seed):
+    """The tiny preset's ``abnormal_scenario_001`` (seed 2: an empty road with false detections)
+    through ingest, detection and tracking; every scenario gets both quality rows, and on a road
+    without vehicles every detection and track row within range is a false positive."""
+    from r3_ops.perception import detect, detection_quality
+    from r3_ops.sim.simulate import simulate
+    from r3_ops.sources.ingest import read_log
+
+    [path] = simulate("tiny", seed, tmp_path, partition_keys=["fmtc/straight/unstable_driving"])
+    points, ego, truth, _ = read_log(path)
+    objects = detect.detect(points)
+    tracks = track.run(objects, ego)
+    rows = detector_and_reference_quality(pl.from_arrow(tracks), pl.from_arrow(truth),
+                                          pl.from_arrow(ego), track.DEFAULT)
+    assert rows.select("scenario", "input").rows() == [
+        ("abnormal_scenario_001", "detections"), ("abnormal_scenario_001", "noisy_ground_truth")]
+    detected = rows.row(0, named=True)
+    config = QualityConfig()
+    reach = config.max_range_m + config.match_distance_m
+    in_reach = pl.from_arrow(tracks).filter(pl.col("x").pow(2) + pl.col("y").pow(2)
+                                            <= reach ** 2).height
+    assert detected["num_predictions"] <= in_reach
+    counts = detection_quality.scenario_counts(pl.from_arrow(objects), pl.from_arrow(truth),
+                                               [pl.from_arrow(points)])
+    if truth.num_rows == 0:  # the empty road
+        assert detected["num_objects"] == 0 and detected["num_matches"] == 0
+        assert detected["num_false_positives"] == in_reach and detected["mota"] is None
+        assert counts["tp"].sum() == 0 and counts["fn"].sum() == 0
+        assert counts["fp"].sum() > 0
+    else:  # vehicles (perhaps none within 30 m): every evaluated truth object matched or missed
+        assert detected["num_matches"] + detected["num_misses"] == detected["num_objects"]
+    if seed == 2:
+        assert truth.num_rows == 0 and tracks.num_rows > 0  # the reported case

@@ -212,12 +212,16 @@ def _with_metrics(counts: pl.DataFrame) -> pl.DataFrame:
 
 
 def tracking_quality(tracks: pa.Table | pl.DataFrame, ground_truth: pa.Table | pl.DataFrame,
-                     config: QualityConfig = QualityConfig()) -> pl.DataFrame:
-    """One row per scenario of ``ground_truth``: ``scenario``, the :data:`COUNT_COLUMNS` and the
+                     config: QualityConfig = QualityConfig(),
+                     scenarios: Sequence[str] | None = None) -> pl.DataFrame:
+    """One row per scenario: ``scenario``, the :data:`COUNT_COLUMNS` and the
     :data:`METRIC_COLUMNS` (MOTA, MOTP in metres, IDF1, RMSE of speed, acceleration, yaw rate).
 
-    Frames scored are those of the scenario's truth and tracks together. A scenario of
-    ``tracks`` without truth is an error (nothing to score it against).
+    ``scenarios``: the scenarios to score (e.g. every scenario of the partition's ego states);
+    default: those of ``ground_truth`` and ``tracks``. A scenario without truth rows is an empty
+    road: each of its track rows is a false positive (MOTA undefined, IDF1 0 when it has tracks).
+    Tracks of a scenario outside ``scenarios`` are an error. Frames scored are those of the
+    scenario's truth and tracks together.
     """
     tracks_df = _frame(tracks)
     truth_df = _frame(ground_truth)
@@ -226,12 +230,15 @@ def tracking_quality(tracks: pa.Table | pl.DataFrame, ground_truth: pa.Table | p
         missing = [c for c in schema.names if c not in table.columns]
         if missing:
             raise ValueError(f"{name}: missing columns {missing}")
-    extra = set(tracks_df["scenario"].unique().to_list()) - set(
+    present = set(tracks_df["scenario"].unique().to_list()) | set(
         truth_df["scenario"].unique().to_list())
+    chosen = present if scenarios is None else set(scenarios)
+    extra = present - chosen
     if extra:
-        raise ValueError(f"tracks: scenario {sorted(extra)[0]!r} has no ground truth")
+        raise ValueError(f"tracks / ground_truth: scenario {sorted(extra)[0]!r} is not one of the "
+                         f"scenarios scored ({len(chosen)}: {sorted(chosen)[:5]}...)")
     rows = []
-    for scenario in sorted(truth_df["scenario"].unique().to_list()):
+    for scenario in sorted(chosen):
         truth = truth_df.filter(pl.col("scenario") == scenario)
         hyp = tracks_df.filter(pl.col("scenario") == scenario)
         frames = np.union1d(truth["frame"].unique().to_numpy(), hyp["frame"].unique().to_numpy())
@@ -254,11 +261,13 @@ def detector_and_reference_quality(tracks: pl.DataFrame, ground_truth: pl.DataFr
     """Tracking quality of the detector's ``tracks`` and, to separate tracking error from
     detection error, of the tracker run on :func:`noisy_detections` of the truth (seed 0).
 
-    One row per scenario and ``input`` (``detections`` or ``noisy_ground_truth``), sorted."""
-    detected = tracking_quality(tracks, ground_truth, quality)
+    One row per scenario of ``ego_states`` (empty roads included) and ``input`` (``detections``
+    or ``noisy_ground_truth``), sorted."""
+    scenarios = _frame(ego_states)["scenario"].unique().to_list()
+    detected = tracking_quality(tracks, ground_truth, quality, scenarios)
     reference = tracking_quality(
         track.run(noisy_detections(ground_truth, noise, seed=0), ego_states, tracking),
-        ground_truth, quality)
+        ground_truth, quality, scenarios)
     return pl.concat([detected.with_columns(input=pl.lit("detections")),
                       reference.with_columns(input=pl.lit("noisy_ground_truth"))],
                      how="diagonal_relaxed").sort(["scenario", "input"])
