@@ -10,7 +10,7 @@
 | ``R3_TRAINING`` | training preset: ``full`` (SPEC section 7) or ``quick`` (few epochs, for tests) | ``full`` |
 | ``R3_DEPLOYMENT`` | ``local`` (multiprocess executor) or ``cluster`` (Celery workers, see ``r3_assets.deployment``) | ``local`` |
 | ``R3_BROKER`` | Celery broker and result backend URL for ``cluster`` | ``redis://127.0.0.1:56379/0`` |
-| ``R3_NIGHTLY_CRON`` | when the ``nightly_reprocessing`` schedule ticks (cron, UTC) | ``0 2 * * *`` |
+| ``R3_NIGHTLY_CRON`` | when the ``nightly_reprocessing`` automation runs (cron, UTC) | ``0 2 * * *`` |
 
 Stage parameters are not settings: they are code (:mod:`r3_assets.stages`).
 """

@@ -103,10 +103,13 @@ def raw_observations(raw: RawLogs, scan: LogScan) -> list[dg.AssetObservation]:
 
 
 def observe_raw_logs(context: dg.OpExecutionContext, raw: RawLogs) -> dg.DataVersionsByPartition:
-    """Scan the folder; log one observation per partition (data version and metadata)."""
+    """Scan the folder; log one observation per partition (data version and metadata), or only
+    the run's partition's when it has one (the nightly automation observes per partition)."""
     scan = raw.scan()
     for problem in scan.quarantined:
         context.log.warning(f"quarantined {problem.path}: {problem.reason}")
+    only = context.partition_key if context.has_partition_key else None
     for observation in raw_observations(raw, scan):
-        context.log_event(observation)
+        if only is None or observation.partition == only:
+            context.log_event(observation)
     return dg.DataVersionsByPartition({})  # the observations above carry the versions
