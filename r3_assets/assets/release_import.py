@@ -11,6 +11,25 @@ from r3_assets.stages import Stages
 from r3_assets.versions import code_version, parameters
 from storage.parquet import TableStream
 
+RELEASE_SOURCE = dg.AssetKey(["release", "source"])
+
+
+def build_release_source(automation_condition: dg.AutomationCondition | None = None):
+    """``release/source``: the release archive or folder, observed (its data version is
+    :func:`~r3_ops.sources.release.release_fingerprint`: name, size, modification time), so a
+    changed release makes the release chain stale."""
+
+    @dg.observable_source_asset(key=RELEASE_SOURCE, group_name="release",
+                                automation_condition=automation_condition,
+                                description="The R3 light release (R3_RELEASE), observed: "
+                                            "name, size and modification time of its files.")
+    def release_source_observation(release_source: ReleaseSource) -> dg.DataVersion:
+        from r3_ops.sources.release import release_fingerprint
+
+        return dg.DataVersion(release_fingerprint(release_source.path))
+
+    return release_source_observation
+
 
 def build_release_import(stages: Stages) -> dg.AssetsDefinition:
     """``release/ego_states`` and ``release/tracks`` parsed with ``stages.release``."""
@@ -19,7 +38,7 @@ def build_release_import(stages: Stages) -> dg.AssetsDefinition:
     def spec(table: str, description: str) -> dg.AssetSpec:
         return dg.AssetSpec(key=["release", table], code_version=code_version(config),
                             kinds={"parquet"}, description=description, group_name="release",
-                            partitions_def=categories)
+                            partitions_def=categories, deps=[RELEASE_SOURCE])
 
     @dg.multi_asset(
         specs=[spec("ego_states", "Ego state, lanes and decision per frame of the R3 light "

@@ -63,13 +63,14 @@ def _materialize(args: argparse.Namespace) -> int:
 
 def _materialize_plan(args: argparse.Namespace, settings, instance) -> int:
     from r3_assets.definitions import defs
-    from r3_assets.planning import plan_runs, resolve_selection, stale_plan
+    from r3_assets.planning import observe_sources, plan_runs, resolve_selection, stale_plan
     from r3_assets.runtime.materialize import materialize
     from r3_assets.runtime.runs import reap_orphaned_runs
 
     for run_id in reap_orphaned_runs(instance):
         print(f"run {run_id}: its process is gone; marked failed, its pool slots freed")
     if args.stale:
+        observe_sources(defs, instance)  # changed logs or release count as stale inputs
         plan = stale_plan(defs, instance, args.select)
         if not plan:
             print("nothing is stale or missing")
