@@ -300,33 +300,48 @@ def _cull(boxes: np.ndarray, cylinders: np.ndarray, sensor_from_world: np.ndarra
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def _dda_axis(o, d, t0, origin, inv_cell, cell, rd, last):
+    """Start of a grid walk along one axis: the ray ``o + d t`` at ``t0`` on cells of size ``cell``
+    (``inv_cell`` = 1 / ``cell``) from ``origin``; ``rd`` = 1 / ``d`` (unused when zero).
+
+    Returns (cell index clamped to 0..``last``, t of the next cell boundary, t between
+    boundaries, index step, d in cells per unit t).
+    """
+    u0 = (o + d * t0 - origin) * inv_cell
+    du = d * inv_cell
+    i = min(max(int(np.floor(u0)), 0), last)
+    if du != 0.0:
+        next_u = (i + (1 if du > 0 else 0) - u0) * (rd * cell) + t0
+        delta_u = abs(rd * cell)
+    else:
+        next_u = np.inf
+        delta_u = np.inf
+    return i, next_u, delta_u, 1 if du > 0 else -1, du
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _dda_step(s1, t1, i, j, next_u, next_v, delta_u, delta_v, step_i, step_j, last_i, last_j):
+    """One step of a grid walk past the boundary at ``s1``: (i, j, next_u, next_v, still on the
+    grid and before ``t1``)."""
+    if s1 >= t1:
+        return i, j, next_u, next_v, False
+    if next_u <= next_v:
+        i += step_i
+        return i, j, next_u + delta_u, next_v, 0 <= i <= last_i
+    j += step_j
+    return i, j, next_u, next_v + delta_v, 0 <= j <= last_j
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def _patch_hit(ox, oy, oz, dx, dy, dz, rdx, rdy, t0, t1, x0, y0, inv_res, height, result):
     """First ground crossing of the ray in [t0, t1], walking the bilinear cells it crosses.
 
     ``rdx``, ``rdy`` are 1 / dx, 1 / dy (unused when zero). Writes (t, cell u, cell v, i, j) into
     ``result`` and returns True on a hit.
     """
-    res = 1.0 / inv_res
     ny, nx = height.shape
-    u_start = (ox + dx * t0 - x0) * inv_res
-    v_start = (oy + dy * t0 - y0) * inv_res
-    du, dv = dx * inv_res, dy * inv_res
-    i = min(max(int(np.floor(u_start)), 0), nx - 2)
-    j = min(max(int(np.floor(v_start)), 0), ny - 2)
-    step_i = 1 if du > 0 else -1
-    step_j = 1 if dv > 0 else -1
-    if du != 0.0:
-        next_u = (i + (1 if du > 0 else 0) - u_start) * (rdx * res) + t0
-        delta_u = abs(rdx * res)
-    else:
-        next_u = np.inf
-        delta_u = np.inf
-    if dv != 0.0:
-        next_v = (j + (1 if dv > 0 else 0) - v_start) * (rdy * res) + t0
-        delta_v = abs(rdy * res)
-    else:
-        next_v = np.inf
-        delta_v = np.inf
+    i, next_u, delta_u, step_i, du = _dda_axis(ox, dx, t0, x0, inv_res, 1.0 / inv_res, rdx, nx - 2)
+    j, next_v, delta_v, step_j, dv = _dda_axis(oy, dy, t0, y0, inv_res, 1.0 / inv_res, rdy, ny - 2)
     s0 = t0
     while s0 < t1:
         s1 = min(next_u, next_v, t1)
@@ -369,114 +384,62 @@ def _patch_hit(ox, oy, oz, dx, dy, dz, rdx, rdy, t0, t1, x0, y0, inv_res, height
                 result[3] = i
                 result[4] = j
                 return True
-        if s1 >= t1:
+        i, j, next_u, next_v, more = _dda_step(s1, t1, i, j, next_u, next_v, delta_u, delta_v,
+                                               step_i, step_j, nx - 2, ny - 2)
+        if not more:
             break
-        if next_u <= next_v:
-            i += step_i
-            next_u += delta_u
-            if i < 0 or i > nx - 2:
-                break
-        else:
-            j += step_j
-            next_v += delta_v
-            if j < 0 or j > ny - 2:
-                break
         s0 = s1
     return False
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _walk_blocks(ox, oy, oz, dx, dy, dz, rdx, rdy, t0, t1, x0, y0, inv_res, height, level_max, cells, result):
-    """Walk the ray over [t0, t1] through square tiles of ``cells`` x ``cells`` cells whose max
-    heights are ``level_max``; solve in the cells of the tiles the ray dips into."""
+def _tiles_start(ox, oy, dx, dy, rdx, rdy, t0, x0, y0, inv_res, cells, level_max):
+    """A walk of the ray from ``t0`` through square tiles of ``cells`` x ``cells`` cells whose
+    max heights are ``level_max``: (state, fixed steps) for :func:`_next_dip`."""
     nby, nbx = level_max.shape
-    inv_b = inv_res / cells
-    bu0 = (ox + dx * t0 - x0) * inv_b
-    bv0 = (oy + dy * t0 - y0) * inv_b
-    bdu, bdv = dx * inv_b, dy * inv_b
-    bi = min(max(int(np.floor(bu0)), 0), nbx - 1)
-    bj = min(max(int(np.floor(bv0)), 0), nby - 1)
-    size = cells / inv_res
-    if bdu != 0.0:
-        next_u = (bi + (1 if bdu > 0 else 0) - bu0) * (rdx * size) + t0
-        delta_u = abs(rdx * size)
-    else:
-        next_u = np.inf
-        delta_u = np.inf
-    if bdv != 0.0:
-        next_v = (bj + (1 if bdv > 0 else 0) - bv0) * (rdy * size) + t0
-        delta_v = abs(rdy * size)
-    else:
-        next_v = np.inf
-        delta_v = np.inf
-    s0 = t0
-    while s0 < t1:
+    bi, next_u, delta_u, step_i, _ = _dda_axis(ox, dx, t0, x0, inv_res / cells, cells / inv_res, rdx,
+                                               nbx - 1)
+    bj, next_v, delta_v, step_j, _ = _dda_axis(oy, dy, t0, y0, inv_res / cells, cells / inv_res, rdy,
+                                               nby - 1)
+    return (bi, bj, next_u, next_v, t0, True), (delta_u, delta_v, step_i, step_j, nbx - 1, nby - 1)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _next_dip(state, steps, level_max, oz, dz, t1):
+    """Advance a tile walk (:func:`_tiles_start`) to the next tile before ``t1`` whose max height
+    the ray dips under: (found, s0, s1 of the ray in that tile, the walk's new state)."""
+    bi, bj, next_u, next_v, s0, more = state
+    delta_u, delta_v, step_i, step_j, last_i, last_j = steps
+    while more and s0 < t1:
         s1 = min(next_u, next_v, t1)
-        if min(oz + dz * s0, oz + dz * s1) <= level_max[bj, bi]:
-            if _patch_hit(ox, oy, oz, dx, dy, dz, rdx, rdy, s0, s1, x0, y0, inv_res, height, result):
-                return True
-        if s1 >= t1:
-            break
-        if next_u <= next_v:
-            bi += 1 if bdu > 0 else -1
-            next_u += delta_u
-            if bi < 0 or bi >= nbx:
-                break
-        else:
-            bj += 1 if bdv > 0 else -1
-            next_v += delta_v
-            if bj < 0 or bj >= nby:
-                break
+        dips = min(oz + dz * s0, oz + dz * s1) <= level_max[bj, bi]
+        bi, bj, next_u, next_v, more = _dda_step(s1, t1, bi, bj, next_u, next_v, delta_u, delta_v,
+                                                 step_i, step_j, last_i, last_j)
+        if dips:
+            return True, s0, s1, (bi, bj, next_u, next_v, s1, more)
         s0 = s1
-    return False
+    return False, s0, s0, (bi, bj, next_u, next_v, s0, False)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _walk_coarse(ox, oy, oz, dx, dy, dz, rdx, rdy, t0, t1, x0, y0, inv_res, height, level_max, cells,
                  fine_max, fine_cells, result):
     """Walk the ray over [t0, t1] through coarse tiles of ``cells`` x ``cells`` cells whose max
-    heights are ``level_max``; descend into the ``fine_max`` tiles of those the ray dips into."""
-    nby, nbx = level_max.shape
-    inv_b = inv_res / cells
-    bu0 = (ox + dx * t0 - x0) * inv_b
-    bv0 = (oy + dy * t0 - y0) * inv_b
-    bdu, bdv = dx * inv_b, dy * inv_b
-    bi = min(max(int(np.floor(bu0)), 0), nbx - 1)
-    bj = min(max(int(np.floor(bv0)), 0), nby - 1)
-    size = cells / inv_res
-    if bdu != 0.0:
-        next_u = (bi + (1 if bdu > 0 else 0) - bu0) * (rdx * size) + t0
-        delta_u = abs(rdx * size)
-    else:
-        next_u = np.inf
-        delta_u = np.inf
-    if bdv != 0.0:
-        next_v = (bj + (1 if bdv > 0 else 0) - bv0) * (rdy * size) + t0
-        delta_v = abs(rdy * size)
-    else:
-        next_v = np.inf
-        delta_v = np.inf
-    s0 = t0
-    while s0 < t1:
-        s1 = min(next_u, next_v, t1)
-        if min(oz + dz * s0, oz + dz * s1) <= level_max[bj, bi]:
-            if _walk_blocks(ox, oy, oz, dx, dy, dz, rdx, rdy, s0, s1, x0, y0, inv_res, height, fine_max,
-                            fine_cells, result):
+    heights are ``level_max``; descend into the ``fine_max`` tiles (``fine_cells`` wide) of those
+    the ray dips into, and solve in the cells of the fine tiles it dips into."""
+    coarse, coarse_steps = _tiles_start(ox, oy, dx, dy, rdx, rdy, t0, x0, y0, inv_res, cells, level_max)
+    while True:
+        found, c0, c1, coarse = _next_dip(coarse, coarse_steps, level_max, oz, dz, t1)
+        if not found:
+            return False
+        fine, fine_steps = _tiles_start(ox, oy, dx, dy, rdx, rdy, c0, x0, y0, inv_res, fine_cells,
+                                        fine_max)
+        while True:
+            found, s0, s1, fine = _next_dip(fine, fine_steps, fine_max, oz, dz, c1)
+            if not found:
+                break
+            if _patch_hit(ox, oy, oz, dx, dy, dz, rdx, rdy, s0, s1, x0, y0, inv_res, height, result):
                 return True
-        if s1 >= t1:
-            break
-        if next_u <= next_v:
-            bi += 1 if bdu > 0 else -1
-            next_u += delta_u
-            if bi < 0 or bi >= nbx:
-                break
-        else:
-            bj += 1 if bdv > 0 else -1
-            next_v += delta_v
-            if bj < 0 or bj >= nby:
-                break
-        s0 = s1
-    return False
 
 
 @njit(cache=True, error_model="numpy", inline="always")
