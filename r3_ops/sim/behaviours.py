@@ -269,6 +269,14 @@ class Expert(Behaviour):
 
 # ---- abnormal behaviours -------------------------------------------------------------------
 
+def _overrides(world: World, vehicles, accel: float) -> np.ndarray:
+    """Traffic acceleration overrides (see :meth:`Behaviour.traffic_accel`): ``accel`` for the
+    traffic vehicles ``vehicles`` (an index or a list of indices), NaN for the others."""
+    acc = np.full(len(world.traffic.s), np.nan)
+    acc[vehicles] = accel
+    return acc
+
+
 class Abnormal(Behaviour):
     """Shared state of the abnormal situations: a cruise speed, a lateral plan, reactions."""
 
@@ -310,6 +318,12 @@ class Abnormal(Behaviour):
     def decision(self, t: float) -> int:
         return self.decision_code if t < self.decision_until else DECISION_KEEP_LANE
 
+    def _start_in_lane(self, network):
+        """The ego at the start of its route (x = -390 m), centred in lane ``self.lane``, at
+        ``self.v0``."""
+        r = network.routes[self.route]
+        return _ego_on(r, _lane_route_start(network, self.route, -390.0), float(r.lane_centres[self.lane]), self.v0)
+
 
 def _lane_route_start(network: RoadNetwork, route: str, x: float) -> float:
     path = network.routes[route].path
@@ -329,8 +343,7 @@ class RapidSpeedChange(Abnormal):
         self.v0 = rng.uniform(3.0, 6.0) if first == "accel" else rng.uniform(13.0, 17.0)
 
     def initial_state(self, network):
-        r = network.routes[self.route]
-        return _ego_on(r, _lane_route_start(network, self.route, -390.0), float(r.lane_centres[self.lane]), self.v0)
+        return self._start_in_lane(network)
 
     def setup(self, world):
         self._background(world, {"main_west": 5.0})
@@ -364,8 +377,7 @@ class Weaving(Abnormal):
         self.lane = 0  # the outer lane: the weaving spans both lanes of its own carriageway
 
     def initial_state(self, network):
-        r = network.routes[self.route]
-        return _ego_on(r, _lane_route_start(network, self.route, -390.0), float(r.lane_centres[self.lane]), self.v0)
+        return self._start_in_lane(network)
 
     def setup(self, world):
         self._background(world, {"main_west": 5.0})
@@ -443,9 +455,7 @@ class StoppedVehicle(Abnormal):
         return Command(a, self.lateral(t), self.decision(t), lookahead_s=0.8, steer_lag_s=0.12, accel_lag_s=0.15)
 
     def traffic_accel(self, world, t):
-        acc = np.full(len(world.traffic.s), np.nan)
-        acc[world.hazards] = 0.0
-        return acc
+        return _overrides(world, world.hazards, 0.0)
 
 
 class OncomingVehicle(Abnormal):
@@ -483,15 +493,11 @@ class OncomingVehicle(Abnormal):
         return Command(a, self.lateral(t), lookahead_s=0.7, steer_lag_s=0.1, accel_lag_s=0.2)
 
     def traffic_accel(self, world, t):
-        acc = np.full(len(world.traffic.s), np.nan)
         i = world.hazards[0]
-        if math.isfinite(self.reacted_at):
-            acc[i] = -5.0
-            if t - self.reacted_at < 0.12:
-                world.traffic.set_lateral(i, float(world.network.routes["main_west"].lane_centres[0]) + 0.6, 1.5)
-        else:
-            acc[i] = 0.0
-        return acc
+        reacted = math.isfinite(self.reacted_at)
+        if reacted and t - self.reacted_at < 0.12:
+            world.traffic.set_lateral(i, float(world.network.routes["main_west"].lane_centres[0]) + 0.6, 1.5)
+        return _overrides(world, i, -5.0 if reacted else 0.0)
 
 
 class UTurningVehicle(Abnormal):
@@ -537,9 +543,7 @@ class UTurningVehicle(Abnormal):
         return Command(a, float(world.route.lane_centres[self.lane]), lookahead_s=1.0, accel_lag_s=0.15)
 
     def traffic_accel(self, world, t):
-        acc = np.full(len(world.traffic.s), np.nan)
-        acc[world.hazards[0]] = -4.0 if math.isfinite(self.reacted_at) else 0.0
-        return acc
+        return _overrides(world, world.hazards[0], -4.0 if math.isfinite(self.reacted_at) else 0.0)
 
 
 class LaneChangeCutIn(Abnormal):
@@ -588,10 +592,7 @@ class LaneChangeCutIn(Abnormal):
         return Command(a, self.lateral(t), self.decision(t), lookahead_s=0.8, steer_lag_s=0.12, accel_lag_s=0.15)
 
     def traffic_accel(self, world, t):
-        acc = np.full(len(world.traffic.s), np.nan)
-        if self.variant == "ahead":
-            acc[world.hazards[0]] = 0.0
-        return acc
+        return _overrides(world, world.hazards[:1] if self.variant == "ahead" else [], 0.0)
 
 
 class Overtaking(Abnormal):
@@ -653,8 +654,7 @@ class Overtaking(Abnormal):
         return Command(a, self.lateral(t), self.decision(t), lookahead_s=0.7, steer_lag_s=0.1, accel_lag_s=0.15)
 
     def traffic_accel(self, world, t):
-        acc = np.full(len(world.traffic.s), np.nan)
-        acc[self.hazards_all(world)] = 0.0
+        acc = _overrides(world, self.hazards_all(world), 0.0)
         if math.isfinite(self.reacted_at) and t - self.reacted_at > 0.4:
             acc[self.slow] = -5.0 if world.traffic.v[self.slow] > 1.0 else 0.0
             if self.variant == "oncoming":
@@ -717,9 +717,7 @@ class CrossroadConflict(Abnormal):
         return Command(a, self.d_ego, lookahead_s=0.9, steer_lag_s=0.2, accel_lag_s=0.15)
 
     def traffic_accel(self, world, t):
-        acc = np.full(len(world.traffic.s), np.nan)
-        acc[world.hazards[0]] = -7.5 if math.isfinite(self.reacted_at) else 0.0
-        return acc
+        return _overrides(world, world.hazards[0], -7.5 if math.isfinite(self.reacted_at) else 0.0)
 
 
 class CrossroadTurn(Abnormal):
