@@ -334,23 +334,24 @@ def _update3(x: np.ndarray, p: np.ndarray, first: int, nu: np.ndarray, r: np.nda
 
 
 @numba.njit(cache=True)
-def _propagate(f: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
-    """out = F P F^T for 9 x 9 matrices."""
-    fp = np.empty((STATE_SIZE, STATE_SIZE))
+def _sparse_left_product(f: np.ndarray, m: np.ndarray, out: np.ndarray) -> None:
+    """out = F M for 9 x 9 matrices, skipping the zeros of F (the motion Jacobian is sparse)."""
     for i in range(STATE_SIZE):
         for j in range(STATE_SIZE):
             acc = 0.0
             for k in range(STATE_SIZE):
                 if f[i, k] != 0.0:
-                    acc += f[i, k] * p[k, j]
-            fp[i, j] = acc
-    for i in range(STATE_SIZE):
-        for j in range(STATE_SIZE):
-            acc = 0.0
-            for k in range(STATE_SIZE):
-                if f[j, k] != 0.0:
-                    acc += fp[i, k] * f[j, k]
+                    acc += f[i, k] * m[k, j]
             out[i, j] = acc
+
+
+@numba.njit(cache=True)
+def _propagate(f: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
+    """out = F P F^T for 9 x 9 matrices: F P, then (F (F P)^T)^T written through transposed views
+    (the same products summed in the same order as F P F^T directly)."""
+    fp = np.empty((STATE_SIZE, STATE_SIZE))
+    _sparse_left_product(f, p, fp)
+    _sparse_left_product(f, fp.T, out.T)
 
 
 @numba.njit(cache=True)
