@@ -78,6 +78,9 @@ def main() -> str:
                     f"{r['bytes'] / r['frames'] / 1e6:.2f} | {r['peak_rss_mib']:.0f} |")
     overall, overall_cpu = total_frames / total_wall, total_frames / total_cpu
     load = os.getloadavg()[0]
+    summary = (f"Overall {overall:.1f} frames/s wall, {overall_cpu:.1f} frames/s per CPU second "
+               f"({overall_cpu / TARGET_FPS:.2f} x target): the `paper` preset ({PAPER_FRAMES:,} frames) needs "
+               f"about {PAPER_FRAMES / overall_cpu / 3600:.2f} h of one core.")
     lines = [
         "## Simulator (issue 2)",
         "",
@@ -92,9 +95,7 @@ def main() -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
-        f"Overall {overall:.1f} frames/s wall, {overall_cpu:.1f} frames/s per CPU second "
-        f"({overall_cpu / TARGET_FPS:.2f} x target): the `paper` preset ({PAPER_FRAMES:,} frames) needs about "
-        f"{PAPER_FRAMES / overall_cpu / 3600:.2f} h of one core.",
+        summary,
     ]
     return "\n".join(lines)
 
