@@ -106,13 +106,78 @@ def _backfill(settings, home: str, partitions: list[str], parallel: int):
         return seconds, _step_seconds(instance, [o.run_id for o in outcomes])
 
 
-def main() -> str:
+def _run_modes(base: Path, values: dict[str, str], common: dict, partitions: list[str]
+               ) -> list[tuple[str, float, dict[str, float]]]:
+    """Backfill ``partitions`` in every mode (the cluster of ``values`` already up); per mode
+    its name, wall seconds and seconds per step."""
     import dagster as dg
 
     from r3_assets.definitions import build_definitions
     from r3_assets.deployment import instance_yaml
     from r3_assets.runtime.materialize import materialize
     from r3_assets.settings import Settings
+
+    modes: list[tuple[str, float, dict[str, float]]] = []
+    for name, deployment, parallel in (
+            ("local multiprocess, one run at a time", "local", 1),
+            ("local multiprocess, two runs at once", "local", 2),
+            ("cluster, 2 workers, two runs at once", "cluster", 2),
+            ("cluster, 2 workers, four runs at once", "cluster", 4)):
+        settings = Settings(data_root=str(base / f"data_{len(modes)}"), deployment=deployment,
+                            broker=values["R3_BROKER"], **common)
+        if deployment == "local":
+            home = base / f"home_{len(modes)}"
+            home.mkdir()
+            shutil.copy(instance_yaml("local"), home / "dagster.yaml")
+        else:
+            home = Path(values["DAGSTER_HOME"])
+        print(f"   {name} ...", flush=True)
+        seconds, steps = _backfill(settings, str(home), partitions, parallel)
+        modes.append((name, seconds, steps))
+    # r3 materialize in the local deployment: each partition's run in-process, in turn
+    home = base / "home_inprocess"
+    home.mkdir()
+    shutil.copy(instance_yaml("local"), home / "dagster.yaml")
+    inproc = Settings(data_root=str(base / "data_inprocess"), **common)
+    print("   r3 materialize (in-process runs) ...", flush=True)
+    with dg.DagsterInstance.from_config(str(home)) as instance:
+        t0 = time.perf_counter()
+        ok = materialize(build_definitions(inproc), instance, selection=CHAIN,
+                         partitions=partitions, echo=lambda line: None)
+        seconds = time.perf_counter() - t0
+        if not ok:
+            raise RuntimeError("in-process backfill failed")
+        modes.append(("`r3 materialize`, in-process runs in turn", seconds,
+                      _step_seconds(instance, [r.run_id for r in instance.get_runs()])))
+    return modes
+
+
+def _time_table(modes: list[tuple[str, float, dict[str, float]]]) -> list[str]:
+    """Markdown lines: where each mode's time goes, step by step, and the bounds on 2 cores."""
+    lines = ["", "Where the time goes (seconds summed over all runs, from the event logs; steps "
+             "of concurrent runs overlap, so sums can exceed the wall time):", "",
+             "| step | " + " | ".join(name for name, _, _ in modes) + " |",
+             "|---|" + "---:|" * len(modes)]
+    every = [steps for _, _, steps in modes]
+    for step in sorted(set().union(*every), key=lambda s: (s.startswith("("), -every[0].get(s, 0.0))):
+        lines.append(f"| {step} | " + " | ".join(f"{t.get(step, 0.0):.1f}" for t in every)
+                     + " |")
+    steps_only = [sum(v for k, v in t.items() if not k.startswith("(")) for t in every]
+    lines += ["| all steps | " + " | ".join(f"{v:.1f}" for v in steps_only) + " |",
+              "| core-seconds outside steps (wall x 2 cores - steps) | "
+              + " | ".join(f"{seconds * 2 - v:.1f}" for (_, seconds, _), v
+                           in zip(modes, steps_only)) + " |",
+              "| bound on 2 cores: max(all steps / 2, longest run) | "
+              + " | ".join(f"{max(v / 2, t.get('(longest run)', 0.0)):.1f}"
+                           for t, v in zip(every, steps_only)) + " |"]
+    alone = steps_only[-1]  # in-process: one step at a time on an otherwise idle machine
+    lines += ["", "Steps running side by side are slower than alone: all steps took "
+              + ", ".join(f"{v / alone:.2f}x" for v in steps_only[:-1])
+              + " their in-process time in the modes above (same order)."]
+    return lines
+
+
+def main() -> str:
     from r3_ops.core.categories import PARTITION_KEYS
 
     preset = os.environ.get("R3_BENCH_PRESET", "small")
@@ -135,39 +200,7 @@ def main() -> str:
         os.environ["R3_POSTGRES_URL"] = values["R3_POSTGRES_URL"]
         common = dict(raw_folder=None, preset=preset, seed=0, release_path="unused",
                       training="quick")
-
-        modes: list[tuple[str, float, dict[str, float]]] = []
-        for name, deployment, parallel in (
-                ("local multiprocess, one run at a time", "local", 1),
-                ("local multiprocess, two runs at once", "local", 2),
-                ("cluster, 2 workers, two runs at once", "cluster", 2),
-                ("cluster, 2 workers, four runs at once", "cluster", 4)):
-            settings = Settings(data_root=str(base / f"data_{len(modes)}"), deployment=deployment,
-                                broker=values["R3_BROKER"], **common)
-            if deployment == "local":
-                home = base / f"home_{len(modes)}"
-                home.mkdir()
-                shutil.copy(instance_yaml("local"), home / "dagster.yaml")
-            else:
-                home = Path(values["DAGSTER_HOME"])
-            print(f"   {name} ...", flush=True)
-            seconds, steps = _backfill(settings, str(home), partitions, parallel)
-            modes.append((name, seconds, steps))
-        # r3 materialize in the local deployment: each partition's run in-process, in turn
-        home = base / "home_inprocess"
-        home.mkdir()
-        shutil.copy(instance_yaml("local"), home / "dagster.yaml")
-        inproc = Settings(data_root=str(base / "data_inprocess"), **common)
-        print("   r3 materialize (in-process runs) ...", flush=True)
-        with dg.DagsterInstance.from_config(str(home)) as instance:
-            t0 = time.perf_counter()
-            ok = materialize(build_definitions(inproc), instance, selection=CHAIN,
-                             partitions=partitions, echo=lambda line: None)
-            seconds = time.perf_counter() - t0
-            if not ok:
-                raise RuntimeError("in-process backfill failed")
-            modes.append(("`r3 materialize`, in-process runs in turn", seconds,
-                          _step_seconds(instance, [r.run_id for r in instance.get_runs()])))
+        modes = _run_modes(base, values, common, partitions)
     finally:
         subprocess.run([str(script), "down"], env=env, capture_output=True)
         shutil.rmtree(base, ignore_errors=True)
@@ -186,26 +219,7 @@ def main() -> str:
              "| mode | wall s | speed-up vs local, one run at a time |", "|---|---:|---:|"]
     lines += [f"| {name} | {seconds:.1f} | {baseline / seconds:.2f} |"
               for name, seconds, _ in modes]
-    lines += ["", "Where the time goes (seconds summed over all runs, from the event logs; steps "
-              "of concurrent runs overlap, so sums can exceed the wall time):", "",
-              "| step | " + " | ".join(name for name, _, _ in modes) + " |",
-              "|---|" + "---:|" * len(modes)]
-    every = [steps for _, _, steps in modes]
-    for step in sorted(set().union(*every), key=lambda s: (s.startswith("("), -every[0].get(s, 0.0))):
-        lines.append(f"| {step} | " + " | ".join(f"{t.get(step, 0.0):.1f}" for t in every)
-                     + " |")
-    steps_only = [sum(v for k, v in t.items() if not k.startswith("(")) for t in every]
-    lines += ["| all steps | " + " | ".join(f"{v:.1f}" for v in steps_only) + " |",
-              "| core-seconds outside steps (wall x 2 cores - steps) | "
-              + " | ".join(f"{seconds * 2 - v:.1f}" for (_, seconds, _), v
-                           in zip(modes, steps_only)) + " |",
-              "| bound on 2 cores: max(all steps / 2, longest run) | "
-              + " | ".join(f"{max(v / 2, t.get('(longest run)', 0.0)):.1f}"
-                           for t, v in zip(every, steps_only)) + " |"]
-    alone = steps_only[-1]  # in-process: one step at a time on an otherwise idle machine
-    lines += ["", "Steps running side by side are slower than alone: all steps took "
-              + ", ".join(f"{v / alone:.2f}x" for v in steps_only[:-1])
-              + " their in-process time in the modes above (same order)."]
+    lines += _time_table(modes)
     return "\n".join(lines) + "\n"
 
 

@@ -33,6 +33,22 @@ def _samples(n: int, n_frames: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return inputs, targets + 0.05 * rng.normal(size=targets.shape).astype(np.float32)
 
 
+def _scoring(model_set: models.ModelSet) -> dict:
+    """Test frames scored per second by each window length: all scores (``n_frames``) and the
+    classical ones only (``classical_<n_frames>``)."""
+    scoring = {}
+    for n_frames in models.FRAMES:
+        test, _ = _samples(N_TEST, n_frames, seed=10 + n_frames)
+        started = time.perf_counter()
+        model_set.score_inputs(n_frames, test)
+        scoring[n_frames] = N_TEST / (time.perf_counter() - started)
+        x = model_set.normalisations[n_frames].inputs(test)
+        started = time.perf_counter()
+        model_set.classical[n_frames].score(x)
+        scoring[f"classical_{n_frames}"] = N_TEST / (time.perf_counter() - started)
+    return scoring
+
+
 def main() -> str:
     torch.set_num_threads(1)
     config = models.TrainingConfig(epochs=EPOCHS, threads=1)
@@ -69,16 +85,7 @@ def main() -> str:
                                 reference_inputs={n: normalised[n][0] for n in models.FRAMES})
     classical_seconds = time.perf_counter() - started
 
-    scoring = {}
-    for n_frames in models.FRAMES:
-        test, _ = _samples(N_TEST, n_frames, seed=10 + n_frames)
-        started = time.perf_counter()
-        model_set.score_inputs(n_frames, test)
-        scoring[n_frames] = N_TEST / (time.perf_counter() - started)
-        x = model_set.normalisations[n_frames].inputs(test)
-        started = time.perf_counter()
-        model_set.classical[n_frames].score(x)
-        scoring[f"classical_{n_frames}"] = N_TEST / (time.perf_counter() - started)
+    scoring = _scoring(model_set)
     total_100 = 100 * sum(per_epoch.values()) + classical_seconds
 
     lines = [
