@@ -102,10 +102,8 @@ def _bilinear(ground: Heightmap, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarr
     return height, inside
 
 
-def reference_ranges(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
-                     occluders: np.ndarray | None = None, step_m: float = 0.1,
-                     chunk: int = 4096) -> np.ndarray:
-    """Noise-free range per ray in firing order (NaN: no return), pure numpy, every object per ray."""
+def _ray_directions(config: LidarConfig, rotation: np.ndarray) -> np.ndarray:
+    """(N, 3) world-frame unit directions of the sweep's rays in firing order."""
     steps, lasers = config.azimuth_steps, len(config.elevations_deg)
     cycle_s = 1.0 / (config.rate_hz * steps)
     ring = np.tile(np.arange(lasers), steps)
@@ -114,12 +112,13 @@ def reference_ranges(scene: Scene, world_from_sensor: np.ndarray, config: LidarC
     elevation = np.radians(np.asarray(config.elevations_deg))[ring]
     local = np.stack([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth),
                       np.sin(elevation)], axis=1)
-    rotation, origin = world_from_sensor[:3, :3], world_from_sensor[:3, 3]
-    d = local @ rotation.T
-    n = len(d)
-    best = np.full(n, np.inf)
-    returns = np.zeros(n, dtype=bool)
-    boxes = [(scene.boxes, True)] + ([(np.asarray(occluders, float), False)] if occluders is not None else [])
+    return local @ rotation.T
+
+
+def _reference_boxes(boxes, origin: np.ndarray, d: np.ndarray, best: np.ndarray,
+                     returns: np.ndarray) -> None:
+    """Slab test of every ray against every (box array, visible) of ``boxes``; updates ``best``
+    and ``returns`` in place."""
     for array, visible in boxes:
         for cx, cy, zb, length, width, height, yaw in array:
             c, s = np.cos(yaw), np.sin(yaw)
@@ -133,7 +132,12 @@ def reference_ranges(scene: Scene, world_from_sensor: np.ndarray, config: LidarC
             t_far = np.nanmin(np.maximum(ta, tb), axis=1)
             hit = (t_near <= t_far) & (t_near > 0) & (t_near < best)
             best[hit], returns[hit] = t_near[hit], visible
-    for cx, cy, zb, radius, height in scene.cylinders:
+
+
+def _reference_cylinders(cylinders, origin: np.ndarray, d: np.ndarray, best: np.ndarray,
+                         returns: np.ndarray) -> None:
+    """Side and cap intersections of every ray with every cylinder; updates in place."""
+    for cx, cy, zb, radius, height in cylinders:
         px, py = origin[0] - cx, origin[1] - cy
         a = d[:, 0] ** 2 + d[:, 1] ** 2
         b = 2 * (px * d[:, 0] + py * d[:, 1])
@@ -151,40 +155,60 @@ def reference_ranges(scene: Scene, world_from_sensor: np.ndarray, config: LidarC
         t_cyl = np.min(candidates, axis=0)
         hit = t_cyl < best
         best[hit], returns[hit] = t_cyl[hit], True
-    # ground: fixed-step march through the height band, then bisection on the first crossing
-    h_min, h_max = float(scene.ground.height_m.min()), float(scene.ground.height_m.max())
+
+
+def _reference_ground(ground: Heightmap, origin: np.ndarray, d: np.ndarray, t_end: np.ndarray,
+                      step_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """First ground crossing of rays ``d`` before ``t_end``: a fixed-step march through the
+    height band, then bisection; (found, t)."""
+    h_min, h_max = float(ground.height_m.min()), float(ground.height_m.max())
+    dz = d[:, 2]
+    with np.errstate(divide="ignore"):
+        t_enter = np.where(dz < 0, (h_max - origin[2]) / dz, 0.0)
+    t_enter = np.maximum(t_enter, 0.0)
+    t_stop = t_end.copy()
+    with np.errstate(divide="ignore"):
+        t_stop = np.where(dz < 0, np.minimum(t_stop, (h_min - origin[2]) / dz + step_m), t_stop)
+        t_stop = np.where(dz > 0, np.minimum(t_stop, (h_max - origin[2]) / dz + step_m), t_stop)
+    n_steps = int(np.ceil(np.max(np.maximum(t_stop - t_enter, 0.0)) / step_m)) + 1
+    t = t_enter[:, None] + step_m * np.arange(n_steps)[None, :]
+    t = np.minimum(t, t_stop[:, None])
+    x = origin[0] + t * d[:, 0, None]
+    y = origin[1] + t * d[:, 1, None]
+    z = origin[2] + t * d[:, 2, None]
+    height, inside = _bilinear(ground, x, y)
+    below = (z <= height) & inside
+    first = np.argmax(below, axis=1)
+    found = below[np.arange(len(first)), first]
+    k = np.where(found, first, 0)
+    hi = t[np.arange(len(k)), k]
+    lo = np.where(k > 0, t[np.arange(len(k)), np.maximum(k - 1, 0)], t_enter)
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        g, _inside = _bilinear(ground, origin[0] + mid * d[:, 0], origin[1] + mid * d[:, 1])
+        under = origin[2] + mid * d[:, 2] <= g
+        hi, lo = np.where(under, mid, hi), np.where(under, lo, mid)
+    return found, hi
+
+
+def reference_ranges(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
+                     occluders: np.ndarray | None = None, step_m: float = 0.1,
+                     chunk: int = 4096) -> np.ndarray:
+    """Noise-free range per ray in firing order (NaN: no return), pure numpy, every object per ray."""
+    rotation, origin = world_from_sensor[:3, :3], world_from_sensor[:3, 3]
+    d = _ray_directions(config, rotation)
+    n = len(d)
+    best = np.full(n, np.inf)
+    returns = np.zeros(n, dtype=bool)
+    boxes = [(scene.boxes, True)] + ([(np.asarray(occluders, float), False)] if occluders is not None else [])
+    _reference_boxes(boxes, origin, d, best, returns)
+    _reference_cylinders(scene.cylinders, origin, d, best, returns)
     t_end = np.minimum(best, config.max_range_m)
     for start in range(0, n, chunk):
         rays = slice(start, min(start + chunk, n))
-        dz = d[rays, 2]
-        with np.errstate(divide="ignore"):
-            t_enter = np.where(dz < 0, (h_max - origin[2]) / dz, 0.0)
-        t_enter = np.maximum(t_enter, 0.0)
-        t_stop = t_end[rays].copy()
-        with np.errstate(divide="ignore"):
-            t_stop = np.where(dz < 0, np.minimum(t_stop, (h_min - origin[2]) / dz + step_m), t_stop)
-            t_stop = np.where(dz > 0, np.minimum(t_stop, (h_max - origin[2]) / dz + step_m), t_stop)
-        n_steps = int(np.ceil(np.max(np.maximum(t_stop - t_enter, 0.0)) / step_m)) + 1
-        t = t_enter[:, None] + step_m * np.arange(n_steps)[None, :]
-        t = np.minimum(t, t_stop[:, None])
-        x = origin[0] + t * d[rays, 0, None]
-        y = origin[1] + t * d[rays, 1, None]
-        z = origin[2] + t * d[rays, 2, None]
-        ground, inside = _bilinear(scene.ground, x, y)
-        below = (z <= ground) & inside
-        first = np.argmax(below, axis=1)
-        found = below[np.arange(len(first)), first]
-        k = np.where(found, first, 0)
-        hi = t[np.arange(len(k)), k]
-        lo = np.where(k > 0, t[np.arange(len(k)), np.maximum(k - 1, 0)], t_enter)
-        dr = d[rays]
-        for _ in range(30):
-            mid = 0.5 * (lo + hi)
-            g, _inside = _bilinear(scene.ground, origin[0] + mid * dr[:, 0], origin[1] + mid * dr[:, 1])
-            under = origin[2] + mid * dr[:, 2] <= g
-            hi, lo = np.where(under, mid, hi), np.where(under, lo, mid)
-        closer = found & (hi < best[rays])
-        best[rays] = np.where(closer, hi, best[rays])
+        found, hit = _reference_ground(scene.ground, origin, d[rays], t_end[rays], step_m)
+        closer = found & (hit < best[rays])
+        best[rays] = np.where(closer, hit, best[rays])
         returns[rays] = returns[rays] | closer
     ok = returns & (best >= config.min_range_m) & (best <= config.max_range_m)
     return np.where(ok, best, np.nan)
