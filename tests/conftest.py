@@ -29,6 +29,18 @@ def release_archive() -> Path:
 
 
 @pytest.fixture(scope="session")
+def published_golden() -> Path:
+    """Inputs and outputs of the authors' scoring, ../shared/data/golden/published_scores.npz."""
+    return shared_path("data/golden/published_scores.npz")
+
+
+@pytest.fixture(scope="session")
+def paper_table3() -> Path:
+    """The paper's Table III cells, ../shared/data/paper_table3.json."""
+    return shared_path("data/paper_table3.json")
+
+
+@pytest.fixture(scope="session")
 def real_lidar_dir() -> Path:
     """Real KITTI sweeps with labelled vehicles, ../shared/data/real-lidar."""
     return shared_path("data/real-lidar")

@@ -1,0 +1,617 @@
+"""The ``published`` variant: the authors' public experiment code, re-implemented detail by detail.
+
+SPEC section 7 ("Published baseline details") and issue 14. The reference is
+jeongeun980906/R3-Driving-Dataset-Abnormal-Experiments at commit 923d0b2 (read, never copied);
+citations below name the file (and the line where the stored copy allowed it):
+
+- ``tools/mixquality.py`` (the R3-release loader, ``load_expert_dataset`` /
+  ``load_negative_dataset`` / ``MixQuality``), the data;
+- ``MDN/network.py`` and ``MDN/loss.py``, the mixture density network and its scores;
+- ``VAE/network.py`` and ``VAE/loss.py``, the auto-encoder and its score;
+- ``solver.py`` and ``main.py`` (argument defaults), training; ``script/*.sh``, the VAE sizes.
+
+What it does, in the authors' words turned into arrays:
+
+**Windows** (:func:`windows`). Per scenario of ``n`` frames (numbered from 1) the loader builds
+one sample per start frame ``seq = 1 .. n - frames`` (``range(1, n + 1 - frame)``), holding frames
+``seq .. seq + frames - 1``: the last frame of every scenario is never used (for one frame too).
+A frame contributes, in this order, ``ax, omega`` (only if it is not the window's last frame),
+then ``v, decision, deviation`` and five vehicles ``x, y, theta, v, ax, omega`` in the frame's
+list order, zeros for missing vehicles, headings as stored (not wrapped). The target is the last
+frame's ``(ax, omega)``. 33 values for one frame, ``4 * (2 + 33) + 33 = 173`` for five.
+Scenarios are taken in list order ``expert/scenario_001 .. 013``, ``abnormal/scenario_001 ..
+369`` (sorted scenario names here). The input is the project's features table built with
+``FeatureConfig(dummies="baseline", wrap_heading=False)`` (:data:`FEATURES`), whose columns hold
+exactly these values.
+
+**Normalisation**: per dimension, mean and (unbiased, ``torch.std``) standard deviation of all
+expert and all abnormal windows together, for inputs and targets; ``x[x != x] = 0`` turns the 0/0
+of a constant dimension into 0 (``MixQuality.normaize``).
+
+**Split**: ``torch.manual_seed(seed)`` then one ``torch.randperm`` over all expert windows (not
+per scenario); the first ``int(0.8 * n)`` are training, in that order (the training DataLoader
+does not shuffle: every epoch visits the same minibatches), the rest the expert test set; the
+abnormal test set is every abnormal window (``MixQuality.load``). One-frame and five-frame
+samples have different counts, hence different permutations and different expert test frames.
+
+**MDN** (``MDN/network.py``): hidden ``Linear -> ReLU -> Dropout(0.25)`` twice (128, 128), heads
+``pi = softmax``, ``mu`` (K x D, component-major), ``sigma = sig_max * (sigmoid + 1e-8)``, a
+standard deviation. ``init_param``: Kaiming-normal weights, zero biases, then the means' bias from
+U(-3, 3). Loss (``MDN/loss.py mdn_loss``): ``-log(clamp(sum_k pi_k prod_d N(y_d; mu, sigma),
+1e-8))`` computed in probability space, mean over the minibatch.
+
+**VAE** (``VAE/network.py``): encoder ``Linear(h) -> ReLU`` then two linear heads (mean, log
+variance of z), decoder ``Linear(h) -> ReLU -> Linear`` (linear output), Kaiming-normal weights and
+zero biases; one hidden layer of 128 with z = 32 (one frame), 256 with z = 128 (five frames).
+Trained on the squared error summed over the input dims (mean over the minibatch), no KL term.
+
+**Training** (``solver.py``): Adam(lr 1e-3, weight decay 1e-4, eps 1e-8), StepLR(step 50, gamma
+0.9) stepped per epoch, 100 epochs, batch 128. Gradient clipping at norm 1
+(``torch.nn.utils.clip_grad_norm_(..., self.CLIP)``, ``self.CLIP = 1``) is active in
+``train_VAE``; in ``train_mdn`` of commit 923d0b2 the same line is commented out, so the MDN is
+trained without clipping (:attr:`PublishedConfig.mdn_gradient_clip_norm`; the issue text says
+"clipping at norm 1", the code at that commit does not clip the MDN).
+
+**Scores** (``MDN/loss.py mdn_uncertainties``, ``solver.py eval_ood_mdn``, ``VAE/loss.py
+VAE_eval``): ``pi' = softmax(0.1 * pi)`` of the already-softmaxed weights; per action dimension
+epistemic ``sqrt(sum_j pi'_j (mu_j - sum_k pi'_k mu_k)^2)`` and aleatoric ``sqrt(sum_j pi'_j
+sigma_j)`` (sigma, not sigma squared), then the maximum over the two dimensions; pi entropy
+``-sum_j pi'_j log(pi'_j + 1e-8)``. Reconstruction: the VAE decodes a *sampled* z (its
+``forward``), score ``mean_d (sigmoid(x_d / 10) - sigmoid(x_hat_d / 10))^2`` (checked against the
+golden file of the authors' scoring functions).
+
+Reproducibility: every random draw (split, initialisation, dropout, sampled z) comes from seeds
+derived from :attr:`PublishedConfig.seed`; torch runs with deterministic algorithms and a fixed
+thread count. Results equal across reruns on the same machine and torch build (bit-identical
+here); they are not bit-identical to the authors' CUDA runs (different generators).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import json
+import math
+import time
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+import polars as pl
+import torch
+from torch import nn
+
+from r3_ops.categories import CATEGORY_NAMES
+from r3_ops.features import FeatureConfig
+
+__all__ = ["PublishedConfig", "FEATURES", "Windows", "windows", "mixture_uncertainties",
+           "reconstruction_score", "train_published", "PublishedModels", "score_published",
+           "published_metric_table", "paper_comparison", "SCORE_NAMES"]
+
+FEATURES = FeatureConfig(dummies="baseline", wrap_heading=False)
+"""Features as ``tools/mixquality.py`` reads them: objects in list order, zero dummies, raw
+headings."""
+
+SCORE_NAMES: tuple[str, ...] = ("mdn_epistemic", "mdn_aleatoric", "mdn_pi_entropy",
+                                "vae_reconstruction")
+"""The published scores (``eval_ood_mdn``: epis, alea, pi_entropy; ``eval_ood_VAE``: recon)."""
+
+INDEX_COLUMNS: tuple[str, ...] = ("scenario", "frame", "partition_key", "is_expert",
+                                  *CATEGORY_NAMES)
+
+_AUTHOR_STATE_ORDER: tuple[int, ...] = (0, 2, 1, *range(3, 33))
+"""The project's state columns (s00 speed, s01 deviation, s02 decision, vehicles) in the loader's
+order ``v, decision, deviation, vehicles`` (``tools/mixquality.py``, ``data.append`` sequence)."""
+
+_SEED_OFFSETS: dict[str, int] = {"mdn": 11, "vae": 23, "vae_score": 29}
+_FORMAT = "r3-published-1"
+
+
+@dataclass(frozen=True)
+class PublishedConfig:
+    """The authors' configuration (sources per field)."""
+
+    version: str = "1"
+    seed: int = 0
+    """``main.py``: ``SEED = 0`` (split permutation; network seeds are derived from it)."""
+    train_fraction: float = 0.8
+    """``tools/mixquality.py MixQuality.load``: ``rand_e_idx[:int(self.e_size*0.8)]``."""
+    epochs: int = 100
+    """``main.py --epoch`` default 100."""
+    batch_size: int = 128
+    """``main.py --batch_size`` default 128."""
+    learning_rate: float = 1e-3
+    """``main.py --lr`` default 1e-3."""
+    weight_decay: float = 1e-4
+    """``main.py --wd`` default 1e-4 (Adam's L2 term)."""
+    adam_eps: float = 1e-8
+    """``solver.py``: ``optim.Adam(..., eps=1e-8)``."""
+    lr_gamma: float = 0.9
+    """``main.py --lr_rate`` default 0.9 (``StepLR`` gamma)."""
+    lr_step: int = 50
+    """``main.py --lr_step`` default 50 (``StepLR`` step size, epochs)."""
+    components: int = 10
+    """``main.py --k`` default 10."""
+    mdn_hidden: tuple[int, ...] = (128, 128)
+    """``solver.py load_model``: ``h_dims=[128,128]``."""
+    dropout: float = 0.25
+    """``main.py --dropout`` default 0.25 (after every hidden ReLU, ``MDN/network.py``)."""
+    sigma_max: float = 1.0
+    """``main.py --sig_max`` default 1; ``sigma = sig_max * (sigmoid + 1e-8)``."""
+    sigma_floor: float = 1e-8
+    """``MDN/network.py MixturesOfGaussianLayer.forward``: ``torch.sigmoid(sigma) + 1e-8``."""
+    mu_bias_range: tuple[float, float] = (-3.0, 3.0)
+    """``solver.py load_model``: ``mu_min=-3, mu_max=+3``; ``init_param`` draws ``fc_mu.bias``
+    from U(mu_min, mu_max)."""
+    likelihood_floor: float = 1e-8
+    """``MDN/loss.py mdn_loss``: ``torch.clamp(prob, min=1e-8)``."""
+    mdn_gradient_clip_norm: float | None = None
+    """``solver.py train_mdn``: the ``clip_grad_norm_`` line is commented out at 923d0b2."""
+    vae_gradient_clip_norm: float | None = 1.0
+    """``solver.py``: ``self.CLIP = 1``, applied in ``train_VAE``."""
+    vae_layers: tuple[tuple[int, int, int], ...] = ((1, 128, 32), (5, 256, 128))
+    """(frames, hidden width, latent size) of the VAE per input (``script/vae.sh``: ``--h_dim 128
+    --z_dim 32`` for ``--frame 1``, ``--h_dim 256 --z_dim 128`` for ``--frame 5``)."""
+    pi_temperature: float = 0.1
+    """``MDN/loss.py mdn_uncertainties``: ``M = 0.1``, ``pi = softmax(M * pi)``."""
+    entropy_epsilon: float = 1e-8
+    """``MDN/loss.py mdn_uncertainties``: ``torch.log(pi + 1e-8)``."""
+    reconstruction_temperature: float = 10.0
+    """``VAE/loss.py VAE_eval``: ``TEMP = 10``."""
+    frames: tuple[int, ...] = (1, 5)
+    """Window lengths (``main.py --frame``; the paper reports 1 and 5)."""
+    threads: int | None = 1
+    """torch intra-op threads while training and scoring (None = leave torch's setting)."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.train_fraction < 1.0:
+            raise ValueError(f"PublishedConfig: train_fraction {self.train_fraction}; expected "
+                             f"in (0, 1)")
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError(f"PublishedConfig: epochs={self.epochs}, batch_size="
+                             f"{self.batch_size}; need >= 1")
+        missing = [n for n in self.frames if n not in dict((f, h) for f, h, _ in self.vae_layers)]
+        if missing:
+            raise ValueError(f"PublishedConfig: no VAE size for frames {missing}")
+
+    def vae_size(self, n_frames: int) -> tuple[int, int]:
+        """(hidden width, latent size) of the VAE for ``n_frames`` input."""
+        return {f: (h, z) for f, h, z in self.vae_layers}[n_frames]
+
+
+# ---------------------------------------------------------------------------------------------
+# scoring functions (the golden file's oracle)
+
+def mixture_uncertainties(pi: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
+                          config: PublishedConfig = PublishedConfig()) -> dict[str, np.ndarray]:
+    """``mdn_epistemic``, ``mdn_aleatoric``, ``mdn_pi_entropy`` (n,) of mixtures ``pi`` (n, K)
+    (already a softmax), ``mu`` and ``sigma`` (n, K, D), sigma a standard deviation."""
+    pi = np.asarray(pi, dtype=np.float64)
+    mu = np.asarray(mu, dtype=np.float64)
+    sigma = np.asarray(sigma, dtype=np.float64)
+    logits = config.pi_temperature * pi
+    flat = np.exp(logits - logits.max(axis=1, keepdims=True))
+    flat /= flat.sum(axis=1, keepdims=True)
+    weights = flat[:, :, None]
+    mean = np.sum(weights * mu, axis=1, keepdims=True)
+    epistemic = np.sqrt(np.sum(weights * (mu - mean) ** 2, axis=1)).max(axis=1)
+    aleatoric = np.sqrt(np.sum(weights * sigma, axis=1)).max(axis=1)
+    entropy = -np.sum(flat * np.log(flat + config.entropy_epsilon), axis=1)
+    return {"mdn_epistemic": epistemic, "mdn_aleatoric": aleatoric, "mdn_pi_entropy": entropy}
+
+
+def reconstruction_score(inputs: np.ndarray, reconstructions: np.ndarray,
+                         config: PublishedConfig = PublishedConfig()) -> np.ndarray:
+    """``mean_d (sigmoid(x / T) - sigmoid(x_hat / T))^2`` per row, T = 10: (n, d) -> (n,)."""
+    t = config.reconstruction_temperature
+
+    def squash(values: np.ndarray) -> np.ndarray:
+        return 1.0 / (1.0 + np.exp(-np.asarray(values, dtype=np.float64) / t))
+    return np.mean((squash(inputs) - squash(reconstructions)) ** 2, axis=1)
+
+
+# ---------------------------------------------------------------------------------------------
+# data
+
+@dataclass(frozen=True)
+class Windows:
+    """Samples of one window length: raw ``inputs`` (n, d) and ``targets`` (n, 2), float32, and
+    ``index`` (one row per sample, :data:`INDEX_COLUMNS`, ``frame`` = the window's last frame)."""
+
+    inputs: np.ndarray
+    targets: np.ndarray
+    index: pl.DataFrame
+
+
+def windows(features: pl.DataFrame, n_frames: int) -> Windows:
+    """Every window of ``n_frames`` as the authors' loader builds it (module docstring), expert
+    scenarios first, then abnormal, each in scenario name order."""
+    if n_frames < 1:
+        raise ValueError(f"published windows: n_frames {n_frames}; expected >= 1")
+    states = [f"s{i:02d}" for i in range(33)]
+    missing = [c for c in (*INDEX_COLUMNS, *states, "a0", "a1") if c not in features.columns]
+    if missing:
+        raise ValueError(f"published windows: features lack columns {missing}")
+    table = features.sort(~pl.col("is_expert"), "scenario", "frame", maintain_order=True)
+    scenario = table["scenario"].to_numpy()
+    frame = table["frame"].cast(pl.Int64).to_numpy()
+    starts = np.flatnonzero(np.r_[True, scenario[1:] != scenario[:-1]])
+    stops = np.r_[starts[1:], len(table)]
+    for start, stop in zip(starts, stops):
+        if frame[start] != 1 or np.any(np.diff(frame[start:stop]) != 1):
+            raise ValueError(f"published windows: scenario {scenario[start]!r} frames are not "
+                             f"1 .. n without gaps (the loader reads frames by number)")
+    # window start rows: seq = 1 .. n - n_frames (1-based) in every scenario
+    first = np.concatenate([np.arange(a, b - n_frames) for a, b in zip(starts, stops)]
+                           ).astype(np.int64)
+    state = table.select(states).to_numpy().astype(np.float32)[:, _AUTHOR_STATE_ORDER]
+    action = table.select("a0", "a1").to_numpy().astype(np.float32)
+    parts = []
+    for it in range(n_frames):
+        rows = first + it
+        if it < n_frames - 1:
+            parts.append(action[rows])
+        parts.append(state[rows])
+    last = first + n_frames - 1
+    inputs = np.ascontiguousarray(np.concatenate(parts, axis=1), dtype=np.float32)
+    return Windows(inputs=inputs, targets=np.ascontiguousarray(action[last]),
+                   index=table[last].select(INDEX_COLUMNS))
+
+
+def _normaliser(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, unbiased std) per column, as ``torch.mean`` / ``torch.std`` over dim 0 (float32)."""
+    tensor = torch.from_numpy(np.ascontiguousarray(values, dtype=np.float32))
+    return tensor.mean(dim=0).numpy(), tensor.std(dim=0).numpy()
+
+
+def _normalise(values: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+    """``(x - mean) / std`` with NaN (0 / 0 of a constant dimension) set to 0."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = (np.asarray(values, dtype=np.float32) - mean) / std
+    out[np.isnan(out)] = 0.0
+    return out.astype(np.float32)
+
+
+def split_expert(n_expert: int, config: PublishedConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(train rows in training order, test rows) of ``n_expert`` expert windows:
+    ``torch.manual_seed(seed); torch.randperm(n)``, first ``int(0.8 n)`` for training."""
+    generator = torch.Generator().manual_seed(config.seed)
+    permutation = torch.randperm(n_expert, generator=generator).numpy()
+    cut = int(n_expert * config.train_fraction)
+    return permutation[:cut], permutation[cut:]
+
+
+# ---------------------------------------------------------------------------------------------
+# networks
+
+class PublishedMDN(nn.Module):
+    """``MDN/network.py MixtureDensityNetwork`` with ReLU (as ``solver.py`` builds it)."""
+
+    def __init__(self, n_in: int, config: PublishedConfig, n_out: int = 2) -> None:
+        super().__init__()
+        self.k, self.d = config.components, n_out
+        self.sigma_max, self.sigma_floor = config.sigma_max, config.sigma_floor
+        layers: list[nn.Module] = []
+        width = n_in
+        for hidden in config.mdn_hidden:
+            layers += [nn.Linear(width, hidden), nn.ReLU(), nn.Dropout(config.dropout)]
+            width = hidden
+        self.body = nn.Sequential(*layers)
+        self.fc_pi = nn.Linear(width, self.k)
+        self.fc_mu = nn.Linear(width, self.k * n_out)
+        self.fc_sigma = nn.Linear(width, self.k * n_out)
+        for module in self.modules():
+            if isinstance(module, nn.Linear):
+                nn.init.kaiming_normal_(module.weight)
+                nn.init.zeros_(module.bias)
+        low, high = config.mu_bias_range
+        with torch.no_grad():
+            self.fc_mu.bias.uniform_(low, high)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        h = self.body(x)
+        pi = torch.softmax(self.fc_pi(h), dim=1)
+        mu = self.fc_mu(h).reshape(-1, self.k, self.d)
+        sigma = self.sigma_max * (torch.sigmoid(self.fc_sigma(h).reshape(-1, self.k, self.d))
+                                  + self.sigma_floor)
+        return pi, mu, sigma
+
+
+def _mdn_nll(pi: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, y: torch.Tensor,
+             floor: float) -> torch.Tensor:
+    """``MDN/loss.py mdn_loss``: per-sample NLL in probability space with the 1e-8 clamp."""
+    z = (y.unsqueeze(1) - mu) / sigma
+    density = torch.exp(-0.5 * z ** 2) / sigma / math.sqrt(2 * math.pi)
+    prob = torch.sum(torch.prod(density, dim=2) * pi, dim=1)
+    return -torch.log(torch.clamp(prob, min=floor))
+
+
+class PublishedVAE(nn.Module):
+    """``VAE/network.py VAE`` with one hidden layer (``h_dim`` a one-element list)."""
+
+    def __init__(self, n_in: int, hidden: int, latent: int) -> None:
+        super().__init__()
+        self.encoder = nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU())
+        self.fc_mean = nn.Linear(hidden, latent)
+        self.fc_log_var = nn.Linear(hidden, latent)
+        self.decoder = nn.Sequential(nn.Linear(latent, hidden), nn.ReLU(),
+                                     nn.Linear(hidden, n_in))
+        for module in self.modules():
+            if isinstance(module, nn.Linear):
+                nn.init.kaiming_normal_(module.weight)
+                nn.init.zeros_(module.bias)
+
+    def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Reconstruction from a sampled ``z = mean + exp(log_var / 2) * eps``."""
+        h = self.encoder(x)
+        mean, log_var = self.fc_mean(h), self.fc_log_var(h)
+        eps = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
+        return self.decoder(mean + eps * torch.exp(log_var / 2))
+
+
+@contextlib.contextmanager
+def _torch_settings(threads: int | None) -> Iterator[None]:
+    deterministic = torch.are_deterministic_algorithms_enabled()
+    previous = torch.get_num_threads()
+    torch.use_deterministic_algorithms(True)
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(deterministic)
+        if threads is not None:
+            torch.set_num_threads(previous)
+
+
+def _seed(kind: str, n_frames: int, config: PublishedConfig) -> int:
+    return config.seed * 1000 + _SEED_OFFSETS[kind] + n_frames
+
+
+def _network(kind: str, n_frames: int, n_in: int, config: PublishedConfig) -> nn.Module:
+    if kind == "mdn":
+        return PublishedMDN(n_in, config)
+    hidden, latent = config.vae_size(n_frames)
+    return PublishedVAE(n_in, hidden, latent)
+
+
+def train_network(kind: str, n_frames: int, x: np.ndarray, y: np.ndarray,
+                  config: PublishedConfig, progress: Callable[[str], None] | None = None
+                  ) -> tuple[nn.Module, list[float]]:
+    """One published network (``mdn`` or ``vae``) on normalised training samples in their fixed
+    order; returns it in eval mode and the mean minibatch loss per epoch."""
+    seed = _seed(kind, n_frames, config)
+    with _torch_settings(config.threads):
+        torch.manual_seed(seed)            # initialisation and dropout masks
+        network = _network(kind, n_frames, x.shape[1], config)
+        optimiser = torch.optim.Adam(network.parameters(), lr=config.learning_rate,
+                                     weight_decay=config.weight_decay, eps=config.adam_eps)
+        scheduler = torch.optim.lr_scheduler.StepLR(optimiser, step_size=config.lr_step,
+                                                    gamma=config.lr_gamma)
+        clip = config.mdn_gradient_clip_norm if kind == "mdn" else config.vae_gradient_clip_norm
+        inputs = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+        targets = torch.from_numpy(np.ascontiguousarray(y, dtype=np.float32))
+        curve: list[float] = []
+        network.train()
+        for epoch in range(config.epochs):
+            total, batches = 0.0, 0
+            for start in range(0, len(inputs), config.batch_size):
+                batch = inputs[start:start + config.batch_size]
+                if kind == "mdn":
+                    pi, mu, sigma = network(batch)
+                    loss = _mdn_nll(pi, mu, sigma, targets[start:start + config.batch_size],
+                                    config.likelihood_floor).mean()
+                else:
+                    loss = ((network(batch) - batch) ** 2).sum(dim=1).mean()
+                optimiser.zero_grad()
+                loss.backward()
+                if clip is not None:
+                    nn.utils.clip_grad_norm_(network.parameters(), clip)
+                optimiser.step()
+                total += float(loss.item())
+                batches += 1
+            scheduler.step()
+            curve.append(total / batches)
+            if not math.isfinite(curve[-1]):
+                raise ValueError(f"published {kind}_{n_frames}f: loss {curve[-1]} at epoch {epoch}")
+            if progress is not None and ((epoch + 1) % 10 == 0 or epoch + 1 == config.epochs):
+                progress(f"published {kind}_{n_frames}f: epoch {epoch + 1}/{config.epochs} "
+                         f"loss {curve[-1]:.4f}")
+        network.eval()
+    return network, curve
+
+
+# ---------------------------------------------------------------------------------------------
+# the trained variant
+
+@dataclass
+class PublishedModels:
+    """Networks, normalisation and split of every window length."""
+
+    config: PublishedConfig
+    networks: dict[str, nn.Module]
+    normalisation: dict[int, dict[str, np.ndarray]]
+    """Per frames: ``input_mean``, ``input_std``, ``target_mean``, ``target_std``."""
+    test_expert_rows: dict[int, np.ndarray]
+    """Per frames: rows of the expert windows held out for testing (into :func:`windows`)."""
+    training_curves: dict[str, list[float]] = field(default_factory=dict)
+    training_seconds: dict[str, float] = field(default_factory=dict)
+
+    def to_bytes(self) -> bytes:
+        payload = {
+            "format": _FORMAT,
+            "config": json.dumps(dataclasses.asdict(self.config)),
+            "networks": {name: net.state_dict() for name, net in self.networks.items()},
+            "normalisation": {str(n): {k: torch.from_numpy(np.asarray(v)) for k, v in s.items()}
+                              for n, s in self.normalisation.items()},
+            "test_expert_rows": {str(n): torch.from_numpy(r) for n, r in
+                                 self.test_expert_rows.items()},
+            "training_curves": self.training_curves,
+            "training_seconds": self.training_seconds,
+        }
+        buffer = io.BytesIO()
+        torch.save(payload, buffer)
+        return buffer.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> PublishedModels:
+        payload = torch.load(io.BytesIO(data), weights_only=True)
+        if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
+            raise ValueError(f"published model bytes: expected format {_FORMAT!r}")
+        raw = json.loads(payload["config"])
+        raw["mdn_hidden"] = tuple(raw["mdn_hidden"])
+        raw["mu_bias_range"] = tuple(raw["mu_bias_range"])
+        raw["vae_layers"] = tuple(tuple(v) for v in raw["vae_layers"])
+        raw["frames"] = tuple(raw["frames"])
+        config = PublishedConfig(**raw)
+        normalisation = {int(n): {k: v.numpy() for k, v in s.items()}
+                         for n, s in payload["normalisation"].items()}
+        networks = {}
+        for name, state in payload["networks"].items():
+            kind, frames = name.rsplit("_", 1)
+            n_frames = int(frames.rstrip("f"))
+            n_in = len(normalisation[n_frames]["input_mean"])
+            network = _network(kind, n_frames, n_in, config)
+            network.load_state_dict(state)
+            networks[name] = network.eval()
+        return cls(config=config, networks=networks, normalisation=normalisation,
+                   test_expert_rows={int(n): r.numpy() for n, r in
+                                     payload["test_expert_rows"].items()},
+                   training_curves={k: list(v) for k, v in payload["training_curves"].items()},
+                   training_seconds=dict(payload["training_seconds"]))
+
+
+def _prepared(features: pl.DataFrame, n_frames: int, config: PublishedConfig
+              ) -> tuple[Windows, dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    samples = windows(features, n_frames)
+    input_mean, input_std = _normaliser(samples.inputs)
+    target_mean, target_std = _normaliser(samples.targets)
+    stats = {"input_mean": input_mean, "input_std": input_std,
+             "target_mean": target_mean, "target_std": target_std}
+    expert_rows = np.flatnonzero(samples.index["is_expert"].to_numpy())
+    train, test = split_expert(len(expert_rows), config)
+    return samples, stats, expert_rows[train], expert_rows[test]
+
+
+def train_published(features: pl.DataFrame, config: PublishedConfig = PublishedConfig(),
+                    progress: Callable[[str], None] | None = None) -> PublishedModels:
+    """MDN and VAE per window length, trained the authors' way on ``features`` (built with
+    :data:`FEATURES`, the whole release: the normalisation covers every window)."""
+    networks: dict[str, nn.Module] = {}
+    normalisation: dict[int, dict[str, np.ndarray]] = {}
+    test_rows: dict[int, np.ndarray] = {}
+    curves: dict[str, list[float]] = {}
+    seconds: dict[str, float] = {}
+    for n_frames in config.frames:
+        samples, stats, train, test = _prepared(features, n_frames, config)
+        if len(train) < 2:
+            raise ValueError(f"published {n_frames}f: {len(train)} expert training windows")
+        normalisation[n_frames], test_rows[n_frames] = stats, test
+        x = _normalise(samples.inputs[train], stats["input_mean"], stats["input_std"])
+        y = _normalise(samples.targets[train], stats["target_mean"], stats["target_std"])
+        for kind in ("mdn", "vae"):
+            name = f"{kind}_{n_frames}f"
+            if progress is not None:
+                progress(f"published: training {name} on {len(x)} windows")
+            started = time.perf_counter()
+            networks[name], curves[name] = train_network(kind, n_frames, x, y, config, progress)
+            seconds[name] = time.perf_counter() - started
+    return PublishedModels(config=config, networks=networks, normalisation=normalisation,
+                           test_expert_rows=test_rows, training_curves=curves,
+                           training_seconds=seconds)
+
+
+def score_published(models: PublishedModels, features: pl.DataFrame) -> pl.DataFrame:
+    """Scores of the test windows (held-out expert and every abnormal window) per window length.
+
+    Rows: :data:`INDEX_COLUMNS`, ``frames`` (window length), then :data:`SCORE_NAMES` (float64).
+    One-frame and five-frame rows cover different expert frames (separate permutations).
+    """
+    config = models.config
+    tables = []
+    for n_frames in config.frames:
+        samples = windows(features, n_frames)
+        abnormal = np.flatnonzero(~samples.index["is_expert"].to_numpy())
+        rows = np.concatenate([models.test_expert_rows[n_frames], abnormal])
+        stats = models.normalisation[n_frames]
+        x = _normalise(samples.inputs[rows], stats["input_mean"], stats["input_std"])
+        mdn, vae = models.networks[f"mdn_{n_frames}f"], models.networks[f"vae_{n_frames}f"]
+        with _torch_settings(config.threads), torch.no_grad():
+            tensor = torch.from_numpy(x)
+            pi, mu, sigma = (t.double().numpy() for t in mdn(tensor))
+            result = mixture_uncertainties(pi, mu, sigma, config)
+            generator = torch.Generator().manual_seed(_seed("vae_score", n_frames, config))
+            result["vae_reconstruction"] = reconstruction_score(
+                x, vae(tensor, generator).numpy(), config)
+        tables.append(samples.index[rows].with_columns(
+            pl.lit(n_frames, dtype=pl.Int32).alias("frames"),
+            *[pl.Series(name, result[name], dtype=pl.Float64) for name in SCORE_NAMES]))
+    return pl.concat(tables)
+
+
+def published_metric_table(scores: pl.DataFrame) -> pl.DataFrame:
+    """The metric table (``r3_ops.metrics.metric_table`` layout) of :func:`score_published`
+    scores, each window length on its own test set."""
+    from r3_ops import metrics
+
+    parts = []
+    for n_frames in sorted(scores["frames"].unique().to_list()):
+        chosen = scores.filter(pl.col("frames") == n_frames).drop("frames").rename(
+            {name: f"{name}_{n_frames}f" for name in SCORE_NAMES})
+        parts.append(metrics.metric_table(chosen))
+    order = {name: i for i, name in enumerate(SCORE_NAMES)}
+    table = pl.concat(parts)
+    return table.with_columns(pl.col("score").replace_strict(order, return_dtype=pl.Int32)
+                              .alias("_order")).sort("_order", "frames").drop("_order")
+
+
+# ---------------------------------------------------------------------------------------------
+# comparison with the paper
+
+PAPER_SCORES: dict[str, str] = {"epistemic": "mdn_epistemic", "aleatoric": "mdn_aleatoric",
+                                "pi_entropy": "mdn_pi_entropy", "recon": "vae_reconstruction"}
+"""Row names of ``paper_table3.json`` -> score names here."""
+
+PAPER_COLUMNS: dict[str, str] = {"straight/unstable_driving": "straight_unstable_driving",
+                                 "straight/failing_lane_keeping": "straight_failing_lane_keeping",
+                                 "straight/near_collision": "straight_near_collision",
+                                 "cross/unstable_driving": "crossroad_unstable_driving",
+                                 "cross/failing_lane_keeping": "crossroad_failing_lane_keeping",
+                                 "straight/dangerous_lane_changing":
+                                     "straight_dangerous_lane_changing",
+                                 "straight/dangerous_overtaking": "straight_dangerous_overtaking",
+                                 "cross/near_collision": "crossroad_near_collision"}
+"""Column names of ``paper_table3.json`` -> category names here."""
+
+
+def paper_comparison(table: pl.DataFrame, paper: Mapping) -> pl.DataFrame:
+    """One row per paper cell: score, frames, category, paper / ours / difference (ours - paper)
+    of AUROC and AUPR. ``table``: a metric table (:func:`published_metric_table`); ``paper``: the
+    parsed ``paper_table3.json``."""
+    rows = []
+    for entry in paper["rows"]:
+        score = PAPER_SCORES[entry["score"]]
+        ours = table.filter((pl.col("score") == score) & (pl.col("frames") == entry["frames"]))
+        if len(ours) != 1:
+            raise ValueError(f"paper_comparison: metric table has {len(ours)} rows for {score} "
+                             f"{entry['frames']}f; expected 1")
+        for column, auroc, aupr in zip(paper["columns"], entry["auroc"], entry["aupr"]):
+            category = PAPER_COLUMNS[column]
+            our_auroc, our_aupr = ours[f"{category}_auroc"][0], ours[f"{category}_aupr"][0]
+            rows.append({"score": score, "frames": entry["frames"], "category": category,
+                         "paper_auroc": auroc, "auroc": our_auroc, "d_auroc": our_auroc - auroc,
+                         "paper_aupr": aupr, "aupr": our_aupr, "d_aupr": our_aupr - aupr})
+    return pl.DataFrame(rows, schema={"score": pl.String, "frames": pl.Int32, "category": pl.String,
+                                      "paper_auroc": pl.Float64, "auroc": pl.Float64,
+                                      "d_auroc": pl.Float64, "paper_aupr": pl.Float64,
+                                      "aupr": pl.Float64, "d_aupr": pl.Float64})
+
+
+def comparison_summary(comparison: pl.DataFrame) -> dict[str, float]:
+    """Mean and max absolute differences over the cells."""
+    return {"cells": len(comparison),
+            "mean_abs_d_auroc": float(comparison["d_auroc"].abs().mean()),
+            "max_abs_d_auroc": float(comparison["d_auroc"].abs().max()),
+            "mean_abs_d_aupr": float(comparison["d_aupr"].abs().mean()),
+            "max_abs_d_aupr": float(comparison["d_aupr"].abs().max())}
