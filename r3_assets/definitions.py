@@ -12,6 +12,7 @@ import dagster as dg
 
 from r3_assets import logs, release
 from r3_assets.learning import build_learning_assets, training_config
+from r3_assets.published import build_published_assets, published_config
 from r3_assets.automation import build_new_logs_sensor, build_nightly_schedule
 from r3_assets.checks import ingest_checks, learning_checks, perception_checks
 from r3_assets.deployment import executor_for
@@ -27,7 +28,9 @@ def build_assets(settings: Settings, stages: logs.LogStages = logs.LogStages()) 
     training = training_config(settings.training)
     return [build_raw_logs(settings), *logs.build_logs_assets(stages),
             *build_learning_assets("logs", training),
-            release.release_import, *build_learning_assets("release", training)]
+            release.release_import, *build_learning_assets("release", training),
+            *build_published_assets("release", published_config(settings.training),
+                                    settings.paper_table_path)]
 
 
 def build_checks() -> list:

@@ -7,6 +7,7 @@
 | ``R3_PRESET`` | simulator preset for ``raw_logs`` (``tiny``, ``small``, ``paper``) | ``small`` |
 | ``R3_SEED`` | simulator seed | ``0`` |
 | ``R3_RELEASE`` | the R3 light release: its ``dataset/`` folder or the ``.tar.gz`` | ``../shared/data/r3-light.tar.gz`` |
+| ``R3_PAPER_TABLE`` | the paper's Table III as JSON (``release/paper_comparison``) | ``../shared/data/paper_table3.json`` |
 | ``R3_TRAINING`` | training preset: ``full`` (SPEC section 7) or ``quick`` (few epochs, for tests) | ``full`` |
 | ``R3_DEPLOYMENT`` | ``local`` (multiprocess executor) or ``cluster`` (Celery workers, see ``r3_assets.deployment``) | ``local`` |
 | ``R3_BROKER`` | Celery broker and result backend URL for ``cluster`` | ``redis://127.0.0.1:56379/0`` |
@@ -32,6 +33,7 @@ class Settings:
     training: str
     deployment: str = "local"
     broker: str = DEFAULT_BROKER
+    paper_table_path: str = str(REPO.parent / "shared" / "data" / "paper_table3.json")
 
     @property
     def simulate(self) -> bool:
@@ -60,4 +62,6 @@ def load_settings() -> Settings:
         training=training,
         deployment=deployment,
         broker=os.environ.get("R3_BROKER", DEFAULT_BROKER),
+        paper_table_path=os.environ.get("R3_PAPER_TABLE",
+                                        str(REPO.parent / "shared" / "data" / "paper_table3.json")),
     )

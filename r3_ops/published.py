@@ -587,7 +587,7 @@ PAPER_COLUMNS: dict[str, str] = {"straight/unstable_driving": "straight_unstable
 
 def paper_comparison(table: pl.DataFrame, paper: Mapping) -> pl.DataFrame:
     """One row per paper cell: score, frames, category, paper / ours / difference (ours - paper)
-    of AUROC and AUPR. ``table``: a metric table (:func:`published_metric_table`); ``paper``: the
+    of AUROC and AUPR (null where our test set has no frame of the category). ``table``: a metric table (:func:`published_metric_table`); ``paper``: the
     parsed ``paper_table3.json``."""
     rows = []
     for entry in paper["rows"]:
@@ -600,8 +600,10 @@ def paper_comparison(table: pl.DataFrame, paper: Mapping) -> pl.DataFrame:
             category = PAPER_COLUMNS[column]
             our_auroc, our_aupr = ours[f"{category}_auroc"][0], ours[f"{category}_aupr"][0]
             rows.append({"score": score, "frames": entry["frames"], "category": category,
-                         "paper_auroc": auroc, "auroc": our_auroc, "d_auroc": our_auroc - auroc,
-                         "paper_aupr": aupr, "aupr": our_aupr, "d_aupr": our_aupr - aupr})
+                         "paper_auroc": auroc, "auroc": our_auroc,
+                         "d_auroc": None if our_auroc is None else our_auroc - auroc,
+                         "paper_aupr": aupr, "aupr": our_aupr,
+                         "d_aupr": None if our_aupr is None else our_aupr - aupr})
     return pl.DataFrame(rows, schema={"score": pl.String, "frames": pl.Int32, "category": pl.String,
                                       "paper_auroc": pl.Float64, "auroc": pl.Float64,
                                       "d_auroc": pl.Float64, "paper_aupr": pl.Float64,
@@ -609,8 +611,8 @@ def paper_comparison(table: pl.DataFrame, paper: Mapping) -> pl.DataFrame:
 
 
 def comparison_summary(comparison: pl.DataFrame) -> dict[str, float]:
-    """Mean and max absolute differences over the cells."""
-    return {"cells": len(comparison),
+    """Mean and max absolute differences over the cells that have a value."""
+    return {"cells": int(comparison["d_auroc"].is_not_null().sum()),
             "mean_abs_d_auroc": float(comparison["d_auroc"].abs().mean()),
             "max_abs_d_auroc": float(comparison["d_auroc"].abs().max()),
             "mean_abs_d_aupr": float(comparison["d_aupr"].abs().mean()),

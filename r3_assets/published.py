@@ -1,0 +1,130 @@
+"""The ``published`` variant in the release chain (issue 14): the authors' experiment code
+re-implemented (:mod:`r3_ops.published`), beside the project's own definitions.
+
+``<source>/published_features`` (partitioned, the authors' feature rules), ``published_models``,
+``published_scores``, ``published_metric_table`` (protocol ``published``, the same layout as
+``metric_table``) and ``paper_comparison`` (Table III of the paper, cell by cell).
+"""
+
+
+import json
+from pathlib import Path
+
+import dagster as dg
+import polars as pl
+
+from r3_assets.learning import _drop_hive
+from r3_assets.metadata import describe, image, markdown_table
+from r3_assets.partitions import categories
+from r3_assets.resources import Dataset
+from r3_assets.versions import code_version, parameters
+from r3_ops import features, metrics, paper_report, plots, published
+
+PUBLISHED = published.PublishedConfig()
+QUICK_PUBLISHED = published.PublishedConfig(epochs=2)
+"""A few epochs: for tests and quick looks (``R3_TRAINING=quick``)."""
+
+
+def published_config(preset: str) -> published.PublishedConfig:
+    """``full``: the authors' 100 epochs; ``quick``: :data:`QUICK_PUBLISHED`."""
+    return QUICK_PUBLISHED if preset == "quick" else PUBLISHED
+
+
+def build_published_assets(source: str, config: published.PublishedConfig,
+                           paper_table_path: str) -> list:
+    """The published variant's assets for one source (``release``)."""
+
+    @dg.asset(key=[source, "published_features"], partitions_def=categories, group_name=source,
+              code_version=code_version(published.FEATURES), kinds={"parquet"},
+              ins={"ego_states": dg.AssetIn([source, "ego_states"]),
+                   "tracks": dg.AssetIn([source, "tracks"])},
+              description="Features as the authors' loader reads them: objects in list order, "
+                          "zero dummies, raw headings.")
+    def published_features(context: dg.AssetExecutionContext, ego_states: pl.LazyFrame,
+                           tracks: pl.LazyFrame) -> dg.Output:
+        ego = _drop_hive(ego_states.collect())
+        objects = _drop_hive(tracks.collect())
+        keys = {name: context.partition_key for name in ego["scenario"].unique().to_list()}
+        table = features.build_features(ego, objects, keys, published.FEATURES)
+        return dg.Output(table, metadata=describe(
+            table, parameters=dg.MetadataValue.json(parameters(published.FEATURES))))
+
+    @dg.asset(key=[source, "published_models"], group_name=source,
+              io_manager_key="artefact_io_manager", code_version=code_version(config),
+              kinds={"pytorch"}, pool="heavy",
+              ins={"published_features": dg.AssetIn([source, "published_features"])},
+              description="The authors' MDN and VAE (1 and 5 frames), trained their way "
+                          "(split, normalisation, optimiser, schedule, clipping).")
+    def published_models(context: dg.AssetExecutionContext,
+                         published_features: pl.LazyFrame) -> dg.Output:
+        table = _drop_hive(published_features.collect())
+        trained = published.train_published(table, config, progress=context.log.info)
+        seconds = pl.DataFrame([{"model": name, "seconds": round(t, 2)}
+                                for name, t in trained.training_seconds.items()])
+        return dg.Output(trained.to_bytes(), metadata={
+            "training_seconds": dg.MetadataValue.md(markdown_table(seconds, max_rows=20)),
+            "parameters": dg.MetadataValue.json(parameters(config)),
+        })
+
+    @dg.asset(key=[source, "published_scores"], group_name=source, kinds={"parquet"},
+              code_version=code_version(config, published.FEATURES),
+              ins={"published_models": dg.AssetIn([source, "published_models"]),
+                   "published_features": dg.AssetIn([source, "published_features"])},
+              description="The authors' scores of their test windows (held-out expert, every "
+                          "abnormal window), per window length.")
+    def published_scores(published_models: bytes,
+                         published_features: pl.LazyFrame) -> dg.Output:
+        table = _drop_hive(published_features.collect())
+        result = published.score_published(published.PublishedModels.from_bytes(published_models),
+                                           table)
+        return dg.Output(result, metadata=describe(result))
+
+    @dg.asset(key=[source, "published_metric_table"], group_name=source, kinds={"parquet"},
+              code_version="1", ins={"published_scores": dg.AssetIn([source, "published_scores"])},
+              description="AUROC / AUPR of the published variant (protocol 'published'), the "
+                          "metric table's layout; also CSV, Markdown and ROC PNG.")
+    def published_metric_table(published_scores: pl.LazyFrame, dataset: Dataset) -> dg.Output:
+        scores = published_scores.collect()
+        table = published.published_metric_table(scores)
+        markdown = metrics.format_table(table, style="markdown")
+        dataset.write_result(source, "metric_table_published.md", markdown)
+        roc = plots.roc_png(scores.filter(pl.col("frames") == 5).drop("frames").rename(
+            {name: f"{name}_5f" for name in published.SCORE_NAMES}))
+        dataset.write_result(source, "roc_published_5f.png", roc)
+        combined = table.with_columns(protocol=pl.lit("published"))
+        csv = dataset.write_result(source, "metric_table_published.csv", combined.write_csv())
+        return dg.Output(combined, metadata={
+            "metric_table_published": dg.MetadataValue.md(markdown),
+            "roc_published_5f": image(roc, "ROC curves (published variant, five frames)"),
+            "csv": dg.MetadataValue.path(csv)})
+
+    @dg.asset(key=[source, "paper_comparison"], group_name=source, kinds={"parquet"},
+              code_version="1",
+              ins={"published_metric_table": dg.AssetIn([source, "published_metric_table"])},
+              description="The paper's Table III against the published variant, cell by cell: "
+                          "paper, ours, difference; mean and max |dAUROC| and |dAUPR|.")
+    def paper_comparison(context: dg.AssetExecutionContext, published_metric_table: pl.LazyFrame,
+                         dataset: Dataset) -> dg.Output:
+        path = Path(paper_table_path)
+        if not path.exists():
+            raise FileNotFoundError(f"{path}: the paper's Table III (paper_table3.json) is "
+                                    f"missing; set R3_PAPER_TABLE")
+        paper = json.loads(path.read_text())
+        table = published_metric_table.collect().drop("protocol")
+        comparison = published.paper_comparison(table, paper)
+        summary = published.comparison_summary(comparison)
+        title = f"Published variant (seed {config.seed}) against the paper's Table III"
+        markdown = paper_report.comparison_markdown(comparison, summary, title=f"## {title}")
+        png = paper_report.comparison_png(comparison, title)
+        dataset.write_result(source, "paper_comparison.md", markdown)
+        csv = dataset.write_result(source, "paper_comparison.csv", comparison.write_csv())
+        dataset.write_result(source, "paper_comparison.png", png)
+        context.log.info(f"paper comparison: {summary}")
+        return dg.Output(comparison, metadata={
+            "comparison": dg.MetadataValue.md(markdown),
+            "picture": image(png, title),
+            "csv": dg.MetadataValue.path(csv),
+            **{key: dg.MetadataValue.float(float(value)) for key, value in summary.items()}})
+
+    return [published_features, published_models, published_scores, published_metric_table,
+            paper_comparison]
