@@ -98,9 +98,17 @@ def _at_least_one(text: str) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    arguments = sys.argv[1:] if argv is None else list(argv)
+    if arguments[:1] == ["reproduce"]:
+        from r3_assets import reproduce
+
+        return reproduce.main(arguments[1:])
     parser = argparse.ArgumentParser(prog="r3", description="r3-pipeline: driving demonstrations "
                                      "of mixed quality, from raw logs to anomaly metric tables.")
     commands = parser.add_subparsers(dest="command", required=True)
+    commands.add_parser("reproduce", add_help=False,
+                        help="the published variant for several seeds against the paper's "
+                             "Table III, into docs/results/published (r3 reproduce --help)")
 
     simulate = commands.add_parser("simulate", help="write simulated raw MCAP logs",
                                    description="Simulate a preset's scenarios into DIR: one MCAP "
