@@ -45,8 +45,9 @@ release's.
 
 Samples (:func:`sample_arrays`): an ``n_frames`` window ending at frame ``t`` holds the frames
 ``t - n_frames + 1 .. t`` of one scenario, consecutive frame numbers, and in the ``blocked``
-protocol one block. Inputs: the ``n_frames`` states in time order (oldest first), then the first
-``n_frames - 1`` actions in time order: ``[s(t-4), s(t-3), s(t-2), s(t-1), s(t), a(t-4), a(t-3),
+protocol one block and no guard frame (``blocked`` training leaves out the expert frames within
+:data:`BLOCKED_GUARD_FRAMES` frames of a test frame of the same scenario). Inputs: the
+``n_frames`` states in time order (oldest first), then the first ``n_frames - 1`` actions in time order: ``[s(t-4), s(t-3), s(t-2), s(t-1), s(t), a(t-4), a(t-3),
 a(t-2), a(t-1)]``, 5 * 33 + 4 * 2 = 173 values for five frames; target: the action at ``t``. A
 window's split is its **last frame's** split; in the ``paper`` protocol a window's earlier frames
 may therefore carry the other split (the paper protocol is optimistic anyway); in the ``blocked``
@@ -84,6 +85,12 @@ ACTION_COLUMNS: tuple[str, ...] = ("a0", "a1")
 INDEX_COLUMNS: tuple[str, ...] = ("scenario", "frame", "partition_key", "is_expert",
                                   *CATEGORY_NAMES)
 """Columns of ``Samples.index`` (and the leading columns of the features table)."""
+
+BLOCKED_GUARD_FRAMES = 5
+"""Blocked protocol: expert training frames within this many frames of a test frame of the same
+scenario are left out of training (issue 14: a guard gap of at least five frames between train and
+test blocks; five frames = 0.5 s = one five-frame window, so no training window touches the
+frames next to a test block)."""
 
 SPLITS: tuple[str, ...] = ("train", "test")
 PROTOCOLS: tuple[str, ...] = ("paper", "blocked")
@@ -249,13 +256,16 @@ def sample_arrays(features: pl.DataFrame, n_frames: int, protocol: Literal["pape
     frame = table["frame"].cast(pl.Int64).to_numpy()
     new_run = np.ones(len(table), dtype=bool)
     new_run[1:] = (scenario[1:] != scenario[:-1]) | (frame[1:] != frame[:-1] + 1)
+    guard = np.zeros(len(table), dtype=bool)
     if protocol == "blocked":
         block = table["block"].to_numpy()
         new_run[1:] |= block[1:] != block[:-1]
+        guard = _guard_frames(table, BLOCKED_GUARD_FRAMES)
+        new_run[1:] |= guard[1:] != guard[:-1]
     run = np.cumsum(new_run)
     ends = np.arange(n_frames - 1, len(table))
     ends = ends[run[ends] == run[ends - (n_frames - 1)]]
-    selected = table[f"split_{protocol}"].to_numpy()[ends] == split
+    selected = (table[f"split_{protocol}"].to_numpy()[ends] == split) & ~guard[ends]
     if expert_only or split == "train":
         selected &= table["is_expert"].to_numpy()[ends]
     ends = ends[selected]
@@ -269,6 +279,22 @@ def sample_arrays(features: pl.DataFrame, n_frames: int, protocol: Literal["pape
     return Samples(inputs=np.ascontiguousarray(inputs, dtype=np.float32),
                    targets=np.ascontiguousarray(action[ends]),
                    index=table[ends].select(INDEX_COLUMNS))
+
+
+def _guard_frames(table: pl.DataFrame, gap: int) -> np.ndarray:
+    """Expert ``blocked``-protocol training frames at most ``gap`` frames from an expert test
+    frame of the same scenario (``table`` sorted by scenario and frame)."""
+    test_frame = pl.when(pl.col("is_expert") & (pl.col("split_blocked") == "test")) \
+        .then(pl.col("frame").cast(pl.Int64))
+    distance = table.select(
+        before=(pl.col("frame").cast(pl.Int64)
+                - test_frame.forward_fill().over("scenario", order_by="frame")),
+        after=(test_frame.backward_fill().over("scenario", order_by="frame")
+               - pl.col("frame").cast(pl.Int64)),
+        train=pl.col("is_expert") & (pl.col("split_blocked") == "train"))
+    near = ((distance["before"].fill_null(gap + 1) <= gap)
+            | (distance["after"].fill_null(gap + 1) <= gap))
+    return (near & distance["train"]).to_numpy()
 
 
 def _require(table: pl.DataFrame, columns: tuple[str, ...], name: str) -> None:

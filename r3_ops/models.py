@@ -71,7 +71,9 @@ _FORMAT = "r3-modelset-1"
 class TrainingConfig:
     """Hyperparameters of every model and of training (SPEC section 7)."""
 
-    version: str = "1"
+    version: str = "2"
+    """2: blocked-protocol training leaves out the guard frames next to test blocks
+    (``features.BLOCKED_GUARD_FRAMES``)."""
     epochs: int = 100
     """Training epochs per network."""
     batch_size: int = 128

@@ -186,8 +186,17 @@ def test_windows_never_cross_scenarios_or_blocks(features, protocol):
     n_windows = sum(len(sample_arrays(features, 5, protocol, s, expert_only=True).targets)
                     for s in ("train", "test"))
     groups = ("scenario", "block") if protocol == "blocked" else ("scenario",)
-    runs = expert.group_by(groups).len()["len"].to_numpy()
-    assert n_windows == int(np.maximum(runs - 4, 0).sum())
+    runs = expert.group_by(groups, maintain_order=True).agg(
+        pl.len(), pl.col("split_blocked").first())
+    lengths = runs["len"].to_numpy()
+    if protocol == "blocked":
+        # a training block loses five guard frames on each side that touches a test block
+        test = (runs["split_blocked"] == "test").to_numpy()
+        same = (runs["scenario"].to_numpy()[1:] == runs["scenario"].to_numpy()[:-1])
+        touches_before = np.r_[False, same & test[:-1]] & ~test
+        touches_after = np.r_[same & test[1:], False] & ~test
+        lengths = lengths - 5 * touches_before - 5 * touches_after
+    assert n_windows == int(np.maximum(lengths - 4, 0).sum())
 
 
 def test_splits_are_80_20_per_expert_scenario_with_abnormal_always_test(features):
@@ -214,8 +223,16 @@ def test_splits_are_80_20_per_expert_scenario_with_abnormal_always_test(features
         test = sample_arrays(features, 1, protocol, "test")
         assert (~test.index["is_expert"]).sum() == len(abnormal)
         only = sample_arrays(features, 1, protocol, "test", expert_only=True)
+        # blocked: the guard frames next to test blocks are in neither set
+        left_out = 0 if protocol == "paper" else len(expert) - len(only.targets) - len(
+            train.targets)
         assert only.index["is_expert"].all() and len(only.targets) + len(train.targets) == len(
-            expert)
+            expert) - left_out
+        if protocol == "blocked":
+            test_blocks = expert.filter(pl.col("split_blocked") == "test").select(
+                "scenario", "block").unique()
+            # at most ten guard frames per test block (five on each side)
+            assert 0 < left_out <= 10 * len(test_blocks)
 
 
 def test_blocks_are_contiguous_and_about_30_seconds(features):
@@ -279,3 +296,25 @@ def test_bad_inputs_name_the_scenario_or_frame(release_tables):
     with pytest.raises(ValueError, match="frame 3 appears twice"):
         build_features(pl.concat([ego, ego.filter(pl.col("frame") == 3)]), objects, keys,
                        FeatureConfig())
+
+
+def test_blocked_training_windows_keep_a_guard_gap_of_five_frames_to_test_frames(features) -> None:
+    test_frames = features.filter(pl.col("is_expert") & (pl.col("split_blocked") == "test")) \
+        .select("scenario", "frame")
+    by_scenario = {name: np.sort(group["frame"].to_numpy())
+                   for (name,), group in test_frames.group_by("scenario")}
+    train = sample_arrays(features, 5, "blocked", "train")
+    gaps = []
+    for name, group in train.index.group_by("scenario"):
+        tests = by_scenario[name[0]]
+        ends = group["frame"].to_numpy()
+        for first_or_last in (ends - 4, ends):           # the window's oldest and newest frame
+            position = np.searchsorted(tests, first_or_last)
+            before = tests[np.clip(position - 1, 0, len(tests) - 1)]
+            after = tests[np.clip(position, 0, len(tests) - 1)]
+            gaps.append(np.minimum(np.abs(first_or_last - before), np.abs(after - first_or_last)))
+    gaps = np.concatenate(gaps)
+    assert gaps.min() == 6                    # five guard frames between train and test
+    # without the guard, training windows would start right after a test block
+    paper_like = features.filter(pl.col("is_expert") & (pl.col("split_blocked") == "train"))
+    assert len(train.index) < len(paper_like) - 5 * len(by_scenario)

@@ -248,7 +248,10 @@ def synthetic_features(seed: int = 0) -> pl.DataFrame:
 def test_train_models_uses_expert_training_frames_only_and_scores_every_test_window() -> None:
     features = synthetic_features()
     trained = models.train_models(features, "blocked", FAST)
-    train = features.filter(pl.col("is_expert") & (pl.col("split_blocked") == "train"))
+    # training frames minus the five guard frames on each side of the test block (frames 51-100)
+    train = features.filter(pl.col("is_expert") & (pl.col("split_blocked") == "train")
+                            & ~pl.col("frame").is_between(46, 50)
+                            & ~pl.col("frame").is_between(101, 105))
     states = train.select([f"s{i:02d}" for i in range(33)]).to_numpy()
     assert len(trained.reference_inputs[1]) == train.height
     np.testing.assert_allclose(trained.normalisations[1].input_mean, states.mean(axis=0), atol=1e-5)
