@@ -8,7 +8,8 @@ citations below name the file (and the line where the stored copy allowed it):
   ``load_negative_dataset`` / ``MixQuality``), the data;
 - ``MDN/network.py`` and ``MDN/loss.py``, the mixture density network and its scores;
 - ``VAE/network.py`` and ``VAE/loss.py``, the auto-encoder and its score;
-- ``solver.py`` and ``main.py`` (argument defaults), training; ``script/*.sh``, the VAE sizes.
+- ``solver.py`` and ``main.py`` (argument defaults), training; ``script/run.sh``, the runs
+  behind the paper (the MDN with the defaults, the VAE sizes).
 
 What it does, in the authors' words turned into arrays:
 
@@ -151,7 +152,7 @@ class PublishedConfig:
     vae_gradient_clip_norm: float | None = 1.0
     """``solver.py``: ``self.CLIP = 1``, applied in ``train_VAE``."""
     vae_layers: tuple[tuple[int, int, int], ...] = ((1, 128, 32), (5, 256, 128))
-    """(frames, hidden width, latent size) of the VAE per input (``script/vae.sh``: ``--h_dim 128
+    """(frames, hidden width, latent size) of the VAE per input (``script/run.sh``: ``--h_dim 128
     --z_dim 32`` for ``--frame 1``, ``--h_dim 256 --z_dim 128`` for ``--frame 5``)."""
     pi_temperature: float = 0.1
     """``MDN/loss.py mdn_uncertainties``: ``M = 0.1``, ``pi = softmax(M * pi)``."""

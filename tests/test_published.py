@@ -79,7 +79,7 @@ def test_published_scoring_differs_from_the_projects_own_definitions(golden) -> 
 
 def test_published_config_matches_the_authors_scripts() -> None:
     # values as written in main.py argument defaults, solver.py, MDN/*.py, VAE/*.py,
-    # tools/mixquality.py and script/vae.sh (commit 923d0b2)
+    # tools/mixquality.py and script/run.sh (commit 923d0b2)
     expected = {
         "seed": 0, "epochs": 100, "batch_size": 128, "learning_rate": 1e-3,
         "weight_decay": 1e-4, "adam_eps": 1e-8, "lr_gamma": 0.9, "lr_step": 50,
