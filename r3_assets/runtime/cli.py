@@ -99,7 +99,8 @@ def _metrics(args: argparse.Namespace) -> int:
     from storage.layout import DataRoot
 
     root = DataRoot(load_settings().data_root)
-    path = root.uri_of(root.result_path(args.source, "metric_table.parquet"))
+    name = "published_metric_table.parquet" if args.protocol == "published" else "metric_table.parquet"
+    path = root.uri_of(root.result_path(args.source, name))
     if not Path(path).exists() and root.is_local:
         print(f"{path} does not exist: run `r3 materialize --select '{args.source}/*'` first",
               file=sys.stderr)
@@ -138,9 +139,17 @@ def _at_least_one(text: str) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    arguments = sys.argv[1:] if argv is None else list(argv)
+    if arguments[:1] == ["reproduce"]:
+        from r3_assets.runtime import reproduce
+
+        return reproduce.main(arguments[1:])
     parser = argparse.ArgumentParser(prog="r3", description="r3-pipeline: driving demonstrations "
                                      "of mixed quality, from raw logs to anomaly metric tables.")
     commands = parser.add_subparsers(dest="command", required=True)
+    commands.add_parser("reproduce", add_help=False,
+                        help="the published variant for several seeds against the paper's "
+                             "Table III, into docs/results/published (r3 reproduce --help)")
 
     simulate = commands.add_parser("simulate", help="write simulated raw MCAP logs",
                                    description="Simulate a preset's scenarios into DIR: one MCAP "
@@ -191,10 +200,11 @@ def main(argv: list[str] | None = None) -> int:
     metrics.add_argument("--source", choices=["release", "logs"], default="release",
                          help="which chain's table: the R3 release or the MCAP logs. "
                               "Default: release")
-    metrics.add_argument("--protocol", choices=["blocked", "paper"], default=None,
+    metrics.add_argument("--protocol", choices=["blocked", "paper", "published"], default=None,
                          help="evaluation protocol (SPEC section 8): blocked (30 s blocks of "
-                              "expert scenarios held out) or paper (random 80/20 frames). "
-                              "Default: both")
+                              "expert scenarios held out) or paper (random 80/20 frames); "
+                              "published: the authors' code re-implemented, on their split "
+                              "(release only). Default: blocked and paper")
     metrics.set_defaults(run=_metrics)
 
     evaluate = commands.add_parser(
