@@ -23,9 +23,15 @@ from r3_ops.learning import paper_report
 from r3_ops.learning import plots
 from r3_ops.learning import published
 
+
 def build_published_assets(source: str, config: published.PublishedConfig,
                            paper_table_path: str) -> list:
     """The published variant's assets for one source (``release``)."""
+    return [*_learning_assets(source, config), *_report_assets(source, config, paper_table_path)]
+
+
+def _learning_assets(source: str, config: published.PublishedConfig) -> list:
+    """``<source>/published_features``, ``published_models``, ``published_scores``."""
 
     @dg.asset(key=[source, "published_features"], partitions_def=categories, group_name=source,
               code_version=code_version(published.FEATURES), kinds={"parquet"},
@@ -71,6 +77,12 @@ def build_published_assets(source: str, config: published.PublishedConfig,
         result = published.score_published(published.PublishedModels.from_bytes(published_models),
                                            table)
         return dg.Output(result, metadata=describe(result))
+
+    return [published_features, published_models, published_scores]
+
+
+def _report_assets(source: str, config: published.PublishedConfig, paper_table_path: str) -> list:
+    """``<source>/published_metric_table`` and ``<source>/paper_comparison``."""
 
     @dg.asset(key=[source, "published_metric_table"], group_name=source, kinds={"parquet"},
               code_version="1", ins={"published_scores": dg.AssetIn([source, "published_scores"])},
@@ -119,5 +131,4 @@ def build_published_assets(source: str, config: published.PublishedConfig,
             "csv": dg.MetadataValue.path(csv),
             **{key: dg.MetadataValue.float(float(value)) for key, value in summary.items()}})
 
-    return [published_features, published_models, published_scores, published_metric_table,
-            paper_comparison]
+    return [published_metric_table, paper_comparison]

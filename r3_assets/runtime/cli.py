@@ -150,7 +150,13 @@ def main(argv: list[str] | None = None) -> int:
     commands.add_parser("reproduce", add_help=False,
                         help="the published variant for several seeds against the paper's "
                              "Table III, into docs/results/published (r3 reproduce --help)")
+    for add in (_add_simulate, _add_materialize, _add_metrics, _add_evaluate_lidar):
+        add(commands)
+    args = parser.parse_args(argv)
+    return args.run(args)
 
+
+def _add_simulate(commands) -> None:
     simulate = commands.add_parser("simulate", help="write simulated raw MCAP logs",
                                    description="Simulate a preset's scenarios into DIR: one MCAP "
                                    "log plus summary.json per scenario, in "
@@ -166,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
                           help="output folder (created if missing)")
     simulate.set_defaults(run=_simulate)
 
+
+def _add_materialize(commands) -> None:
     materialize = commands.add_parser(
         "materialize", help="materialize assets (one run per partition)",
         description="Materialize a selection of assets for every partition (or the named ones) "
@@ -194,6 +202,8 @@ def main(argv: list[str] | None = None) -> int:
                                   "under half its rows (refused otherwise; R3_ALLOW_SHRINK=1)")
     materialize.set_defaults(run=_materialize)
 
+
+def _add_metrics(commands) -> None:
     metrics = commands.add_parser("metrics", help="print the metric table",
                                   description="Print the AUROC / AUPR table of every anomaly "
                                   "score against every abnormal category.")
@@ -207,6 +217,8 @@ def main(argv: list[str] | None = None) -> int:
                               "(release only). Default: blocked and paper")
     metrics.set_defaults(run=_metrics)
 
+
+def _add_evaluate_lidar(commands) -> None:
     evaluate = commands.add_parser(
         "evaluate-lidar", help="score the detector on recorded LiDAR with labelled boxes",
         description="Run the production detector on every labelled sweep of DIR (a source "
@@ -222,9 +234,6 @@ def main(argv: list[str] | None = None) -> int:
                           help="a rig TOML file for every source (default: the shipped rig "
                                "matching each source's folder name)")
     evaluate.set_defaults(run=_evaluate_lidar)
-
-    args = parser.parse_args(argv)
-    return args.run(args)
 
 
 if __name__ == "__main__":

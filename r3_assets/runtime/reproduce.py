@@ -82,6 +82,28 @@ def _run_seed(features_ipc: bytes, config: published.PublishedConfig,
     return buffer.getvalue()
 
 
+def _write_bootstrap(first_scores: pl.DataFrame, lead: int, resamples: int,
+                     out: Path) -> bootstrap.BootstrapConfig:
+    """Scenario-level bootstrap intervals of the lead seed's cells, as Markdown and CSV."""
+    config = bootstrap.BootstrapConfig(resamples=resamples)
+    cells, text = [], [f"## Scenario-level bootstrap, seed {lead} ({resamples} resamples, "
+                       f"seed {config.seed})", ""]
+    for n_frames in sorted(first_scores["frames"].unique().to_list()):
+        part = first_scores.filter(pl.col("frames") == n_frames).rename(
+            {name: f"{name}_{n_frames}f" for name in published.SCORE_NAMES})
+        result = bootstrap.bootstrap_cells(
+            part, [f"{name}_{n_frames}f" for name in published.SCORE_NAMES], config)
+        cells.append(result)
+        text += [f"### {n_frames} frame(s)", "", bootstrap.format_cells(result)]
+    all_cells = pl.concat(cells)
+    inverted = all_cells.filter(pl.col("inverted")).select("score_column", "category").rows()
+    text += ["Inverted (AUROC < 0.5): " + (", ".join(f"{s} / {c}" for s, c in inverted)
+                                           or "none"), ""]
+    (out / "bootstrap_published.md").write_text("\n".join(text))
+    all_cells.write_csv(out / "bootstrap_published.csv")
+    return config
+
+
 def reproduce(release_path: str, paper_path: str, out: Path, seeds: list[int],
               workers: int = 2, epochs: int | None = None, resamples: int = 1000,
               cache: Path | None = None, log=print) -> dict:
@@ -139,22 +161,7 @@ def reproduce(release_path: str, paper_path: str, out: Path, seeds: list[int],
     (out / "paper_comparison.png").write_bytes(paper_report.comparison_png(lead_comparison, title))
     (out / "metric_table_published.md").write_text(
         metrics.format_table(tables[lead], style="markdown"))
-    config = bootstrap.BootstrapConfig(resamples=resamples)
-    cells, text = [], [f"## Scenario-level bootstrap, seed {lead} ({resamples} resamples, "
-                       f"seed {config.seed})", ""]
-    for n_frames in sorted(first_scores["frames"].unique().to_list()):
-        part = first_scores.filter(pl.col("frames") == n_frames).rename(
-            {name: f"{name}_{n_frames}f" for name in published.SCORE_NAMES})
-        result = bootstrap.bootstrap_cells(
-            part, [f"{name}_{n_frames}f" for name in published.SCORE_NAMES], config)
-        cells.append(result)
-        text += [f"### {n_frames} frame(s)", "", bootstrap.format_cells(result)]
-    all_cells = pl.concat(cells)
-    inverted = all_cells.filter(pl.col("inverted")).select("score_column", "category").rows()
-    text += ["Inverted (AUROC < 0.5): " + (", ".join(f"{s} / {c}" for s, c in inverted)
-                                           or "none"), ""]
-    (out / "bootstrap_published.md").write_text("\n".join(text))
-    all_cells.write_csv(out / "bootstrap_published.csv")
+    config = _write_bootstrap(first_scores, lead, resamples, out)
     manifest = {"seeds": seeds, "summaries": {str(k): v for k, v in summaries.items()},
                 "spread": spread, "training_seconds": {str(k): v for k, v in seconds.items()},
                 "config": dataclasses.asdict(base) | {"seed": "per run"},
