@@ -166,6 +166,14 @@ def ingest_checks() -> list[dg.AssetChecksDefinition]:
     ]
 
 
+LEAKAGE_LIMIT = 0.6
+"""Issue 13: the nuisance classifier's AUROC must stay at or below this."""
+
+LEAKAGE_SEVERITY = {"logs": dg.AssetCheckSeverity.ERROR, "release": dg.AssetCheckSeverity.WARN}
+"""ERROR for the simulated logs (a leaking simulator makes the logs metric table meaningless, and
+it is ours to fix); WARN for the release (its leakage is a fact of the real data to report)."""
+
+
 def learning_checks(source: str) -> list[dg.AssetChecksDefinition]:
     """Checks of features, models and metric tables of one source."""
     from r3_ops.learning.models import unpack_model_sets
@@ -191,7 +199,21 @@ def learning_checks(source: str) -> list[dg.AssetChecksDefinition]:
         return dg.AssetCheckResult(passed=bool(values) and all(v > 0.5 for v in values.values()),
                                    metadata={"auroc": dg.MetadataValue.json(values)})
 
+    @dg.asset_check(asset=dg.AssetKey([source, "nuisance_leakage"]), name="no_label_leakage",
+                    description=f"Nuisance features alone separate FMTC expert from abnormal frames "
+                                f"with AUROC <= {LEAKAGE_LIMIT} (GroupKFold by scenario).")
+    def no_label_leakage(nuisance_leakage: pl.LazyFrame) -> dg.AssetCheckResult:
+        from r3_assets.assets.learning_chain import LEAKAGE_ROW
+
+        row = nuisance_leakage.filter(pl.col("statistic") == LEAKAGE_ROW).collect()
+        auroc = float(row[row.columns[1]][0]) if len(row) else float("nan")
+        # NaN (fewer than two scenarios of a class) cannot show leakage: it passes, said so
+        return dg.AssetCheckResult(
+            passed=not auroc > LEAKAGE_LIMIT, severity=LEAKAGE_SEVERITY[source],
+            metadata={"leakage_auroc": dg.MetadataValue.float(auroc), "limit": LEAKAGE_LIMIT})
+
     return [
+        no_label_leakage,
         table_checks([source, "features"],
                      frames_match=([source, "ego_states"], "One feature row per ego-state frame.")),
         training_loss_decreased,

@@ -13,10 +13,17 @@ from r3_assets.versions import code_version, parameters
 from r3_ops.learning import features
 from r3_ops.learning import metrics
 from r3_ops.learning import models
+from r3_ops.learning import nuisance
 from r3_ops.learning import plots
 from r3_ops.learning import scores
 
 PROTOCOLS = features.PROTOCOLS
+
+LEAKAGE_LOCATION = "fmtc"
+"""The location where both classes were driven (every R3 abnormal scenario is FMTC)."""
+
+LEAKAGE_ROW = "leakage AUROC (grouped CV)"
+"""The nuisance table's row holding the leakage classifier's AUROC (in the all-sources column)."""
 
 
 def build_learning_assets(source: str, stages: Stages) -> list:
@@ -94,4 +101,42 @@ def build_learning_assets(source: str, stages: Stages) -> list:
         meta["csv"] = dg.MetadataValue.path(csv)
         return dg.Output(combined, metadata=meta)
 
-    return [features_asset, models_asset, scores_asset, metric_table_asset]
+    return [features_asset, models_asset, scores_asset, metric_table_asset,
+            nuisance_leakage_asset(source)]
+
+
+def nuisance_leakage_asset(source: str) -> dg.AssetsDefinition:
+    """``<source>/nuisance_leakage``: the nuisance table and the leakage AUROC (FMTC frames)."""
+
+    @dg.asset(key=[source, "nuisance_leakage"], group_name=source, kinds={"parquet"},
+              code_version="1",
+              ins={"features": dg.AssetIn([source, "features"]),
+                   "ego_states": dg.AssetIn([source, "ego_states"]),
+                   "tracks": dg.AssetIn([source, "tracks"])},
+              description="Label leakage (issue 13): a classifier on nuisance features only "
+                          "(object count, relative headings and speeds, tracker age, position in "
+                          "the scenario, scenario length) separates FMTC expert from abnormal "
+                          "frames with this AUROC (GroupKFold by scenario); and the nuisance "
+                          "statistics per class.")
+    def nuisance_leakage(features: pl.LazyFrame, ego_states: pl.LazyFrame, tracks: pl.LazyFrame,
+                         dataset: Dataset) -> dg.Output:
+        keys = features.select("scenario", "partition_key", "is_expert").unique().collect()
+        keys = keys.filter(pl.col("partition_key").str.starts_with(f"{LEAKAGE_LOCATION}/"))
+        chosen = keys["scenario"].to_list()
+        is_expert = dict(zip(chosen, keys["is_expert"].to_list()))
+        ego = ego_states.filter(pl.col("scenario").is_in(chosen)).collect()
+        objects = tracks.filter(pl.col("scenario").is_in(chosen)).collect()
+        table = nuisance.nuisance_features(ego, objects, is_expert)
+        auroc = nuisance.leakage_auroc(table)
+        summary = nuisance.nuisance_table({source: table})
+        summary = pl.concat([summary, pl.DataFrame(
+            {"statistic": [LEAKAGE_ROW], **{c: [round(auroc, 3)] for c in summary.columns[1:]}})])
+        markdown = markdown_table(summary, max_rows=20)
+        dataset.write_result(source, "nuisance_leakage.md", markdown)
+        return dg.Output(summary, metadata={
+            "leakage_auroc": dg.MetadataValue.float(auroc),
+            "nuisance_table": dg.MetadataValue.md(markdown),
+            "frames": dg.MetadataValue.int(len(table)),
+            "scenarios": dg.MetadataValue.int(len(chosen))})
+
+    return nuisance_leakage
