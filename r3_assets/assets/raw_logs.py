@@ -15,14 +15,14 @@ def raw_code_version(settings: Settings) -> str:
     """Simulator version, parameters, preset and seed; ``observe-1`` for a user's folder."""
     if not settings.simulate:
         return "observe-1"
-    from r3_ops.sim.behaviours import EXPERT
+    from r3_ops.sim.behaviours import EXPERT, NUISANCE
     from r3_ops.sim.lidar import VLP16_HIRES
     from r3_ops.sim.roads import ROADS
     from r3_ops.sim.simulate import SIMULATOR
     from r3_ops.sim.traffic import TRAFFIC
     from r3_ops.sim.world import EGO
 
-    return code_version(SIMULATOR, ROADS, TRAFFIC, EXPERT, EGO, VLP16_HIRES,
+    return code_version(SIMULATOR, ROADS, TRAFFIC, EXPERT, NUISANCE, EGO, VLP16_HIRES,
                         extra=f"{settings.preset}:{settings.seed}")
 
 

@@ -65,7 +65,7 @@ BEHAVIOUR_FLAGS: dict[str, tuple[str, tuple[str, ...]]] = {
 class ExpertConfig:
     """The expert driver."""
 
-    version: str = "1"
+    version: str = "2"
     comfortable_lateral_accel_mps2: float = 1.8
     """Curve speed limit: v <= sqrt(a_lat / curvature), m/s^2."""
     max_accel_mps2: float = 1.5
@@ -84,6 +84,62 @@ class ExpertConfig:
 
 
 EXPERT = ExpertConfig()
+
+
+@dataclass(frozen=True)
+class NuisanceConfig:
+    """What expert and abnormal scenarios of one location share (issue 13, nuisance parity): the
+    background traffic (routes, density, speeds, exclusion zone), the start stretch of the
+    straight-road situations and the benign encounters that give expert drives the extra vehicle
+    a hazard puts in an abnormal scenario. Only the ego's behaviour and its hazard's actors
+    differ between the classes."""
+
+    version: str = "1"
+    fmtc_background_per_km_lane: float = 0.44
+    """Background vehicles per km per lane on every FMTC road, both directions and the cross road:
+    ``CalibrationReport.suggested_density`` of :func:`r3_ops.sim.calibration.calibration_report`
+    (small preset, seed 0, run at 0.6: 0.436), i.e. the density whose objects per frame match
+    the release's FMTC frames (both classes pooled); see the README's nuisance table."""
+    fmtc_routes: tuple[str, ...] = ("main_east", "main_west", "cross_north", "cross_south")
+    speeds_mps: tuple[float, float] = (9.0, 13.9)
+    """Desired speed range of background traffic (FMTC limit 50 km/h), m/s."""
+    exclude_m: float = 40.0
+    """No background vehicle starts closer to the ego, m (the hazard actors are placed apart)."""
+    start_x_m: tuple[float, float] = (-410.0, -250.0)
+    """Straight-road abnormal situations start on main_east in this x range (the west half,
+    before the crossroad), m."""
+    encounter_gap_m: tuple[float, float] = (20.0, 45.0)
+    """Benign encounter (expert): the vehicle appears this far ahead, m (within the release's
+    object range)."""
+    encounter_speed_ratio: tuple[float, float] = (0.0, 0.8)
+    """... moving at this share of the ego's speed (0 = stopped, as a stopped hazard)."""
+    encounter_oncoming_share: float = 0.5
+    """Share of encounters coming the other way (oncoming_vehicle, overtaking's oncoming variant,
+    right_of_way and the crossing traffic of red_light: about half of the hazard vehicles), at
+    twice the gap (they close at twice the speed)."""
+
+
+NUISANCE = NuisanceConfig()
+
+HAZARD_ACTOR_BEHAVIOURS: frozenset[str] = frozenset({
+    "stopped_vehicle", "oncoming_vehicle", "u_turning_vehicle", "lane_change_cut_in", "overtaking",
+    "red_light", "right_of_way"})
+"""Abnormal behaviours that add a vehicle for their hazard (the others add none)."""
+
+
+def encounter_share() -> float:
+    """Share of the release's FMTC abnormal frames whose behaviour adds a hazard vehicle (frames of
+    each partition split evenly over its behaviours): the probability that an expert clip gets a
+    benign encounter."""
+    from r3_ops.sim.presets import BEHAVIOURS, PAPER_COUNTS
+
+    total = with_actor = 0.0
+    for key, behaviours in BEHAVIOURS.items():
+        if key.startswith("fmtc/") and not key.endswith("/expert"):
+            frames = PAPER_COUNTS[key][1]
+            total += frames
+            with_actor += frames * sum(b in HAZARD_ACTOR_BEHAVIOURS for b in behaviours) / len(behaviours)
+    return with_actor / total
 
 
 def _ego_on(route: Route, s: float, d: float, v: float) -> EgoState:
@@ -160,7 +216,12 @@ class Behaviour(abc.ABC):
         return float(idm_acceleration(np.array([world.ego.v]), np.array([v_desired]), np.array([g]),
                                       np.array([v_lead]), cfg)[0]), g
 
-    def _background(self, world: World, densities: dict[str, float], speeds=(9.0, 13.5), exclude_m=40.0) -> None:
+    def _background(self, world: World, densities: dict[str, float] | None = None, speeds=None,
+                    exclude_m: float | None = None) -> None:
+        """Background traffic; FMTC scenarios (expert and abnormal alike) take :data:`NUISANCE`'s."""
+        if self.kind == "fmtc":
+            densities = {r: NUISANCE.fmtc_background_per_km_lane for r in NUISANCE.fmtc_routes}
+            speeds, exclude_m = NUISANCE.speeds_mps, NUISANCE.exclude_m
         world.traffic.populate(densities, world.actor(), self.rng, speeds, exclude_m)
 
 
@@ -205,6 +266,30 @@ class Expert(Behaviour):
         if self.kind == "urban":  # no trucks on the tight urban corners
             world.traffic.class_mix = np.array([0.7, 0.3, 0.0])
         self._background(world, densities, speeds, 30.0)
+        if self.kind == "fmtc" and self.rng.random() < encounter_share():
+            self._encounter(world)
+
+    def _encounter(self, world):
+        """A benign encounter, the counterpart of a hazard vehicle: a slower (or stopped) vehicle
+        ahead in the ego's lane, which the expert follows with its usual gaps, or (as often as a
+        hazard vehicle comes the other way) an oncoming vehicle keeping to its own lane."""
+        e, n = world.ego, NUISANCE
+        gap = self.rng.uniform(*n.encounter_gap_m) + world.ego_config.body_x_m[1]
+        cls = "car" if self.rng.random() < 0.7 else "suv"
+        if self.rng.random() < n.encounter_oncoming_share:
+            east = math.cos(e.yaw) > 0
+            other = "main_west" if east else "main_east"
+            x = float(np.clip(e.x + (gap if east else -gap) * 2.0, -400.0, 400.0))
+            v = self.rng.uniform(*n.speeds_mps)
+            world.traffic.add(other, _lane_route_start(world.network, other, x), 1, v=v, v_desired=v,
+                              rng=self.rng, vehicle_class=cls)
+            return
+        v = e.v * self.rng.uniform(*n.encounter_speed_ratio)
+        s = e.s + gap
+        if world.route.path.closed:
+            s %= world.route.path.length
+        world.traffic.add(self.route, s, world.route.nearest_lane(e.d), v=v, v_desired=max(v, 0.1),
+                          rng=self.rng, vehicle_class=cls)
 
     def command(self, world, t):
         cfg, e, route = self.config, world.ego, world.route
@@ -277,6 +362,8 @@ class Abnormal(Behaviour):
 
     def __init__(self, rng, duration_s):
         super().__init__(rng, duration_s)
+        self.x_start = rng.uniform(*NUISANCE.start_x_m)
+        """Start of the straight-road situations on main_east (x, m)."""
         self.t_event = duration_s * rng.uniform(0.45, 0.62)
         """When the critical moment (or manoeuvre) happens, s."""
         self.reaction_ttc = rng.uniform(0.8, 1.4)
@@ -330,10 +417,10 @@ class RapidSpeedChange(Abnormal):
 
     def initial_state(self, network):
         r = network.routes[self.route]
-        return _ego_on(r, _lane_route_start(network, self.route, -390.0), float(r.lane_centres[self.lane]), self.v0)
+        return _ego_on(r, _lane_route_start(network, self.route, self.x_start), float(r.lane_centres[self.lane]), self.v0)
 
     def setup(self, world):
-        self._background(world, {"main_west": 5.0})
+        self._background(world)
 
     def command(self, world, t):
         e = world.ego
@@ -365,10 +452,10 @@ class Weaving(Abnormal):
 
     def initial_state(self, network):
         r = network.routes[self.route]
-        return _ego_on(r, _lane_route_start(network, self.route, -390.0), float(r.lane_centres[self.lane]), self.v0)
+        return _ego_on(r, _lane_route_start(network, self.route, self.x_start), float(r.lane_centres[self.lane]), self.v0)
 
     def setup(self, world):
-        self._background(world, {"main_west": 5.0})
+        self._background(world)
 
     def command(self, world, t):
         a, _ = self._idm(world, self.v0, 1.2, False)
@@ -392,10 +479,10 @@ class TwoLanes(Abnormal):
         r = network.routes[self.route]
         d = float(r.lane_centres[self.lane])
         self.lat = [(0.0, d, d, 1.0)]
-        return _ego_on(r, _lane_route_start(network, self.route, -390.0), d, self.v0)
+        return _ego_on(r, _lane_route_start(network, self.route, self.x_start), d, self.v0)
 
     def setup(self, world):
-        self._background(world, {"main_west": 5.0})
+        self._background(world)
         line = 0.5 * float(sum(world.route.lane_centres))
         self.move_to(min(0.15 * self.T, 2.0), line + self.offset, min(2.5, 0.35 * self.T))
 
@@ -415,7 +502,7 @@ class StoppedVehicle(Abnormal):
 
     def initial_state(self, network):
         r = network.routes[self.route]
-        self.s0 = _lane_route_start(network, self.route, -390.0)
+        self.s0 = _lane_route_start(network, self.route, self.x_start)
         d = float(r.lane_centres[self.lane])
         self.lat = [(0.0, d, d, 1.0)]
         return _ego_on(r, self.s0, d, self.v0)
@@ -428,7 +515,7 @@ class StoppedVehicle(Abnormal):
         world.traffic.s[i] += 0.5 * world.traffic.length[i]
         world.traffic._update_poses(0.0)
         world.hazards = [i]
-        self._background(world, {"main_west": 5.0})
+        self._background(world)
         self.other = float(r.lane_centres[1 - self.lane])
 
     def command(self, world, t):
@@ -459,7 +546,7 @@ class OncomingVehicle(Abnormal):
 
     def initial_state(self, network):
         r = network.routes[self.route]
-        self.s0 = _lane_route_start(network, self.route, -390.0)
+        self.s0 = _lane_route_start(network, self.route, self.x_start)
         d = float(r.lane_centres[1])
         drift_start = max(0.0, self.t_event - 2.5)
         self.lat = [(drift_start - (0.0 if drift_start > 0 else 1.0), d, self.intrusion, 2.5)]
@@ -474,7 +561,7 @@ class OncomingVehicle(Abnormal):
         i = world.traffic.add("main_west", s_other, 1, v=self.v_other, v_desired=self.v_other, rng=self.rng,
                               scripted=True, vehicle_class="car")
         world.hazards = [i]
-        self._background(world, {"main_west": 3.0})
+        self._background(world)
 
     def command(self, world, t):
         if self.watch(world, t) and t - self.reacted_at < 0.05:
@@ -530,7 +617,7 @@ class UTurningVehicle(Abnormal):
         i = world.traffic.add("u_turn", s0, 0, v=self.v_turn, v_desired=self.v_turn, rng=self.rng, scripted=True,
                               vehicle_class="car" if self.rng.random() < 0.7 else "suv")
         world.hazards = [i]
-        self._background(world, {"main_west": 3.0})
+        self._background(world)
 
     def command(self, world, t):
         a = -8.5 if self.watch(world, t) else 0.0
@@ -555,7 +642,7 @@ class LaneChangeCutIn(Abnormal):
 
     def initial_state(self, network):
         r = network.routes[self.route]
-        self.s0 = _lane_route_start(network, self.route, -390.0)
+        self.s0 = _lane_route_start(network, self.route, self.x_start)
         d = float(r.lane_centres[0])
         self.lat = [(0.0, d, d, 1.0)]
         return _ego_on(r, self.s0, d, self.v0)
@@ -575,7 +662,7 @@ class LaneChangeCutIn(Abnormal):
             i = tr.add(self.route, s_c, 1, v=v_c, v_desired=v_c, rng=self.rng, vehicle_class="car")
         world.hazards = [i]
         self.move_to(self.t_lc, float(r.lane_centres[1]), self.lc_duration)
-        self._background(world, {"main_west": 4.0})
+        self._background(world)
 
     def command(self, world, t):
         if t >= self.t_lc and self.decision_until < 0:
@@ -609,7 +696,7 @@ class Overtaking(Abnormal):
     def initial_state(self, network):
         r = network.routes[self.route]
         w = r.lane_width_m
-        self.s0 = _lane_route_start(network, self.route, -390.0)
+        self.s0 = _lane_route_start(network, self.route, self.x_start)
         if self.variant == "oncoming":
             self.home, self.passing = float(r.lane_centres[1]), float(r.lane_centres[1]) + w
         else:
@@ -642,7 +729,7 @@ class Overtaking(Abnormal):
         tr._update_poses(0.0)
         world.hazards = [i_threat]
         self.slow = i_slow
-        self._background(world, {"main_west": 2.0})
+        self._background(world)
 
     def command(self, world, t):
         if self.watch(world, t) and t - self.reacted_at < 0.03:
@@ -710,7 +797,7 @@ class CrossroadConflict(Abnormal):
                               rng=self.rng, vehicle_class="car" if self.rng.random() < 0.7 else "suv", scripted=True)
         world.traffic.obeys_lights[i] = False
         world.hazards = [i]
-        self._background(world, {"main_west": 2.0, "cross_north": 2.0, "cross_south": 2.0}, exclude_m=60.0)
+        self._background(world)
 
     def command(self, world, t):
         a = -8.0 if self.watch(world, t) else 0.0
@@ -758,7 +845,7 @@ class CrossroadTurn(Abnormal):
         return _ego_on(r, s0, 0.0, self.v0)
 
     def setup(self, world):
-        self._background(world, {"main_west": 2.0, "cross_north": 2.0, "cross_south": 2.0}, exclude_m=60.0)
+        self._background(world)
         if self.variant == "lane":
             dur = max(0.8, self.t_event - 0.2 * self.T)
             self.move_to(0.2 * self.T, self.sign * self.wide, dur)

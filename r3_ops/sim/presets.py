@@ -6,6 +6,12 @@
 (+-25 %) with a fixed pattern per preset, independent of the simulation seed, and sum exactly to
 the partition's frame count. Scenarios are numbered over the whole preset in partition order
 (``expert_scenario_001 ...``, ``abnormal_scenario_001 ...``).
+
+Nuisance parity (issue 13): in ``small`` and ``tiny`` the FMTC expert drive is recorded as clips
+whose lengths are drawn from the preset's own FMTC abnormal scenario lengths (:func:`_parity_split`),
+so scenario length does not tell the classes apart (``paper`` keeps the release's five long FMTC
+expert drives: the release's own length difference is measured, not hidden, by
+``r3_ops.learning.nuisance``).
 """
 
 from __future__ import annotations
@@ -119,7 +125,34 @@ def _split(total: int, n: int, tag: str) -> list[int]:
     return [int(b) + MIN_FRAMES for b in base]
 
 
+PARITY_KEY = "fmtc/any/expert"
+"""The expert partition driven where the abnormal scenarios are (FMTC)."""
+
+
+def _parity_split(total: int, abnormal_lengths: list[int], tag: str) -> list[int]:
+    """Clip lengths summing to ``total``, each drawn (seeded by ``tag``) from ``abnormal_lengths``;
+    the remainder joins the last clip when shorter than MIN_FRAMES."""
+    rng = np.random.default_rng(zlib.crc32(tag.encode()))
+    out: list[int] = []
+    while total - sum(out) >= 2 * MIN_FRAMES:
+        out.append(min(int(rng.choice(abnormal_lengths)), total - sum(out) - MIN_FRAMES))
+    out.append(total - sum(out))
+    return out
+
+
 def _counts(preset: str) -> dict[str, list[int]]:
+    out = _raw_counts(preset)
+    if preset != "paper":
+        abnormal = [n for key, lengths in out.items() if key.startswith("fmtc/") and key != PARITY_KEY
+                    for n in lengths]
+        if preset == "tiny":
+            out[PARITY_KEY] = [TINY_FRAMES["abnormal"]]
+        else:
+            out[PARITY_KEY] = _parity_split(sum(out[PARITY_KEY]), abnormal, f"{preset}/{PARITY_KEY}/parity")
+    return out
+
+
+def _raw_counts(preset: str) -> dict[str, list[int]]:
     out: dict[str, list[int]] = {}
     for key in PARTITION_KEYS:
         n, frames = PAPER_COUNTS[key]

@@ -42,7 +42,7 @@ EARTH_RADIUS_M = 6_378_137.0
 class SimulatorConfig:
     """Rates, sensor timing and noise of the simulated logs."""
 
-    version: str = "1"
+    version: str = "2"
     frame_rate_hz: float = 10.0
     """Frame (front-left sweep) rate, Hz; ground truth uses it too."""
     ins_rate_hz: float = 50.0
