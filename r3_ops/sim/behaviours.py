@@ -95,11 +95,13 @@ class NuisanceConfig:
     differ between the classes."""
 
     version: str = "1"
-    fmtc_background_per_km_lane: float = 0.44
-    """Background vehicles per km per lane on every FMTC road, both directions and the cross road:
+    fmtc_background_per_km_lane: float = 0.6
+    """Background vehicles per km per lane on every FMTC road, both directions and the cross road.
     ``CalibrationReport.suggested_density`` of :func:`r3_ops.sim.calibration.calibration_report`
-    (small preset, seed 0, run at 0.6: 0.436), i.e. the density whose objects per frame match
-    the release's FMTC frames (both classes pooled); see the README's nuisance table."""
+    (small preset, seed 0, run at 0.6) asks for 0.436 to match the release's FMTC objects per frame
+    (both classes pooled), but at 0.44 the hazard vehicles stand out (leakage AUROC 0.629 > 0.6,
+    object count alone 0.677); 0.6 keeps the leakage at 0.558 (README, nuisance table): leakage
+    first, calibration second, until expert encounters match hazard exposure better."""
     fmtc_routes: tuple[str, ...] = ("main_east", "main_west", "cross_north", "cross_south")
     speeds_mps: tuple[float, float] = (9.0, 13.9)
     """Desired speed range of background traffic (FMTC limit 50 km/h), m/s."""
