@@ -203,7 +203,7 @@ def learning_checks(source: str) -> list[dg.AssetChecksDefinition]:
                     description=f"Nuisance features alone separate FMTC expert from abnormal frames "
                                 f"with AUROC <= {LEAKAGE_LIMIT} (GroupKFold by scenario).")
     def no_label_leakage(nuisance_leakage: pl.LazyFrame) -> dg.AssetCheckResult:
-        from r3_assets.assets.learning_chain import LEAKAGE_ROW
+        from r3_ops.learning.nuisance import LEAKAGE_ROW
 
         row = nuisance_leakage.filter(pl.col("statistic") == LEAKAGE_ROW).collect()
         auroc = float(row[row.columns[1]][0]) if len(row) else float("nan")

@@ -22,8 +22,7 @@ PROTOCOLS = features.PROTOCOLS
 LEAKAGE_LOCATION = "fmtc"
 """The location where both classes were driven (every R3 abnormal scenario is FMTC)."""
 
-LEAKAGE_ROW = "leakage AUROC (grouped CV)"
-"""The nuisance table's row holding the leakage classifier's AUROC (in the all-sources column)."""
+LEAKAGE_ROW = nuisance.LEAKAGE_ROW
 
 
 def build_learning_assets(source: str, stages: Stages) -> list:

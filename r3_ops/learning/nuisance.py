@@ -34,6 +34,9 @@ NUISANCE_COLUMNS: tuple[str, ...] = (
     "mean_age", "position", "scenario_frames")
 """Per-frame nuisance features, in classifier order."""
 
+LEAKAGE_ROW = "leakage AUROC (grouped CV)"
+"""The ``<source>/nuisance_leakage`` table's row holding the leakage AUROC (every column)."""
+
 NO_OBJECT_DISTANCE_M = 100.0
 """``nearest_m`` of a frame without objects: the simulator's ground-truth range (SPEC section 4's
 100 m LiDAR range)."""
