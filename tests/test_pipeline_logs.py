@@ -20,7 +20,7 @@ from r3_ops.core.categories import PARTITION_KEYS
 from r3_ops.sources.catalogue import discover_logs
 
 REPO = Path(__file__).resolve().parents[1]
-TINY_SELECTION = "*logs/metric_table,*logs/perception_quality"
+TINY_SELECTION = "*logs/metric_table,*logs/perception_quality,*logs/nuisance_leakage"
 
 
 @pytest.fixture(scope="module")
@@ -217,9 +217,30 @@ def test_stale_rebuild_after_a_tracker_change_reruns_tracks_and_downstream_only(
     for partition, names in per_partition.items():
         assert names == {"logs/tracks", "logs/tracking_quality", "logs/features"}, partition
     assert unpartitioned == {"logs/models", "logs/scores", "logs/metric_table",
-                             "logs/perception_quality"}
+                             "logs/perception_quality", "logs/nuisance_leakage"}
     assert stale_plan(changed, instance, TINY_SELECTION) == []
 
+
+
+def test_nuisance_leakage_table_counts_the_fmtc_tracks(tiny_pipeline):
+    """logs/nuisance_leakage: objects per frame of each class equal the FMTC tracks per frame, and
+    the leakage row is NaN in tiny (one FMTC expert scenario: no grouped cross-validation)."""
+    from r3_assets.assets.learning_chain import LEAKAGE_ROW
+
+    root = tiny_pipeline["root"]
+    table = pl.read_parquet(root / "logs/nuisance_leakage.parquet")
+    features = pl.scan_parquet(root / "logs/features", hive_partitioning=True).select(
+        "scenario", "frame", "partition_key", "is_expert").collect()
+    fmtc = features.filter(pl.col("partition_key").str.starts_with("fmtc/"))
+    tracks = pl.scan_parquet(root / "logs/tracks", hive_partitioning=True).select("scenario", "frame").collect()
+    for expert, column in ((True, "logs expert"), (False, "logs abnormal")):
+        frames = fmtc.filter(pl.col("is_expert") == expert).select("scenario", "frame")
+        objects = tracks.join(frames, on=["scenario", "frame"]).height
+        got = table.filter(pl.col("statistic") == "objects per frame")[column][0]
+        assert got == pytest.approx(objects / frames.height, abs=1e-3)
+    leak = table.filter(pl.col("statistic") == LEAKAGE_ROW)["logs expert"][0]
+    assert leak is None or leak != leak  # NaN
+    assert "objects per frame" in (root / "logs/nuisance_leakage.md").read_text()
 
 
 def test_models_go_stale_when_one_expert_partition_changes(tiny_pipeline):
