@@ -409,7 +409,7 @@ class Abnormal(Behaviour):
 
     def _start_in_lane(self, network):
         """The ego at its start point on the route (``self.x_start``, m), centred in lane
-        ``self.v0``."""
+        ``self.lane``, at ``self.v0``."""
         r = network.routes[self.route]
         return _ego_on(r, _lane_route_start(network, self.route, self.x_start), float(r.lane_centres[self.lane]), self.v0)
 
