@@ -8,7 +8,7 @@
 | ``R3_SEED`` | simulator seed | ``0`` |
 | ``R3_RELEASE`` | the R3 light release: its ``dataset/`` folder or the ``.tar.gz`` | ``../shared/data/r3-light.tar.gz`` |
 | ``R3_PAPER_TABLE`` | the paper's Table III as JSON (``release/paper_comparison``) | ``../shared/data/paper_table3.json`` |
-| ``R3_TRAINING`` | training preset: ``full`` (SPEC section 7) or ``quick`` (few epochs, for tests) | ``full`` |
+| ``R3_TRAINING`` | training preset: ``full`` (REFERENCE §7) or ``quick`` (few epochs, for tests) | ``full`` |
 | ``R3_DEPLOYMENT`` | ``local`` (multiprocess executor) or ``cluster`` (Celery workers, see ``r3_assets.deployment``) | ``local`` |
 | ``R3_BROKER`` | Celery broker and result backend URL for ``cluster`` | ``redis://127.0.0.1:56379/0`` |
 | ``R3_ALLOW_SHRINK`` | ``1``: a write may replace a partition by an empty or much smaller one (refused otherwise, :mod:`storage.parquet`) | unset |

@@ -1,4 +1,4 @@
-"""Box fitting by gradient descent on SPEC's loss (r3_ops.perception.boxfit)."""
+"""Box fitting by gradient descent on the box-fit loss of REFERENCE §5 (r3_ops.perception.boxfit)."""
 
 from __future__ import annotations
 

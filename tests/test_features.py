@@ -55,7 +55,7 @@ def raw_frames(release_archive: Path, tmp_path_factory) -> dict[tuple[str, int],
 
 
 def hand_state(frame: dict, dummies: str = "paper", order: str = "nearest") -> list[float]:
-    """The 33-d state of one frame JSON, written out plainly (SPEC section 6)."""
+    """The 33-d state of one frame JSON, written out plainly (REFERENCE §6)."""
     objects = list(frame["objects"])
     if order == "nearest":
         objects.sort(key=lambda o: math.hypot(o["x"], o["y"]))

@@ -1,4 +1,4 @@
-"""MCAP ingest (issue 3, SPEC section 3): frame assembly, decoding, bad input.
+"""MCAP ingest (issue 3, REFERENCE §3): frame assembly, decoding, bad input.
 
 Every log here is written with :class:`r3_ops.logformat.writer.LogWriter` (random points, a few frames)
 with known, piecewise-linear INS signals, so the expected frame values are computed exactly.

@@ -1,4 +1,4 @@
-"""Raw-log writer (SPEC section 3, issue 2): CRCs, zstd chunks, ROS 2 schemas, round trip, atomicity."""
+"""Raw-log writer (REFERENCE §3, issue 2): CRCs, zstd chunks, ROS 2 schemas, round trip, atomicity."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Metric table (SPEC section 8): values equal scikit-learn's, best per column marked, ROC image."""
+"""Metric table (REFERENCE §8): values equal scikit-learn's, best per column marked, ROC image."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Models and scores (SPEC section 7): score definitions, OOD behaviour, reproducibility, storage."""
+"""Models and scores (REFERENCE §7): score definitions, OOD behaviour, reproducibility, storage."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The published variant (issue 14, SPEC section 7): the authors' scoring against the golden file,
+"""The published variant (issue 14, REFERENCE §7): the authors' scoring against the golden file,
 their configuration, their windows on the real release, and reproducible training."""
 
 from __future__ import annotations

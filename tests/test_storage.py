@@ -1,4 +1,4 @@
-"""Storage (SPEC section 10, issue 17): safe paths, commits atomic for readers, multi-table
+"""Storage (REFERENCE §10, issue 17): safe paths, commits atomic for readers, multi-table
 commits as one unit, no silent shrink, sweeping of superseded and orphaned versions."""
 
 from __future__ import annotations

@@ -34,7 +34,7 @@ def build_learning_assets(source: str, stages: Stages) -> list:
               code_version=code_version(stages.features), kinds={"parquet"},
               ins={"ego_states": dg.AssetIn([source, "ego_states"]),
                    "tracks": dg.AssetIn([source, "tracks"])},
-              description="33-d state and 2-d action per frame (SPEC section 6), category "
+              description="33-d state and 2-d action per frame (REFERENCE §6), category "
                           "labels and the splits of both protocols.")
     def features_asset(context: dg.AssetExecutionContext, ego_states: pl.LazyFrame,
                        tracks: pl.LazyFrame) -> dg.Output:
@@ -80,7 +80,7 @@ def build_learning_assets(source: str, stages: Stages) -> list:
     @dg.asset(key=[source, "metric_table"], group_name=source, kinds={"parquet"},
               code_version="1", ins={"scores": dg.AssetIn([source, "scores"])},
               description="AUROC / AUPR of every score against every abnormal category "
-                          "(SPEC section 8), per protocol; also CSV, Markdown and ROC PNG.")
+                          "(REFERENCE §8), per protocol; also CSV, Markdown and ROC PNG.")
     def metric_table_asset(scores: pl.LazyFrame, dataset: Dataset) -> dg.Output:
         table = scores.collect()
         tables = []

@@ -51,7 +51,7 @@ def build_raw_logs(settings: Settings,
         key="raw_logs", partitions_def=categories, group_name="raw", kinds={"mcap"},
         code_version=raw_code_version(settings), pool="heavy",
         automation_condition=automation_condition,
-        description="One MCAP log per scenario (SPEC section 3). Default: the simulator writes "
+        description="One MCAP log per scenario (REFERENCE §3). Default: the simulator writes "
                     "the partition's scenarios; with R3_RAW set, a user's logs are observed.",
     )(raw_logs)
 

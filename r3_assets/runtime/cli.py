@@ -211,7 +211,7 @@ def _add_metrics(commands) -> None:
                          help="which chain's table: the R3 release or the MCAP logs. "
                               "Default: release")
     metrics.add_argument("--protocol", choices=["blocked", "paper", "published"], default=None,
-                         help="evaluation protocol (SPEC section 8): blocked (30 s blocks of "
+                         help="evaluation protocol (REFERENCE §8): blocked (30 s blocks of "
                               "expert scenarios held out) or paper (random 80/20 frames); "
                               "published: the authors' code re-implemented, on their split "
                               "(release only). Default: blocked and paper")

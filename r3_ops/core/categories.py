@@ -1,7 +1,7 @@
-"""Category keys: the partition scheme of SPEC section 9 and the eight evaluation categories.
+"""Category keys: the partition scheme of REFERENCE §9 and the eight evaluation categories.
 
 A scenario belongs to exactly one *partition key* ``location/road_type/hazards``; evaluation uses
-multi-label membership in the eight road x hazard *categories* of SPEC section 2.
+multi-label membership in the eight road x hazard *categories* of REFERENCE §2.
 
 Rules (deterministic, documented in docs/ARCHITECTURE.md):
 
@@ -30,7 +30,7 @@ HAZARDS: tuple[str, ...] = (
     "dangerous_overtaking",
     "near_collision",
 )
-"""Hazard flags in canonical order (SPEC section 2)."""
+"""Hazard flags in canonical order (REFERENCE §2)."""
 
 CATEGORIES: tuple[tuple[str, str], ...] = (
     ("straight", "unstable_driving"),
@@ -42,7 +42,7 @@ CATEGORIES: tuple[tuple[str, str], ...] = (
     ("crossroad", "failing_lane_keeping"),
     ("crossroad", "near_collision"),
 )
-"""The eight evaluation categories (road, hazard), SPEC section 2."""
+"""The eight evaluation categories (road, hazard), REFERENCE §2."""
 
 CATEGORY_NAMES: tuple[str, ...] = tuple(f"{road}_{hazard}" for road, hazard in CATEGORIES)
 """Column names of the category labels, e.g. ``straight_near_collision``."""

@@ -1,6 +1,6 @@
 """Features: per-frame 33-d state and 2-d action, splits for both protocols, multi-frame samples.
 
-SPEC sections 6 and 8. :func:`build_features` turns ``ego_states`` and ``tracks`` into the
+REFERENCE §6 and §8. :func:`build_features` turns ``ego_states`` and ``tracks`` into the
 ``features`` table, one row per frame; :func:`sample_arrays` cuts it into model inputs.
 
 State (columns ``s00 .. s32`` for the default five vehicles, float32):
@@ -28,7 +28,7 @@ alongside has a heading near 0 whatever its raw value.
 
 Action (``a0``, ``a1``): the ego's longitudinal acceleration (m/s^2) and yaw rate (rad/s).
 
-Splits (SPEC section 8; abnormal frames are always ``"test"`` and have ``block`` -1). Each expert
+Splits (REFERENCE §8; abnormal frames are always ``"test"`` and have ``block`` -1). Each expert
 scenario is split on its own (stratified by scenario), with ``numpy.random.default_rng([seed,
 protocol, crc32(scenario name)])`` (protocol 0 paper, 1 blocked), so a scenario's split does not
 depend on the other scenarios in the table: features built per partition equal the whole

@@ -1,4 +1,4 @@
-"""The metric table of SPEC section 8: AUROC and AUPR of every score for every abnormal category.
+"""The metric table of REFERENCE §8: AUROC and AUPR of every score for every abnormal category.
 
 Rows: one per score column of the scores table (``mdn_epistemic_5f`` -> score ``mdn_epistemic``,
 frames 5). Columns: ``score``, ``frames``, ``n_expert`` (negatives), then for each category of

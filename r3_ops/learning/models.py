@@ -1,4 +1,4 @@
-"""Anomaly models of SPEC section 7: MDN, VAE, a deep ensemble of MDNs, classical detectors.
+"""Anomaly models of REFERENCE §7: MDN, VAE, a deep ensemble of MDNs, classical detectors.
 
 For one protocol, :func:`train_models` trains every model on the expert training samples only:
 
@@ -25,7 +25,7 @@ constant dimension gets standard deviation 1) with statistics of the expert trai
 (``"expert_abnormal"``, as the public baseline did). The statistics are stored with the models and
 all scores are in normalised units.
 
-Published baseline options (``baseline=True``; SPEC section 7): MDN hidden ReLU with dropout 0.25,
+Published baseline options (``baseline=True``; REFERENCE §7): MDN hidden ReLU with dropout 0.25,
 standard deviations ``sig_max * sigmoid(.)`` with ``sig_max = 1`` instead of ``softplus(.) + 1e-3``,
 baseline scoring (see :mod:`r3_ops.learning.scores`), VAE trained on reconstruction only.
 
@@ -63,7 +63,7 @@ ACTION_DIM = 2
 """Action values: ego longitudinal acceleration and yaw rate."""
 
 INPUT_DIMS: dict[int, int] = {1: 33, 5: 5 * 33 + 4 * ACTION_DIM}
-"""Model input size per frames count (SPEC section 6)."""
+"""Model input size per frames count (REFERENCE §6)."""
 
 FRAMES: tuple[int, ...] = (1, 5)
 
@@ -75,7 +75,7 @@ _FORMAT = "r3-modelset-1"
 
 @dataclass(frozen=True)
 class TrainingConfig:
-    """Hyperparameters of every model and of training (SPEC section 7)."""
+    """Hyperparameters of every model and of training (REFERENCE §7)."""
 
     version: str = "2"
     """2: blocked-protocol training leaves out the guard frames next to test blocks
@@ -115,7 +115,7 @@ class TrainingConfig:
     isolation_forest_estimators: int = 100
     """Trees of the IsolationForest."""
     gradient_clip_norm: float | None = None
-    """Clip each step's gradient to this global L2 norm (None = no clipping, the SPEC's training).
+    """Clip each step's gradient to this global L2 norm (None = no clipping, REFERENCE §7's training).
     An option against the MDN's occasional negative log-likelihood spikes (tiny variances meeting
     an outlier target); not part of the published training."""
     threads: int | None = None

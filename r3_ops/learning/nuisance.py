@@ -38,7 +38,7 @@ LEAKAGE_ROW = "leakage AUROC (grouped CV)"
 """The ``<source>/nuisance_leakage`` table's row holding the leakage AUROC (every column)."""
 
 NO_OBJECT_DISTANCE_M = 100.0
-"""``nearest_m`` of a frame without objects: the simulator's ground-truth range (SPEC section 4's
+"""``nearest_m`` of a frame without objects: the simulator's ground-truth range (REFERENCE §4's
 100 m LiDAR range)."""
 
 

@@ -1,6 +1,6 @@
 """The ``published`` variant: the authors' public experiment code, re-implemented detail by detail.
 
-SPEC section 7 ("Published baseline details") and issue 14. The reference is
+REFERENCE §7 ("Published baseline details") and issue 14. The reference is
 jeongeun980906/R3-Driving-Dataset-Abnormal-Experiments at commit 923d0b2 (read, never copied);
 citations below name the file (and the line where the stored copy allowed it):
 

@@ -1,6 +1,6 @@
 """Anomaly scores per test frame: MDN uncertainties, VAE reconstruction, ensemble, fusion, classical.
 
-SPEC sections 7 and 8. Every score is "higher = more anomalous"; all are computed on inputs
+REFERENCE §7 and §8. Every score is "higher = more anomalous"; all are computed on inputs
 normalised with the statistics stored in the :class:`r3_ops.learning.models.ModelSet`.
 
 Score definitions (``D`` = 2 action dimensions, ``K`` mixture components, normalised action units):

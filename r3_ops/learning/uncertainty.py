@@ -1,6 +1,6 @@
 """Uncertainty and novelty formulas: MDN epistemic / aleatoric / pi-entropy, ensemble spread,
 reconstruction error, rank fusion. Arrays in, float64 arrays out; definitions in
-:mod:`r3_ops.learning.scores`' docstring (SPEC sections 7 and 8).
+:mod:`r3_ops.learning.scores`' docstring (REFERENCE §7 and §8).
 """
 
 from __future__ import annotations

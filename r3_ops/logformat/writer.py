@@ -1,4 +1,4 @@
-"""The raw-log format (SPEC section 3): one MCAP file per scenario, written by :class:`LogWriter`.
+"""The raw-log format (REFERENCE §3): one MCAP file per scenario, written by :class:`LogWriter`.
 
 ROS 2 profile, ``ros2msg`` schemas (full texts from :mod:`r3_ops.logformat.rosmsg`), CDR messages encoded
 with ``mcap-ros2-support``, zstd chunks, chunk, summary and data-section CRCs on. Every message's
@@ -150,7 +150,7 @@ def point_cloud2(points: np.ndarray, stamp_ns: int, frame_id: str) -> dict[str, 
 
 
 class LogWriter:
-    """One scenario's raw log (SPEC section 3); a context manager.
+    """One scenario's raw log (REFERENCE §3); a context manager.
 
     The file is written to a temporary name beside ``path`` (``.<name>.<pid>.partial``) and renamed
     into place when the ``with`` block ends without an exception; on an exception the temporary
@@ -272,7 +272,7 @@ class LogWriter:
         self._writer.add_message(channel_id=channel_id, log_time=int(stamp_ns),
                                  publish_time=int(stamp_ns), data=data)
 
-    # ----------------------------------------------------------------------------- SPEC topics
+    # ----------------------------------------------------------------------------- the contract's topics
     def tf_static(self, stamp_ns: int, extrinsics: Mapping[str, np.ndarray]) -> None:
         """``/tf_static``: sensor name -> 4x4 homogeneous transform ``base_link <- sensor frame``
         (maps sensor-frame points into ``base_link``; translation in m)."""

@@ -1,4 +1,4 @@
-"""Box fitting by gradient descent on SPEC section 5's loss (issue 4 step 5).
+"""Box fitting by gradient descent on REFERENCE §5's loss (issue 4 step 5).
 
 For a cluster's bird's-eye-view hull, the box (centre cx, cy, heading yaw, length l, width w)
 minimises

@@ -1,6 +1,6 @@
 """Euclidean clustering over a voxel grid, convex hulls per cluster, GJK hull merging.
 
-Issue 4 steps 2-4 (SPEC section 5, detection 1-3).
+Issue 4 steps 2-4 (REFERENCE §5, detection 1-3).
 
 **Exact Euclidean clustering.** The clusters are the connected components of the graph linking
 two points when their 3-D distance is at most ``tolerance_m`` (what

@@ -1,4 +1,4 @@
-"""Vehicle detection per frame: point clouds -> object lists (SPEC section 5, issue 4).
+"""Vehicle detection per frame: point clouds -> object lists (REFERENCE §5, issue 4).
 
 Pipeline, each step a function of its own module, its parameters one nested frozen config:
 

@@ -1,4 +1,4 @@
-"""Ground removal on a polar grid (SPEC section 5, issue 4 step 1).
+"""Ground removal on a polar grid (REFERENCE §5, issue 4 step 1).
 
 Method (a polar-grid, per-sector line-fit variant in the spirit of Himmelsbach et al. 2010):
 

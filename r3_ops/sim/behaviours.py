@@ -1,4 +1,4 @@
-"""Ego behaviours: the expert driver and every abnormal situation of SPEC section 4.
+"""Ego behaviours: the expert driver and every abnormal situation of REFERENCE §4.
 
 Each behaviour places the ego (and, for abnormal situations, the vehicles the situation needs) and
 then drives it step by step; the abnormal motion comes out of the simulated dynamics (late

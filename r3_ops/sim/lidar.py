@@ -1,6 +1,6 @@
 """VLP-16 Hi-Res ray caster: one full 360-degree sweep against a :class:`~r3_ops.sim.scene.Scene`.
 
-Model (SPEC section 4):
+Model (REFERENCE §4):
 
 - 16 lasers at the listed elevations, fired in that order (the order is the ``ring`` index), 2.304 us
   apart; ``azimuth_steps`` firing cycles per revolution at ``rate_hz``. The head spins clockwise seen

@@ -1,4 +1,4 @@
-"""Scale presets: which scenarios the simulator writes, with how many frames (SPEC sections 2, 4).
+"""Scale presets: which scenarios the simulator writes, with how many frames (REFERENCE §2, §4).
 
 ``paper`` reproduces the R3 light release's per-partition scenario and frame counts exactly;
 ``small`` keeps the proportions at about 1/20 of the frames (at least one scenario per partition);

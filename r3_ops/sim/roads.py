@@ -1,4 +1,4 @@
-"""Road networks of the simulator: FMTC-like test track, urban grid, highway (SPEC section 4).
+"""Road networks of the simulator: FMTC-like test track, urban grid, highway (REFERENCE §4).
 
 World frame: local metres, x east, y north, z up. A road network holds
 

@@ -1,4 +1,4 @@
-"""The simulator's driver: one MCAP raw log (SPEC section 3) plus a release-style summary per scenario.
+"""The simulator's driver: one MCAP raw log (REFERENCE §3) plus a release-style summary per scenario.
 
 Timing (all stamps from the scenario's start time): frame k at ``k / frame_rate_hz``; the three
 LiDARs sweep at 10 Hz with phase offsets ``lidar_phase_s`` (front-left defines the frame); INS fix,

@@ -1,4 +1,4 @@
-"""MCAP raw-log ingest (SPEC section 3, issue 3): one log -> per-frame point clouds and ego states.
+"""MCAP raw-log ingest (REFERENCE §3, issue 3): one log -> per-frame point clouds and ego states.
 
 A **frame** is one sweep of the front-left LiDAR; frames are numbered 1, 2, ... in stamp order.
 At each frame's time ``t`` (the sweep's header stamp):
@@ -108,7 +108,7 @@ STAT_KEYS: tuple[str, ...] = (
 
 @dataclass(frozen=True)
 class IngestConfig:
-    """Frame assembly parameters (SPEC section 3)."""
+    """Frame assembly parameters (REFERENCE §3)."""
 
     version: str = "1"
     """Bumped whenever the ingest's output for the same log changes."""

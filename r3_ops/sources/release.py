@@ -1,6 +1,6 @@
 """R3 light release importer: ``summary.json`` + per-frame JSON -> ``ego_states`` and ``tracks``.
 
-The release (SPEC section 2) is the ``dataset/`` folder of the public repository
+The release (REFERENCE §2) is the ``dataset/`` folder of the public repository
 ``rllab-snu/R3-Driving-Dataset``: ``expert/scenario_001..013`` and ``abnormal/scenario_001..369``,
 each with a ``summary.json`` and ``data/000001.json ...`` (one file per frame, 10 Hz, from 1).
 :func:`open_release` takes that folder, its parent, or a tar archive of it (``.tar.gz``).

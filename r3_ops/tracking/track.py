@@ -1,7 +1,7 @@
-"""Tracking (SPEC section 5): detected boxes per frame -> tracked vehicles with motion over ground.
+"""Tracking (REFERENCE §5): detected boxes per frame -> tracked vehicles with motion over ground.
 
 One extended Kalman filter per object, batched over all tracks of a frame (numba kernels). The
-state has the nine quantities of SPEC section 5::
+state has the nine quantities of REFERENCE §5::
 
     0 x      m      object box centre, current ego frame (base_link, x forward, y left)
     1 y      m
