@@ -25,25 +25,35 @@ LEAKAGE_LOCATION = "fmtc"
 LEAKAGE_ROW = nuisance.LEAKAGE_ROW
 
 
+def build_features_asset(source: str, name: str, config: features.FeatureConfig,
+                         description: str) -> dg.AssetsDefinition:
+    """``<source>/<name>``: features of one partition's ego states and tracks with ``config``."""
+
+    @dg.asset(key=[source, name], partitions_def=categories, group_name=source,
+              code_version=code_version(config), kinds={"parquet"},
+              ins={"ego_states": dg.AssetIn([source, "ego_states"]),
+                   "tracks": dg.AssetIn([source, "tracks"])},
+              description=description)
+    def features_asset(context: dg.AssetExecutionContext, ego_states: pl.LazyFrame,
+                       tracks: pl.LazyFrame) -> dg.Output:
+        ego = ego_states.collect()
+        keys = {scenario: context.partition_key for scenario in ego["scenario"].unique().to_list()}
+        table = features.build_features(ego, tracks.collect(), keys, config)
+        return dg.Output(table, metadata=describe(
+            table, parameters=dg.MetadataValue.json(parameters(config))))
+
+    return features_asset
+
+
 def build_learning_assets(source: str, stages: Stages) -> list:
     """``<source>/features`` (partitioned), ``<source>/models``, ``<source>/scores`` and
     ``<source>/metric_table`` (over all partitions)."""
     training = stages.training
 
-    @dg.asset(key=[source, "features"], partitions_def=categories, group_name=source,
-              code_version=code_version(stages.features), kinds={"parquet"},
-              ins={"ego_states": dg.AssetIn([source, "ego_states"]),
-                   "tracks": dg.AssetIn([source, "tracks"])},
-              description="33-d state and 2-d action per frame (REFERENCE §6), category "
-                          "labels and the splits of both protocols.")
-    def features_asset(context: dg.AssetExecutionContext, ego_states: pl.LazyFrame,
-                       tracks: pl.LazyFrame) -> dg.Output:
-        ego = ego_states.collect()
-        objects = tracks.collect()
-        keys = {name: context.partition_key for name in ego["scenario"].unique().to_list()}
-        table = features.build_features(ego, objects, keys, stages.features)
-        return dg.Output(table, metadata=describe(
-            table, parameters=dg.MetadataValue.json(parameters(stages.features))))
+    features_asset = build_features_asset(
+        source, "features", stages.features,
+        "33-d state and 2-d action per frame (REFERENCE §6), category labels and the splits of "
+        "both protocols.")
 
     @dg.asset(key=[source, "models"], group_name=source, io_manager_key="artefact_io_manager",
               code_version=code_version(training), kinds={"pytorch"}, pool="heavy",

@@ -13,11 +13,10 @@ from pathlib import Path
 import dagster as dg
 import polars as pl
 
+from r3_assets.assets.learning_chain import build_features_asset
 from r3_assets.metadata import describe, image, markdown_table
-from r3_assets.partitions import categories
 from r3_assets.resources import Dataset
 from r3_assets.versions import code_version, parameters
-from r3_ops.learning import features
 from r3_ops.learning import metrics
 from r3_ops.learning import paper_report
 from r3_ops.learning import plots
@@ -33,20 +32,10 @@ def build_published_assets(source: str, config: published.PublishedConfig,
 def _learning_assets(source: str, config: published.PublishedConfig) -> list:
     """``<source>/published_features``, ``published_models``, ``published_scores``."""
 
-    @dg.asset(key=[source, "published_features"], partitions_def=categories, group_name=source,
-              code_version=code_version(published.FEATURES), kinds={"parquet"},
-              ins={"ego_states": dg.AssetIn([source, "ego_states"]),
-                   "tracks": dg.AssetIn([source, "tracks"])},
-              description="Features as the authors' loader reads them: objects in list order, "
-                          "zero dummies, raw headings.")
-    def published_features(context: dg.AssetExecutionContext, ego_states: pl.LazyFrame,
-                           tracks: pl.LazyFrame) -> dg.Output:
-        ego = ego_states.collect()
-        objects = tracks.collect()
-        keys = {name: context.partition_key for name in ego["scenario"].unique().to_list()}
-        table = features.build_features(ego, objects, keys, published.FEATURES)
-        return dg.Output(table, metadata=describe(
-            table, parameters=dg.MetadataValue.json(parameters(published.FEATURES))))
+    published_features = build_features_asset(
+        source, "published_features", published.FEATURES,
+        "Features as the authors' loader reads them: objects in list order, zero dummies, raw "
+        "headings.")
 
     @dg.asset(key=[source, "published_models"], group_name=source,
               io_manager_key="artefact_io_manager", code_version=code_version(config),

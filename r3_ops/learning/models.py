@@ -249,7 +249,7 @@ class VariationalAutoEncoder(nn.Module):
 
 
 @contextlib.contextmanager
-def _torch_settings(threads: int | None) -> Iterator[None]:
+def torch_settings(threads: int | None) -> Iterator[None]:
     """Deterministic algorithms (and a thread count) for the duration of a block."""
     deterministic = torch.are_deterministic_algorithms_enabled()
     previous_threads = torch.get_num_threads()
@@ -299,7 +299,7 @@ def train_network(kind: str, n_frames: int, inputs: np.ndarray, targets: np.ndar
     if inputs.shape[1] != INPUT_DIMS[n_frames]:
         raise ValueError(f"{name}: inputs have {inputs.shape[1]} columns; expected {INPUT_DIMS[n_frames]}")
     seed = _seed(kind, n_frames, config)
-    with _torch_settings(config.threads):
+    with torch_settings(config.threads):
         torch.manual_seed(seed)
         network = _network(kind, n_frames, config)
         members = network.head.weight.shape[0] if isinstance(network, MixtureDensityNetwork) else 1
@@ -374,7 +374,7 @@ class ModelSet:
         vae = self.networks[f"vae_{n_frames}f"]
         ensemble = self.networks[f"ensemble_{n_frames}f"]
         parts: dict[str, list[np.ndarray]] = {}
-        with _torch_settings(self.config.threads), torch.no_grad():
+        with torch_settings(self.config.threads), torch.no_grad():
             for start in range(0, len(x), self.config.score_batch):
                 chunk = torch.from_numpy(x[start:start + self.config.score_batch])
                 pi, mu, variance = (t[0].double().numpy() for t in mdn(chunk.unsqueeze(0)))

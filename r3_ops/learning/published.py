@@ -69,13 +69,12 @@ here); they are not bit-identical to the authors' CUDA runs (different generator
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import io
 import json
 import math
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -85,6 +84,7 @@ from torch import nn
 
 from r3_ops.core.categories import CATEGORY_NAMES
 from r3_ops.learning.features import FeatureConfig
+from r3_ops.learning.models import torch_settings
 
 __all__ = ["PublishedConfig", "FEATURES", "Windows", "windows", "mixture_uncertainties",
            "reconstruction_score", "train_published", "PublishedModels", "score_published",
@@ -351,21 +351,6 @@ class PublishedVAE(nn.Module):
         return self.decoder(mean + eps * torch.exp(log_var / 2))
 
 
-@contextlib.contextmanager
-def _torch_settings(threads: int | None) -> Iterator[None]:
-    deterministic = torch.are_deterministic_algorithms_enabled()
-    previous = torch.get_num_threads()
-    torch.use_deterministic_algorithms(True)
-    if threads is not None:
-        torch.set_num_threads(threads)
-    try:
-        yield
-    finally:
-        torch.use_deterministic_algorithms(deterministic)
-        if threads is not None:
-            torch.set_num_threads(previous)
-
-
 def _seed(kind: str, n_frames: int, config: PublishedConfig) -> int:
     return config.seed * 1000 + _SEED_OFFSETS[kind] + n_frames
 
@@ -383,7 +368,7 @@ def train_network(kind: str, n_frames: int, x: np.ndarray, y: np.ndarray,
     """One published network (``mdn`` or ``vae``) on normalised training samples in their fixed
     order; returns it in eval mode and the mean minibatch loss per epoch."""
     seed = _seed(kind, n_frames, config)
-    with _torch_settings(config.threads):
+    with torch_settings(config.threads):
         torch.manual_seed(seed)            # initialisation and dropout masks
         network = _network(kind, n_frames, x.shape[1], config)
         optimiser = torch.optim.Adam(network.parameters(), lr=config.learning_rate,
@@ -538,7 +523,7 @@ def score_published(models: PublishedModels, features: pl.DataFrame) -> pl.DataF
         stats = models.normalisation[n_frames]
         x = _normalise(samples.inputs[rows], stats["input_mean"], stats["input_std"])
         mdn, vae = models.networks[f"mdn_{n_frames}f"], models.networks[f"vae_{n_frames}f"]
-        with _torch_settings(config.threads), torch.no_grad():
+        with torch_settings(config.threads), torch.no_grad():
             tensor = torch.from_numpy(x)
             pi, mu, sigma = (t.double().numpy() for t in mdn(tensor))
             result = mixture_uncertainties(pi, mu, sigma, config)

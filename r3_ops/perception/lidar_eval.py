@@ -37,22 +37,15 @@ import polars as pl
 from scipy.optimize import linear_sum_assignment
 
 from r3_ops.perception.detect import DEFAULT, DetectionConfig, detect_frame, rig_config
-from r3_ops.perception.detection_quality import COUNT_COLUMNS, bev_iou, box_polygons, summarize_quality
+from r3_ops.perception.detection_quality import COUNT_COLUMNS, QualityConfig, bev_iou, box_polygons, summarize_quality
 from r3_ops.perception.rigs import Rig, rig_for_source
 
 LABEL_COLUMNS = ("category", "cx", "cy", "cz", "length", "width", "height", "yaw")
 
 
-@dataclass(frozen=True)
-class EvaluationConfig:
-    """How detections on recorded sweeps are scored (module docstring)."""
-
-    range_bins_m: tuple[float, ...] = (0.0, 15.0, 30.0, 50.0)
-    iou_threshold: float = 0.5
-    centre_threshold_m: float = 2.0
-    min_returns: int = 20
-    box_margin_m: float = 0.1
-    clearance_m: float = 0.2
+EVALUATION = QualityConfig(centre_threshold_m=2.0)
+"""How detections on recorded sweeps are scored (module docstring): the simulator's detection
+quality rules, with a match allowed up to 2 m between centres (real labels are drawn by hand)."""
 
 
 class Sweep(NamedTuple):
@@ -202,7 +195,7 @@ def _match(score: np.ndarray, ok: np.ndarray, maximise: bool) -> tuple[np.ndarra
 
 
 def score_sweep(objects: dict[str, np.ndarray], labels: pl.DataFrame, returns: np.ndarray,
-                vehicle: np.ndarray, config: EvaluationConfig, labelled_half_fov_deg: float = 180.0
+                vehicle: np.ndarray, config: QualityConfig, labelled_half_fov_deg: float = 180.0
                 ) -> tuple[dict[str, np.ndarray], list[tuple[str, int, str]]]:
     """Counts (matching -> (bins, COUNT_COLUMNS) array) and false positives (matching, bin,
     category) of one sweep's detections against its labels (detections outside the labelled
@@ -273,7 +266,7 @@ def _point(x: float, y: float):
 
 def evaluate_source(folder: str | Path, rig: Rig | None = None,
                     detection: DetectionConfig = DEFAULT,
-                    config: EvaluationConfig = EvaluationConfig()) -> SourceResult:
+                    config: QualityConfig = EVALUATION) -> SourceResult:
     """Run the detector with ``rig`` (default: the shipped rig of the source) on every sweep of a
     source and score it (module docstring)."""
     folder = Path(folder)
@@ -408,7 +401,7 @@ def bev_png(sweep: Sweep, objects: dict[str, np.ndarray], vehicle_categories: tu
 
 def evaluate(folder: str | Path, out: str | Path | None = None, rig: Rig | None = None,
              detection: DetectionConfig = DEFAULT,
-             config: EvaluationConfig = EvaluationConfig()) -> list[SourceResult]:
+             config: QualityConfig = EVALUATION) -> list[SourceResult]:
     """Evaluate every source under ``folder`` (or ``folder`` itself); with ``out``, write a
     bird's-eye-view PNG per sweep there (``<source>_<frame>.png``) and ``summary.csv``."""
     results = [evaluate_source(source, rig, detection, config) for source in sources_in(folder)]
@@ -424,6 +417,6 @@ def evaluate(folder: str | Path, out: str | Path | None = None, rig: Rig | None 
     return results
 
 
-__all__ = ["EvaluationConfig", "Sweep", "SourceResult", "read_source", "sources_in",
+__all__ = ["EVALUATION", "Sweep", "SourceResult", "read_source", "sources_in",
            "evaluate_source", "evaluate", "summary", "false_positive_table", "format_summary",
            "bev_png", "returns_in_labels", "score_sweep"]
