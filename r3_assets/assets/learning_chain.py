@@ -13,6 +13,7 @@ from r3_assets.versions import code_version, parameters
 from r3_ops.learning import features
 from r3_ops.learning import metrics
 from r3_ops.learning import models
+from r3_ops.learning.models import unpack_model_sets
 from r3_ops.learning import nuisance
 from r3_ops.learning import plots
 from r3_ops.learning import scores
@@ -81,7 +82,7 @@ def build_learning_assets(source: str, stages: Stages) -> list:
               description="Anomaly scores of every test frame, per protocol.")
     def scores_asset(models: bytes, features: pl.LazyFrame) -> dg.Output:
         table = features.collect()
-        sets = models.unpack_model_sets(models)
+        sets = unpack_model_sets(models)
         frames = [scores.score_frames(sets[p], table, p).with_columns(protocol=pl.lit(p))
                   for p in PROTOCOLS]
         result = pl.concat(frames, how="diagonal_relaxed")
