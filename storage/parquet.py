@@ -486,6 +486,10 @@ def write_bytes_atomic(root: DataRoot, path: str, payload: bytes) -> None:
         raise
 
 
+def _exists(fs: pafs.FileSystem, path: str) -> bool:
+    return fs.get_file_info(path).type != pafs.FileType.NotFound
+
+
 def read_bytes(root: DataRoot, path: str) -> bytes:
     """A whole file's bytes (``FileNotFoundError`` naming the path when absent)."""
     fs = root.filesystem

@@ -229,14 +229,15 @@ def test_stale_rebuild_after_a_tracker_change_reruns_tracks_and_downstream_only(
 def test_nuisance_leakage_table_counts_the_fmtc_tracks(tiny_pipeline):
     """logs/nuisance_leakage: objects per frame of each class equal the FMTC tracks per frame, and
     the leakage row is NaN in tiny (one FMTC expert scenario: no grouped cross-validation)."""
-    from r3_assets.assets.learning_chain import LEAKAGE_ROW
+    from r3_ops.learning.nuisance import LEAKAGE_ROW
 
     root = tiny_pipeline["root"]
     table = pl.read_parquet(root / "logs/nuisance_leakage.parquet")
-    features = pl.scan_parquet(root / "logs/features", hive_partitioning=True).select(
+    data = DataRoot(str(root))
+    features = scan_table(data, "logs", "features").select(
         "scenario", "frame", "partition_key", "is_expert").collect()
     fmtc = features.filter(pl.col("partition_key").str.starts_with("fmtc/"))
-    tracks = pl.scan_parquet(root / "logs/tracks", hive_partitioning=True).select("scenario", "frame").collect()
+    tracks = scan_table(data, "logs", "tracks").select("scenario", "frame").collect()
     for expert, column in ((True, "logs expert"), (False, "logs abnormal")):
         frames = fmtc.filter(pl.col("is_expert") == expert).select("scenario", "frame")
         objects = tracks.join(frames, on=["scenario", "frame"]).height

@@ -70,9 +70,9 @@ def test_published_reconstruction_score_equals_the_golden_file(golden) -> None:
 
 def test_published_scoring_differs_from_the_projects_own_definitions(golden) -> None:
     # the project's plain scores (variance = sigma^2, no flattening, summed dims) disagree
-    from r3_ops.learning import scores
+    from r3_ops.learning import uncertainty
 
-    own = scores.mixture_scores(golden["pi"], golden["mu"], golden["sigma"] ** 2)
+    own = uncertainty.mixture_scores(golden["pi"], golden["mu"], golden["sigma"] ** 2)
     assert not np.allclose(own["mdn_aleatoric"], golden["aleatoric"], rtol=1e-3)
     assert not np.allclose(own["mdn_epistemic"], golden["epistemic"], rtol=1e-3)
 

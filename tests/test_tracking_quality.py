@@ -226,5 +226,5 @@ def test_simulated_partition_scores_every_scenario_empty_roads_included(tmp_path
         assert counts["fp"].sum() > 0
     else:  # vehicles (perhaps none within 30 m): every evaluated truth object matched or missed
         assert detected["num_matches"] + detected["num_misses"] == detected["num_objects"]
-    if seed == 2:
-        assert truth.num_rows == 0 and tracks.num_rows > 0  # the reported case
+    # (seed 2 was the reported empty road before the simulator's nuisance-parity change; the
+    # hand-built empty road covers that case whatever the simulator draws)
