@@ -24,6 +24,8 @@ PHASE_NS = {"front_left": 0, "front_right": 33_000_000, "rear": 66_000_000}
 INS_NS = 20_000_000
 INS_PHASE_NS = 7_000_000  # INS samples fall between frame times, so frames are interpolated
 LANE_NS = 66_666_667
+RAW = IngestConfig(motion_compensation=False)
+"""Tests of decoding and extrinsics compare points as written: without motion compensation."""
 
 
 def extrinsic(yaw: float, roll: float, x: float, y: float, z: float) -> np.ndarray:
@@ -186,7 +188,7 @@ def frame_points(points: pa.Table, frame: int, sensor: int) -> np.ndarray:
 # ------------------------------------------------------------------------------- frame assembly
 def test_points_are_nearest_sweeps_transformed_with_the_logs_tf_static(good_log):
     path, written = good_log
-    points, ego, _, stats = read_log(path)
+    points, ego, _, stats = read_log(path, RAW)
     assert points.schema == POINT_CLOUDS
     assert stats["frames"] == 6 and ego.num_rows == 6
     assert set(points["scenario"].to_pylist()) == {SUMMARY["data_name"]}
@@ -328,7 +330,7 @@ def test_point_cloud2_with_any_declared_layout_is_decoded(tmp_path):
 
     path = tmp_path / "layout.mcap"
     written = write_log(path, frames=3, points=40, cloud=cloud)
-    points, _, _, stats = read_log(path)
+    points, _, _, stats = read_log(path, RAW)
     for frame in (1, 2, 3):
         for index, sensor in enumerate(SENSORS):
             expected = nearest_sweep(written, sensor, frame_time(frame))
@@ -367,7 +369,7 @@ def test_foxglove_point_cloud_is_decoded_with_its_pose(tmp_path):
 
     path = tmp_path / "foxglove.mcap"
     written = write_log(path, frames=3, points=30, cloud=cloud)
-    points, ego, _, _ = read_log(path)
+    points, ego, _, _ = read_log(path, RAW)
     assert ego["complete"].to_pylist() == [True] * 3
     for frame in (1, 2, 3):
         for index, sensor in enumerate(SENSORS):
@@ -470,7 +472,7 @@ def test_nonfinite_points_are_dropped_and_counted(tmp_path):
     bad["intensity"][40] = np.nan
     path = tmp_path / "nan.mcap"
     written = write_log(path, points=50, override={("front_left", 2): bad})
-    points, _, _, stats = read_log(path)
+    points, _, _, stats = read_log(path, RAW)
     assert stats["dropped_nonfinite_points"] == 5
     finite = np.ones(50, bool)
     finite[[3, 10, 20, 30, 40]] = False
@@ -489,7 +491,7 @@ def test_messages_written_out_of_order_are_ingested_in_time_order(tmp_path):
 
     path = tmp_path / "swapped.mcap"
     written = write_log(path, points=15, edit=swap)
-    points, ego, _, stats = read_log(path)
+    points, ego, _, stats = read_log(path, RAW)
     assert stats["frames"] == 6 and stats["out_of_order_messages"] == 0
     assert ego["time_s"].to_numpy() == pytest.approx(np.arange(6) * 0.1)
     for frame in range(1, 7):
@@ -513,7 +515,7 @@ def test_duplicated_and_backward_stamps_are_dropped_and_counted(tmp_path):
 
     path = tmp_path / "dup.mcap"
     written = write_log(path, points=15, extra=extra)
-    points, _, _, stats = read_log(path)
+    points, _, _, stats = read_log(path, RAW)
     assert stats["frames"] == 6
     assert stats["duplicate_messages"] == 1 and stats["out_of_order_messages"] == 1
     np.testing.assert_allclose(frame_points(points, 2, 0)[0],

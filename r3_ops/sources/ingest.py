@@ -11,11 +11,31 @@ At each frame's time ``t`` (the sweep's header stamp):
   ``max_ins_gap_s`` apart, the nearest sample is held and the frame is incomplete;
 - the lane models and the decision are the latest message stamped at or before ``t``;
 - points are transformed into ``base_link`` with the extrinsics from ``/tf_static`` (composed
-  along the frame tree when needed; never hard-coded).
+  along the frame tree when needed; never hard-coded);
+- with ``motion_compensation`` (the default), every point is then moved from its capture time to
+  the frame time (issue 12; see *Motion compensation* below).
+
+Motion compensation. A LiDAR sweep takes 100 ms and the three sweeps of a frame start up to
+``max_sensor_offset_s`` apart, so at 25 m/s the ego moves metres while a frame is captured. A
+point's capture time is its sweep's header stamp plus its ``time`` field (s since the stamp) when
+the cloud carries one, else the stamp itself (counted in ``sweeps_without_point_time``). The model
+is planar rigid motion of ``base_link``: the speed (``/ins/odom`` ``twist.linear.x``, along
+base_link x; lateral speed, pitch and roll are ignored) and the heading (``/ins/imu``
+orientation, unwrapped) are interpolated linearly between INS samples (i.e. constant
+acceleration and constant yaw rate between samples; held beyond the first / last sample), and
+integrated on a 1 ms grid (midpoint rule) into the ego's planar pose over the frame's capture
+interval. Each point's ``x``, ``y`` in ``base_link`` at its capture time is mapped to
+``base_link`` at the frame time by the relative pose (``z`` unchanged). This assumes the world
+is static: a vehicle that moves itself still appears where it was when it was seen (its own
+motion between its capture and the frame time is not undone). The INS samples from
+``max_sensor_offset_s`` before a frame until the stream has moved ``max_message_delay_s`` past
+it are buffered, so ``max_message_delay_s`` must exceed ``max_sensor_offset_s`` plus
+``sweep_duration_s``. Points moved are counted in ``compensated_points``.
 
 Point clouds may be ``sensor_msgs/msg/PointCloud2`` with any field layout, point step, row step
 and endianness the message declares (fields ``x``, ``y``, ``z`` required, any numeric type;
-``intensity`` and ``ring`` optional, 0 when absent), or ``foxglove.PointCloud`` (protobuf; its
+``intensity`` and ``ring`` optional, 0 when absent; ``time`` optional, any numeric type, s since
+the header stamp), or ``foxglove.PointCloud`` (protobuf; its
 ``pose`` is applied before the extrinsics). Any other schema on a LiDAR topic is an error.
 
 The log is read in one streaming pass in log-time order; a frame is assembled once the stream has
@@ -96,13 +116,19 @@ FOXGLOVE_TYPES: dict[int, str] = {1: "u1", 2: "i1", 3: "u2", 4: "i2", 5: "u4", 6
 
 INTENSITY_NAMES = ("intensity", "i", "reflectivity")
 RING_NAMES = ("ring", "laser_id", "channel")
+TIME_NAME = "time"
+"""The per-point capture time field, s since the cloud's stamp (Velodyne driver convention)."""
+
+_GRID_NS = 1_000_000
+"""Step of the ego-motion integration grid, ns (1 ms: at 25 m/s and 1 rad/s the midpoint rule's
+position error over 150 ms is far below a millimetre)."""
 
 STAT_KEYS: tuple[str, ...] = (
     "frames", "points", "incomplete_frames", "dropped_nonfinite_points", "empty_sweeps",
     "duplicate_messages", "out_of_order_messages", "frames_without_front_right",
     "frames_without_rear", "frames_without_lanes", "frames_without_ins", "unused_sweeps",
     "ground_truth_objects", "unmatched_ground_truth", "messages", "bytes",
-    "frames_with_nonfinite_ins",
+    "frames_with_nonfinite_ins", "compensated_points", "sweeps_without_point_time",
 )
 
 
@@ -110,7 +136,7 @@ STAT_KEYS: tuple[str, ...] = (
 class IngestConfig:
     """Frame assembly parameters (SPEC section 3)."""
 
-    version: str = "1"
+    version: str = "2"
     """Bumped whenever the ingest's output for the same log changes."""
     max_sensor_offset_s: float = 0.05
     """s; largest |stamp difference| between a frame's front-left sweep and the front-right /
@@ -122,11 +148,23 @@ class IngestConfig:
     """s; how far past a frame's time the stream must have moved (in log time) before the frame
     is assembled, i.e. the longest header-stamp-to-log-time delay a message may have and still be
     used. Bounds the buffered frames to about ``10 Hz x (offset + delay)``."""
+    motion_compensation: bool = True
+    """Move every point from its capture time to the frame time with the INS (module docs)."""
+    sweep_duration_s: float = 0.1
+    """s; longest capture span of one sweep (a VLP-16 turns once in 100 ms at 10 Hz): with
+    compensation the INS must be buffered until ``max_sensor_offset_s + sweep_duration_s`` after
+    the frame time."""
 
     def __post_init__(self) -> None:
-        for name in ("max_sensor_offset_s", "max_ins_gap_s", "max_message_delay_s"):
+        for name in ("max_sensor_offset_s", "max_ins_gap_s", "max_message_delay_s",
+                     "sweep_duration_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"IngestConfig.{name} must be > 0, got {getattr(self, name)}")
+        span = self.max_sensor_offset_s + self.sweep_duration_s
+        if self.motion_compensation and self.max_message_delay_s <= span:
+            raise ValueError(f"IngestConfig.max_message_delay_s ({self.max_message_delay_s} s) "
+                             f"must exceed max_sensor_offset_s + sweep_duration_s ({span} s) for "
+                             f"motion compensation (the INS up to the last point's time)")
 
 
 class Sweep(NamedTuple):
@@ -138,6 +176,7 @@ class Sweep(NamedTuple):
     z: np.ndarray
     intensity: np.ndarray  # (n,) float32
     ring: np.ndarray       # (n,) uint16
+    time: np.ndarray | None = None  # (n,) float32 s since stamp_ns; None: no per-point time
 
 
 class Cloud(NamedTuple):
@@ -152,6 +191,7 @@ class Cloud(NamedTuple):
     intensity: np.ndarray  # (n,), zeros when the cloud has no intensity field
     ring: np.ndarray       # (n,), zeros when the cloud has no ring field
     pose: np.ndarray | None  # 4x4 cloud origin in frame_id (foxglove.PointCloud), else None
+    time: np.ndarray | None = None  # (n,) float32 s since stamp_ns, None without a time field
 
 
 def _signature(coordinate: Any) -> Any:
@@ -163,15 +203,17 @@ def _signature(coordinate: Any) -> Any:
 
     out32 = t.Array(t.float32, 1, "C")
     return t.int64(read(coordinate), read(coordinate), read(coordinate), read(t.float32),
-                   read(t.uint16), t.Array(t.float64, 2, "C", readonly=True), out32, out32,
-                   out32, out32, t.Array(t.uint16, 1, "C"))
+                   read(t.uint16), read(t.float32), t.Array(t.float64, 2, "C", readonly=True),
+                   out32, out32, out32, out32, t.Array(t.uint16, 1, "C"), out32)
 
 
 @numba.njit([_signature(numba.types.float32), _signature(numba.types.float64)], cache=True,
             nogil=True)
-def _transform_finite(x, y, z, intensity, ring, m, out_x, out_y, out_z, out_i, out_r):  # noqa: PLR0913
+def _transform_finite(x, y, z, intensity, ring, time, m, out_x, out_y, out_z, out_i, out_r,  # noqa: PLR0913
+                      out_t):
     """Transform points with the 4x4 ``m`` (float64 arithmetic, float32 results), keeping only
-    points whose coordinates and intensity are finite; returns how many were kept."""
+    points whose coordinates and intensity are finite (with their ring and time); returns how
+    many were kept."""
     kept = 0
     for k in range(x.shape[0]):
         px, py, pz = np.float64(x[k]), np.float64(y[k]), np.float64(z[k])
@@ -185,6 +227,7 @@ def _transform_finite(x, y, z, intensity, ring, m, out_x, out_y, out_z, out_i, o
             out_z[kept] = qz
             out_i[kept] = qi
             out_r[kept] = np.uint16(ring[k])
+            out_t[kept] = time[k]
             kept += 1
     return kept
 
@@ -256,6 +299,8 @@ def _assemble(where: str, frame_id: str, stamp_ns: int, available: dict[str, tup
         wanted["intensity"] = available[intensity_name]
     if ring_name:
         wanted["ring"] = available[ring_name]
+    if TIME_NAME in available:
+        wanted["time"] = available[TIME_NAME]
     views = _fields(data, n_rows, n_cols, row_step, point_step, wanted, byteorder, where)
     if byteorder != _NATIVE:
         views = {name: view.astype(view.dtype.newbyteorder("=")) for name, view in views.items()}
@@ -264,7 +309,8 @@ def _assemble(where: str, frame_id: str, stamp_ns: int, available: dict[str, tup
     xyz = [_readonly(views[a], coordinate) for a in "xyz"]
     intensity = _readonly(views["intensity"] if intensity_name else np.zeros(n), np.float32)
     ring = _readonly(views["ring"] if ring_name else np.zeros(n), np.uint16)
-    return Cloud(frame_id, stamp_ns, *xyz, intensity, ring, pose)
+    time = _readonly(views["time"], np.float32) if "time" in views else None
+    return Cloud(frame_id, stamp_ns, *xyz, intensity, ring, pose, time)
 
 
 def _readonly(view: np.ndarray, dtype: Any) -> np.ndarray:
@@ -426,6 +472,51 @@ def _prune_keep_last_before(samples: deque, threshold: int) -> None:
         samples.popleft()
 
 
+def _ins_series(samples: deque, column: int) -> tuple[np.ndarray, np.ndarray]:
+    """Stamps (ns, int64) and one value column (float64) of buffered INS samples."""
+    stamps = np.fromiter((stamp for stamp, _ in samples), np.int64, len(samples))
+    values = np.fromiter((v[column] for _, v in samples), np.float64, len(samples))
+    return stamps, values
+
+
+def planar_motion(t_ns: np.ndarray, t_ref_ns: int, heading: tuple[np.ndarray, np.ndarray],
+                  speed: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, ...]:
+    """The planar pose of ``base_link`` at times ``t_ns`` in ``base_link`` at ``t_ref_ns``:
+    ``(x, y, yaw)`` arrays (m, m, rad ccw), from INS ``heading`` (stamps ns, rad cw from north)
+    and ``speed`` (stamps ns, m/s) samples, both interpolated linearly (the heading unwrapped;
+    held beyond the samples) and integrated on a :data:`_GRID_NS` grid (module docs)."""
+    lo, hi = min(int(t_ns.min()), t_ref_ns), max(int(t_ns.max()), t_ref_ns)
+    grid = (np.linspace(lo, hi, (hi - lo) // _GRID_NS + 2) - t_ref_ns) / 1e9  # s from t_ref
+    yaw = -np.interp(grid, (heading[0] - t_ref_ns) / 1e9, np.unwrap(heading[1]))
+    v = np.interp(grid, (speed[0] - t_ref_ns) / 1e9, speed[1])
+    yaw_mid, v_mid, dt = (yaw[1:] + yaw[:-1]) / 2, (v[1:] + v[:-1]) / 2, np.diff(grid)
+    gx = np.concatenate([[0.0], np.cumsum(v_mid * np.cos(yaw_mid) * dt)])
+    gy = np.concatenate([[0.0], np.cumsum(v_mid * np.sin(yaw_mid) * dt)])
+    t = (t_ns - t_ref_ns) / 1e9
+    ref = [np.interp(0.0, grid, g) for g in (gx, gy, yaw)]
+    dx, dy = np.interp(t, grid, gx) - ref[0], np.interp(t, grid, gy) - ref[1]
+    c, s = math.cos(ref[2]), math.sin(ref[2])
+    return c * dx + s * dy, -s * dx + c * dy, np.interp(t, grid, yaw) - ref[2]
+
+
+def compensate_sweep(sweep: Sweep, t_ref_ns: int, heading: tuple[np.ndarray, np.ndarray],
+                     speed: tuple[np.ndarray, np.ndarray]) -> Sweep:
+    """``sweep`` with every point moved from its capture time (stamp + ``time``, or the stamp
+    without a time field; a non-finite time counts as 0) to ``base_link`` at ``t_ref_ns``."""
+    if sweep.time is None:
+        t_ns = np.array([sweep.stamp_ns], np.int64)
+    else:
+        offset = np.where(np.isfinite(sweep.time), sweep.time, 0.0).astype(np.float64)
+        t_ns = sweep.stamp_ns + np.round(offset * 1e9).astype(np.int64)
+    if len(t_ns) == 0:
+        return sweep
+    tx, ty, yaw = planar_motion(t_ns, t_ref_ns, heading, speed)
+    c, s = np.cos(yaw), np.sin(yaw)
+    x, y = sweep.x.astype(np.float64), sweep.y.astype(np.float64)
+    return sweep._replace(x=(tx + c * x - s * y).astype(np.float32),
+                          y=(ty + s * x + c * y).astype(np.float32))
+
+
 def _string_column(value: str, n: int) -> pa.Array:
     encoded = value.encode()
     offsets = np.arange(n + 1, dtype=np.int32) * len(encoded)
@@ -460,6 +551,7 @@ class FrameAssembler:
         self._offset_ns = round(config.max_sensor_offset_s * 1e9)
         self._delay_ns = round(config.max_message_delay_s * 1e9)
         self._gap_ns = round(config.max_ins_gap_s * 1e9)
+        self._compensate = config.motion_compensation
         self._reference_topic = LIDAR_TOPICS[SENSORS[0]]
         self._other_topics = [LIDAR_TOPICS[s] for s in SENSORS[1:]]
         self._pending: deque[Sweep] = deque()
@@ -561,7 +653,10 @@ class FrameAssembler:
                 if (topic, buffer[0].stamp_ns) not in self._used:
                     self.stats["unused_sweeps"] += 1
                 self._used.discard((topic, buffer.popleft().stamp_ns))
-        for buffer in (*self._ins.values(), self._lanes, self._decisions):
+        ins_horizon = h - self._offset_ns if self._compensate else h  # sweeps start before h
+        for buffer in self._ins.values():
+            _prune_keep_last_before(buffer, ins_horizon)
+        for buffer in (self._lanes, self._decisions):
             _prune_keep_last_before(buffer, h)
         while self._truth and self._truth[0][0] < h - self._offset_ns:
             key = (GROUND_TRUTH_TOPIC, self._truth.popleft()[0])
@@ -598,7 +693,22 @@ class FrameAssembler:
             self._truth_parts.append({"frame": np.full(len(objects["id"]), self._frame, np.int32),
                                       **objects})
             self.stats["ground_truth_objects"] += len(objects["id"])
+        if self._compensate:
+            parts = self._compensated(parts, t)
         return self._points(parts)
+
+    def _compensated(self, parts: list[tuple[int, Sweep]], t: int) -> list[tuple[int, Sweep]]:
+        """The sweeps moved to ``base_link`` at the frame time ``t`` (module docs); unchanged
+        without INS heading or speed samples (the frame is incomplete then anyway)."""
+        self.stats["sweeps_without_point_time"] += sum(s.time is None for _, s in parts)
+        imu, odom = self._ins[IMU_TOPIC], self._ins[ODOM_TOPIC]
+        if not imu or not odom:
+            return parts
+        heading, speed = _ins_series(imu, 0), _ins_series(odom, 0)
+        if not (np.isfinite(heading[1]).all() and np.isfinite(speed[1]).all()):
+            return parts
+        self.stats["compensated_points"] += sum(len(s.x) for _, s in parts)
+        return [(i, compensate_sweep(s, t, heading, speed)) for i, s in parts]
 
     def _ego_row(self, t: int, has: list[bool], nonempty: bool) -> tuple:
         """The frame's ``EGO_STATES`` row (without the scenario), counting what it lacks."""
@@ -852,15 +962,20 @@ class LogIngest:
         if cloud.pose is not None:
             m = m @ cloud.pose
         n = len(cloud.x)
-        out = [np.empty(n, np.float32) for _ in range(4)] + [np.empty(n, np.uint16)]
+        out = [np.empty(n, np.float32) for _ in range(4)] + [np.empty(n, np.uint16),
+                                                             np.empty(n, np.float32)]
         m = np.ascontiguousarray(m, dtype=np.float64)
         m.flags.writeable = False
-        kept = _transform_finite(cloud.x, cloud.y, cloud.z, cloud.intensity, cloud.ring, m, *out)
+        time = cloud.time if cloud.time is not None else _readonly(np.zeros(n), np.float32)
+        kept = _transform_finite(cloud.x, cloud.y, cloud.z, cloud.intensity, cloud.ring, time, m,
+                                 *out)
         if kept < n:
             self.stats["dropped_nonfinite_points"] += n - kept
             out = [column[:kept] for column in out]
         if kept == 0:
             self.stats["empty_sweeps"] += 1
+        if cloud.time is None:
+            out[-1] = None
         return Sweep(cloud.stamp_ns, *out)
 
 
