@@ -135,8 +135,10 @@ def test_ego_body_occludes_no_returns_inside_its_box(tiny):
             pts = _cloud(msg)
             xyz = np.column_stack([pts["x"], pts["y"], pts["z"], np.ones(len(pts))]).astype(np.float64)
             base = xyz @ mounts[topic].T
+            # z > 0.1: the occluder is a yaw-only box (ego_body_box), so under roll the ground
+            # just inside the body's side edge can return a few cm above base_link z = 0
             inside = ((base[:, 0] > x0 + 0.02) & (base[:, 0] < x1 - 0.02) & (base[:, 1] > y0 + 0.02)
-                      & (base[:, 1] < y1 - 0.02) & (base[:, 2] > 0.05) & (base[:, 2] < z1 - 0.02))
+                      & (base[:, 1] < y1 - 0.02) & (base[:, 2] > 0.1) & (base[:, 2] < z1 - 0.02))
             assert not inside.any(), (p.name, topic)
             checked += len(pts)
     assert checked > 1_000_000

@@ -13,8 +13,9 @@ Model (SPEC section 4):
   rays and return nothing (the ego body). A hit closer than ``min_range_m`` or farther than ``max_range_m`` gives no return.
 - Range noise (Gaussian, ``range_noise_m``), quantisation (``range_quantum_m``), random dropout.
 - Intensity (0..255): ``255 * reflectivity(material) * (ambient + (1 - ambient) * cos(incidence))``.
-- The sweep uses one pose (no motion distortion within the sweep: the caller passes the pose at the
-  sweep's middle if it wants the average).
+- :func:`cast_sweep` uses one pose (no motion distortion within the sweep); :func:`cast_moving_sweep`
+  casts the revolution in azimuth slices, each at its firing time's sensor pose and scene (issue 12:
+  the ego and the traffic move during the 100 ms of a sweep).
 
 Objects are culled per azimuth bin (sensor-frame azimuth intervals of their bounding corners), so a
 ray only tests the few objects in its direction. All per-ray work runs in one numba kernel.
@@ -22,7 +23,7 @@ ray only tests the few objects in its direction. All per-ray work runs in one nu
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 from types import MappingProxyType
@@ -591,18 +592,8 @@ def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_materi
     return count
 
 
-def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig, rng: np.random.Generator,
-               occluders: np.ndarray | None = None) -> np.ndarray:
-    """One full 360-degree sweep of a VLP-16 at ``world_from_sensor`` (4x4, world <- sensor).
-
-    Returns a :data:`POINT_DTYPE` array in the sensor frame, in firing order; ``time`` is s since
-    the sweep start. ``occluders`` are (K, 7) boxes (layout of ``Scene.boxes``) that block rays and
-    return nothing, e.g. :func:`ego_body_box`. Draws exactly two arrays of ``config.rays_per_sweep``
-    numbers from ``rng``, so the result is a function of the scene, pose and rng state.
-    """
-    pose = np.ascontiguousarray(world_from_sensor, dtype=np.float64)
-    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-        raise ValueError(f"cast_sweep: world_from_sensor must be a finite 4x4 matrix, got shape {pose.shape}")
+def _checked(scene: Scene, occluders: np.ndarray | None) -> tuple:
+    """The scene's arrays for the kernel (occluders appended to the boxes), validated."""
     for name, array in (("scene boxes", scene.boxes), ("scene cylinders", scene.cylinders),
                         ("occluders", occluders)):
         if array is not None and not np.all(np.isfinite(array)):
@@ -620,16 +611,24 @@ def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
     for name, codes in (("box_material", scene.box_material), ("cylinder_material", cylinder_material)):
         if len(codes) and int(np.max(codes)) >= len(REFLECTIVITY):
             raise ValueError(f"cast_sweep: scene {name} has unknown material code {int(np.max(codes))}")
-    ground = scene.ground
-    height = np.ascontiguousarray(ground.height_m, dtype=np.float32)
-    ground_material = np.ascontiguousarray(ground.material, dtype=np.uint8)
+    ground_material = np.ascontiguousarray(scene.ground.material, dtype=np.uint8)
     if int(ground_material.max()) >= len(REFLECTIVITY):
         raise ValueError(f"cast_sweep: ground material has unknown code {int(ground_material.max())}")
+    return boxes, box_material, cylinders, cylinder_material, ground_material
 
+
+def _cast_rays(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig, occluders: np.ndarray | None,
+               rays: slice, noise: np.ndarray, uniform: np.ndarray) -> np.ndarray:
+    """The returns of the rays ``rays`` (firing-order indices) from one pose: POINT_DTYPE, sensor frame."""
+    pose = np.ascontiguousarray(world_from_sensor, dtype=np.float64)
+    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+        raise ValueError(f"cast_sweep: world_from_sensor must be a finite 4x4 matrix, got shape {pose.shape}")
+    boxes, box_material, cylinders, cylinder_material, ground_material = _checked(scene, occluders)
+    ground = scene.ground
+    height = np.ascontiguousarray(ground.height_m, dtype=np.float32)
     directions, _, ring, time, bins = _ray_table(config)
+    directions, ring, time, bins = directions[rays], ring[rays], time[rays], bins[rays]
     n = len(directions)
-    noise = rng.standard_normal(n, dtype=np.float32) * np.float32(config.range_noise_m)
-    uniform = rng.random(n, dtype=np.float32)
     sensor_from_world = np.linalg.inv(pose)
     per_bin, items = _cull(boxes, cylinders, sensor_from_world, config.max_range_m, config.azimuth_bins)
     block = int(config.ground_block_cells)
@@ -637,9 +636,9 @@ def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
 
     points = np.empty(n, dtype=POINT_DTYPE)
     keep = np.empty(n, dtype=np.int64)
-    count = _cast(directions, bins, noise, uniform, pose, boxes, box_material, cylinders, cylinder_material,
-                  per_bin, items, float(ground.x0), float(ground.y0), float(ground.resolution_m), height,
-                  ground_material, block_max, block, coarse_max, _COARSE, g_min, g_max, REFLECTIVITY,
+    count = _cast(directions, bins, noise[rays], uniform[rays], pose, boxes, box_material, cylinders,
+                  cylinder_material, per_bin, items, float(ground.x0), float(ground.y0), float(ground.resolution_m),
+                  height, ground_material, block_max, block, coarse_max, _COARSE, g_min, g_max, REFLECTIVITY,
                   config.min_range_m, config.max_range_m, config.range_quantum_m, config.dropout,
                   config.intensity_ambient,
                   points["x"], points["y"], points["z"], points["intensity"], keep)
@@ -648,3 +647,45 @@ def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
     points["ring"] = ring[kept]
     points["time"] = time[kept]
     return points
+
+
+def _draws(config: LidarConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Range noise and dropout draws of one sweep (two arrays of ``rays_per_sweep`` numbers)."""
+    n = config.rays_per_sweep
+    noise = rng.standard_normal(n, dtype=np.float32) * np.float32(config.range_noise_m)
+    return noise, rng.random(n, dtype=np.float32)
+
+
+def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig, rng: np.random.Generator,
+               occluders: np.ndarray | None = None) -> np.ndarray:
+    """One full 360-degree sweep of a VLP-16 at ``world_from_sensor`` (4x4, world <- sensor).
+
+    Returns a :data:`POINT_DTYPE` array in the sensor frame, in firing order; ``time`` is s since
+    the sweep start. ``occluders`` are (K, 7) boxes (layout of ``Scene.boxes``) that block rays and
+    return nothing, e.g. :func:`ego_body_box`. Draws exactly two arrays of ``config.rays_per_sweep``
+    numbers from ``rng``, so the result is a function of the scene, pose and rng state.
+    """
+    noise, uniform = _draws(config, rng)
+    return _cast_rays(scene, world_from_sensor, config, occluders, slice(None), noise, uniform)
+
+
+def cast_moving_sweep(at: Callable[[float], tuple[Scene, np.ndarray, np.ndarray | None]], config: LidarConfig,
+                      rng: np.random.Generator, slices: int) -> np.ndarray:
+    """One sweep of a moving sensor in a moving scene: the revolution is cut into ``slices`` equal
+    azimuth slices (whole firing cycles), each cast with ``at(t)`` = (scene, world <- sensor,
+    occluders) at the slice's middle firing time ``t`` (s since the sweep start). Same output and
+    random draws as :func:`cast_sweep` (which it equals for ``slices=1`` and a static ``at``);
+    within a slice the motion is frozen, so the residual distortion is at most half a slice's
+    motion (e.g. 20 slices at 25 m/s: 6 cm)."""
+    if slices < 1:
+        raise ValueError(f"cast_moving_sweep: slices must be >= 1, got {slices}")
+    noise, uniform = _draws(config, rng)
+    lasers, steps = len(config.elevations_deg), config.azimuth_steps
+    bounds = np.linspace(0, steps, slices + 1).round().astype(int) * lasers
+    cycle_s = 1.0 / (config.rate_hz * steps)
+    parts = []
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        if hi > lo:
+            scene, pose, occluders = at(0.5 * (lo + hi) / lasers * cycle_s)
+            parts.append(_cast_rays(scene, pose, config, occluders, slice(lo, hi), noise, uniform))
+    return np.concatenate(parts) if parts else np.empty(0, POINT_DTYPE)

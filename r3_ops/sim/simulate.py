@@ -28,7 +28,7 @@ from r3_ops.core.categories import key_parts
 from r3_ops.logformat.contract import SENSORS
 from r3_ops.logformat.writer import LogWriter
 from r3_ops.sim.behaviours import Behaviour, make_behaviour
-from r3_ops.sim.lidar import DEFAULT_RIG, VLP16_HIRES, LidarConfig, SensorRig, cast_sweep, ego_body_box
+from r3_ops.sim.lidar import DEFAULT_RIG, VLP16_HIRES, LidarConfig, SensorRig, cast_moving_sweep, ego_body_box
 from r3_ops.sim.presets import ScenarioSpec, preset_scenarios
 from r3_ops.sim.roads import RoadNetwork, Route, build_network
 from r3_ops.sim.scene import Material, Scene
@@ -42,7 +42,7 @@ EARTH_RADIUS_M = 6_378_137.0
 class SimulatorConfig:
     """Rates, sensor timing and noise of the simulated logs."""
 
-    version: str = "1"
+    version: str = "2"
     frame_rate_hz: float = 10.0
     """Frame (front-left sweep) rate, Hz; ground truth uses it too."""
     ins_rate_hz: float = 50.0
@@ -54,6 +54,9 @@ class SimulatorConfig:
     lidar_phase_s: tuple[float, float, float] = (0.0, 0.02, 0.04)
     """Sweep start offsets of front_left, front_right, rear after the frame time, s (multiples of
     the INS period)."""
+    sweep_slices: int = 20
+    """Each sweep is cast in this many azimuth slices, each at its middle firing time's ego pose
+    and traffic positions (issue 12; 5 ms slices: at most 6 cm of ego motion frozen at 25 m/s)."""
     ground_truth_range_m: float = 100.0
     """Vehicles within this distance of base_link are reported, m."""
     scene_range_m: float = 110.0
@@ -226,6 +229,20 @@ class Dynamics:
     ax, omega, l, w, h), base_link."""
 
 
+def _traffic_at(boxes: np.ndarray, traffic: dict[str, np.ndarray], sel: np.ndarray, tau: float) -> np.ndarray:
+    """Copies of the vehicles' world ``boxes`` (rows ``sel`` of the frame's traffic) ``tau`` s after
+    the frame time: constant acceleration and yaw rate along their heading."""
+    vb = boxes.copy()
+    if tau > 0 and len(vb):
+        v, a, om = traffic["v"][sel], traffic["a"][sel], traffic["yaw_rate"][sel]
+        dist = v * tau + 0.5 * a * tau ** 2
+        mid = vb[:, 6] + 0.5 * om * tau
+        vb[:, 0] += dist * np.cos(mid)
+        vb[:, 1] += dist * np.sin(mid)
+        vb[:, 6] += om * tau
+    return vb
+
+
 def _ground_truth(network: RoadNetwork, snapshot: dict[str, np.ndarray], pose: np.ndarray,
                   ego: EgoState, range_m: float) -> dict[str, np.ndarray]:
     boxes = snapshot["boxes"]
@@ -357,7 +374,8 @@ class _FrameWriter:
         return self.start_ns + int(round(t * 1e9))
 
     def sweeps(self, fs) -> None:
-        """The frame's three LiDAR sweeps, each cast at its sensor's phase offset."""
+        """The frame's three LiDAR sweeps, each starting at its sensor's phase offset and cast in
+        ``sweep_slices`` slices, each at its firing time's ego pose and traffic (issue 12)."""
         config, net, times = self.config, self.network, self.times
         t1 = time.perf_counter()
         e0 = fs.ego[0]
@@ -373,34 +391,38 @@ class _FrameWriter:
             np.zeros(0, bool)
         vm = np.hypot(boxes[:, 0] - e0.x, boxes[:, 1] - e0.y) < config.scene_range_m
         times.scene += time.perf_counter() - t1
+        vsel = np.nonzero(vm)[0]
+        materials = np.concatenate([sbm, np.full(len(vsel) + int(pm.sum()), int(Material.VEHICLE), np.uint8)])
         for si, sensor in enumerate(SENSORS):
-            j = self.phase_steps[si]
-            e = fs.ego[j]
-            offset = j * self.dt_ins
-            vb = boxes[vm].copy()
-            if offset > 0 and len(vb):
-                vsel = np.nonzero(vm)[0]
-                v, a, om = fs.traffic["v"][vsel], fs.traffic["a"][vsel], fs.traffic["yaw_rate"][vsel]
-                dist = v * offset + 0.5 * a * offset ** 2
-                mid = vb[:, 6] + 0.5 * om * offset
-                vb[:, 0] += dist * np.cos(mid)
-                vb[:, 1] += dist * np.sin(mid)
-                vb[:, 6] += om * offset
-            scene = Scene(self.window, np.vstack([sb, vb, parked[pm]]),
-                          np.concatenate([sbm, np.full(len(vb) + int(pm.sum()), int(Material.VEHICLE), np.uint8)]),
-                          sc, scm)
-            pose = fs.ego_pose.copy()
-            if j:  # same ground attitude, the ego's later position and heading
-                c, s = math.cos(e.yaw - e0.yaw), math.sin(e.yaw - e0.yaw)
-                pose[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ pose[:3, :3]
-                pose[0, 3], pose[1, 3] = e.x, e.y
+            offset = self.phase_steps[si] * self.dt_ins
+
+            def at(t: float, sensor: str = sensor, offset: float = offset):
+                """Scene, world <- sensor and the ego body at ``offset + t`` after the frame time."""
+                vb = _traffic_at(boxes[vsel], fs.traffic, vsel, offset + t)
+                scene = Scene(self.window, np.vstack([sb, vb, parked[pm]]), materials, sc, scm)
+                pose = self._ego_pose_at(fs, offset + t)
+                return scene, pose @ self.rig.mounts[sensor], ego_body_box(pose, self.rig)
+
             t3 = time.perf_counter()
-            points = cast_sweep(scene, pose @ self.rig.mounts[sensor], self.lidar, self.lidar_rngs[si],
-                                occluders=ego_body_box(pose, self.rig))
+            points = cast_moving_sweep(at, self.lidar, self.lidar_rngs[si], config.sweep_slices)
             t4 = time.perf_counter()
             times.casting += t4 - t3
             self.log.point_cloud(sensor, self.ns(fs.time_s + offset), points)
             times.writing += time.perf_counter() - t4
+
+    def _ego_pose_at(self, fs, tau: float) -> np.ndarray:
+        """4x4 world <- base_link ``tau`` s after the frame time: the latest INS tick's state moved
+        on at its speed and yaw rate (the frame time's ground attitude kept)."""
+        j = min(int(tau / self.dt_ins + 1e-9), len(fs.ego) - 1)
+        e, e0 = fs.ego[j], fs.ego[0]
+        lag = tau - j * self.dt_ins
+        yaw = e.yaw + e.yaw_rate * lag
+        pose = fs.ego_pose.copy()
+        c, s = math.cos(yaw - e0.yaw), math.sin(yaw - e0.yaw)
+        pose[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ pose[:3, :3]
+        pose[0, 3] = e.x + e.v * lag * math.cos(e.yaw + 0.5 * e.yaw_rate * lag)
+        pose[1, 3] = e.y + e.v * lag * math.sin(e.yaw + 0.5 * e.yaw_rate * lag)
+        return pose
 
     def ins_lanes_truth(self, fs) -> None:
         """The frame's INS samples and decisions, lane messages and ground-truth objects."""
