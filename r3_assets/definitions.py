@@ -15,6 +15,7 @@ from r3_assets.assets.logs_chain import build_logs_assets
 from r3_assets.assets.release_import import build_release_import, build_release_source
 from r3_assets.automation import (build_new_logs_sensor, build_nightly_sensor, nightly_condition,
                                   observe_condition)
+from r3_assets.assets.published_chain import build_published_assets
 from r3_assets.checks import ingest_checks, learning_checks, perception_checks
 from r3_assets.deployment import executor_for
 from r3_assets.assets.raw_logs import build_raw_logs
@@ -33,7 +34,8 @@ def build_assets(settings: Settings, stages: Stages) -> list:
     assets = [build_raw_logs(settings, observe if not settings.simulate else None),
               *build_logs_assets(stages), *build_learning_assets("logs", stages),
               build_release_source(observe), build_release_import(stages),
-              *build_learning_assets("release", stages)]
+              *build_learning_assets("release", stages),
+              *build_published_assets("release", stages.published, settings.paper_table_path)]
     return [a.with_attributes(automation_condition=nightly)
             if isinstance(a, dg.AssetsDefinition) and a.is_materializable else a
             for a in assets]

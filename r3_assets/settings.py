@@ -7,7 +7,8 @@
 | ``R3_PRESET`` | simulator preset for ``raw_logs`` (``tiny``, ``small``, ``paper``) | ``small`` |
 | ``R3_SEED`` | simulator seed | ``0`` |
 | ``R3_RELEASE`` | the R3 light release: its ``dataset/`` folder or the ``.tar.gz`` | ``../shared/data/r3-light.tar.gz`` |
-| ``R3_TRAINING`` | training preset: ``full`` (SPEC section 7) or ``quick`` (few epochs, for tests) | ``full`` |
+| ``R3_PAPER_TABLE`` | the paper's Table III as JSON (``release/paper_comparison``) | ``../shared/data/paper_table3.json`` |
+| ``R3_TRAINING`` | training preset: ``full`` (REFERENCE §7) or ``quick`` (few epochs, for tests) | ``full`` |
 | ``R3_DEPLOYMENT`` | ``local`` (multiprocess executor) or ``cluster`` (Celery workers, see ``r3_assets.deployment``) | ``local`` |
 | ``R3_BROKER`` | Celery broker and result backend URL for ``cluster`` | ``redis://127.0.0.1:56379/0`` |
 | ``R3_ALLOW_SHRINK`` | ``1``: a write may replace a partition by an empty or much smaller one (refused otherwise, :mod:`storage.parquet`) | unset |
@@ -39,6 +40,7 @@ class Settings:
     broker: str = DEFAULT_BROKER
     nightly_cron: str = DEFAULT_CRON
     allow_shrink: bool = False
+    paper_table_path: str = str(REPO.parent / "shared" / "data" / "paper_table3.json")
 
     @property
     def simulate(self) -> bool:
@@ -74,4 +76,6 @@ def load_settings() -> Settings:
         broker=os.environ.get("R3_BROKER", DEFAULT_BROKER),
         nightly_cron=os.environ.get("R3_NIGHTLY_CRON", DEFAULT_CRON),
         allow_shrink=os.environ.get("R3_ALLOW_SHRINK", "") == "1",
+        paper_table_path=os.environ.get("R3_PAPER_TABLE",
+                                        str(REPO.parent / "shared" / "data" / "paper_table3.json")),
     )

@@ -4,7 +4,7 @@ Each stage's parameters live in its frozen ``r3_ops`` config; :class:`Stages` ho
 and the assets take their parameters (and, through :mod:`r3_assets.versions`, their code
 versions) from it. ``build_definitions(settings, stages)`` is the one way to run the pipeline
 with other parameters (a notebook, a test); :func:`stages_for` gives the defaults for a
-:class:`~r3_assets.settings.Settings` (its ``training`` preset picks the training config).
+:class:`~r3_assets.settings.Settings` (its ``training`` preset picks the training configs).
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 from r3_assets.settings import Settings
 from r3_ops.learning.features import FeatureConfig
+from r3_ops.learning.published import PublishedConfig
 from r3_ops.learning.models import TrainingConfig
 from r3_ops.perception.detect import DEFAULT as DEFAULT_DETECTION
 from r3_ops.perception.detect import DetectionConfig
@@ -26,6 +27,9 @@ from r3_ops.tracking.tracking_quality import QualityConfig as TrackingQualityCon
 QUICK_TRAINING = TrainingConfig(epochs=3, late_epoch=2, ensemble_size=2,
                                 isolation_forest_estimators=50)
 """A few epochs: for tests and quick looks (``R3_TRAINING=quick``)."""
+
+QUICK_PUBLISHED = PublishedConfig(epochs=2)
+"""The published variant for tests and quick looks (``R3_TRAINING=quick``)."""
 
 
 @dataclass(frozen=True)
@@ -42,8 +46,12 @@ class Stages:
     release: ReleaseConfig = ReleaseConfig()
     features: FeatureConfig = FeatureConfig()
     training: TrainingConfig = TrainingConfig()
+    published: PublishedConfig = PublishedConfig()
+    """The authors' experiment code re-implemented (:mod:`r3_ops.learning.published`)."""
 
 
 def stages_for(settings: Settings) -> Stages:
     """The default stages; ``settings.training == "quick"`` trains :data:`QUICK_TRAINING`."""
-    return Stages(training=QUICK_TRAINING if settings.training == "quick" else TrainingConfig())
+    if settings.training == "quick":
+        return Stages(training=QUICK_TRAINING, published=QUICK_PUBLISHED)
+    return Stages()

@@ -13,10 +13,36 @@ from r3_assets.versions import code_version, parameters
 from r3_ops.learning import features
 from r3_ops.learning import metrics
 from r3_ops.learning import models
+from r3_ops.learning import nuisance
 from r3_ops.learning import plots
 from r3_ops.learning import scores
 
 PROTOCOLS = features.PROTOCOLS
+
+LEAKAGE_LOCATION = "fmtc"
+"""The location where both classes were driven (every R3 abnormal scenario is FMTC)."""
+
+LEAKAGE_ROW = nuisance.LEAKAGE_ROW
+
+
+def build_features_asset(source: str, name: str, config: features.FeatureConfig,
+                         description: str) -> dg.AssetsDefinition:
+    """``<source>/<name>``: features of one partition's ego states and tracks with ``config``."""
+
+    @dg.asset(key=[source, name], partitions_def=categories, group_name=source,
+              code_version=code_version(config), kinds={"parquet"},
+              ins={"ego_states": dg.AssetIn([source, "ego_states"]),
+                   "tracks": dg.AssetIn([source, "tracks"])},
+              description=description)
+    def features_asset(context: dg.AssetExecutionContext, ego_states: pl.LazyFrame,
+                       tracks: pl.LazyFrame) -> dg.Output:
+        ego = ego_states.collect()
+        keys = {scenario: context.partition_key for scenario in ego["scenario"].unique().to_list()}
+        table = features.build_features(ego, tracks.collect(), keys, config)
+        return dg.Output(table, metadata=describe(
+            table, parameters=dg.MetadataValue.json(parameters(config))))
+
+    return features_asset
 
 
 def build_learning_assets(source: str, stages: Stages) -> list:
@@ -24,20 +50,10 @@ def build_learning_assets(source: str, stages: Stages) -> list:
     ``<source>/metric_table`` (over all partitions)."""
     training = stages.training
 
-    @dg.asset(key=[source, "features"], partitions_def=categories, group_name=source,
-              code_version=code_version(stages.features), kinds={"parquet"},
-              ins={"ego_states": dg.AssetIn([source, "ego_states"]),
-                   "tracks": dg.AssetIn([source, "tracks"])},
-              description="33-d state and 2-d action per frame (SPEC section 6), category "
-                          "labels and the splits of both protocols.")
-    def features_asset(context: dg.AssetExecutionContext, ego_states: pl.LazyFrame,
-                       tracks: pl.LazyFrame) -> dg.Output:
-        ego = ego_states.collect()
-        objects = tracks.collect()
-        keys = {name: context.partition_key for name in ego["scenario"].unique().to_list()}
-        table = features.build_features(ego, objects, keys, stages.features)
-        return dg.Output(table, metadata=describe(
-            table, parameters=dg.MetadataValue.json(parameters(stages.features))))
+    features_asset = build_features_asset(
+        source, "features", stages.features,
+        "33-d state and 2-d action per frame (REFERENCE §6), category labels and the splits of "
+        "both protocols.")
 
     @dg.asset(key=[source, "models"], group_name=source, io_manager_key="artefact_io_manager",
               code_version=code_version(training), kinds={"pytorch"}, pool="heavy",
@@ -74,7 +90,7 @@ def build_learning_assets(source: str, stages: Stages) -> list:
     @dg.asset(key=[source, "metric_table"], group_name=source, kinds={"parquet"},
               code_version="1", ins={"scores": dg.AssetIn([source, "scores"])},
               description="AUROC / AUPR of every score against every abnormal category "
-                          "(SPEC section 8), per protocol; also CSV, Markdown and ROC PNG.")
+                          "(REFERENCE §8), per protocol; also CSV, Markdown and ROC PNG.")
     def metric_table_asset(scores: pl.LazyFrame, dataset: Dataset) -> dg.Output:
         table = scores.collect()
         tables = []
@@ -94,4 +110,42 @@ def build_learning_assets(source: str, stages: Stages) -> list:
         meta["csv"] = dg.MetadataValue.path(csv)
         return dg.Output(combined, metadata=meta)
 
-    return [features_asset, models_asset, scores_asset, metric_table_asset]
+    return [features_asset, models_asset, scores_asset, metric_table_asset,
+            nuisance_leakage_asset(source)]
+
+
+def nuisance_leakage_asset(source: str) -> dg.AssetsDefinition:
+    """``<source>/nuisance_leakage``: the nuisance table and the leakage AUROC (FMTC frames)."""
+
+    @dg.asset(key=[source, "nuisance_leakage"], group_name=source, kinds={"parquet"},
+              code_version="1",
+              ins={"features": dg.AssetIn([source, "features"]),
+                   "ego_states": dg.AssetIn([source, "ego_states"]),
+                   "tracks": dg.AssetIn([source, "tracks"])},
+              description="Label leakage (issue 13): a classifier on nuisance features only "
+                          "(object count, relative headings and speeds, tracker age, position in "
+                          "the scenario, scenario length) separates FMTC expert from abnormal "
+                          "frames with this AUROC (GroupKFold by scenario); and the nuisance "
+                          "statistics per class.")
+    def nuisance_leakage(features: pl.LazyFrame, ego_states: pl.LazyFrame, tracks: pl.LazyFrame,
+                         dataset: Dataset) -> dg.Output:
+        keys = features.select("scenario", "partition_key", "is_expert").unique().collect()
+        keys = keys.filter(pl.col("partition_key").str.starts_with(f"{LEAKAGE_LOCATION}/"))
+        chosen = keys["scenario"].to_list()
+        is_expert = dict(zip(chosen, keys["is_expert"].to_list()))
+        ego = ego_states.filter(pl.col("scenario").is_in(chosen)).collect()
+        objects = tracks.filter(pl.col("scenario").is_in(chosen)).collect()
+        table = nuisance.nuisance_features(ego, objects, is_expert)
+        auroc = nuisance.leakage_auroc(table)
+        summary = nuisance.nuisance_table({source: table})
+        summary = pl.concat([summary, pl.DataFrame(
+            {"statistic": [LEAKAGE_ROW], **{c: [round(auroc, 3)] for c in summary.columns[1:]}})])
+        markdown = markdown_table(summary, max_rows=20)
+        dataset.write_result(source, "nuisance_leakage.md", markdown)
+        return dg.Output(summary, metadata={
+            "leakage_auroc": dg.MetadataValue.float(auroc),
+            "nuisance_table": dg.MetadataValue.md(markdown),
+            "frames": dg.MetadataValue.int(len(table)),
+            "scenarios": dg.MetadataValue.int(len(chosen))})
+
+    return nuisance_leakage

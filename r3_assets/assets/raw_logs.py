@@ -25,14 +25,14 @@ def raw_code_version(settings: Settings) -> str:
     """Simulator version, parameters, preset and seed; ``observe-1`` for a user's folder."""
     if not settings.simulate:
         return "observe-1"
-    from r3_ops.sim.behaviours import EXPERT
+    from r3_ops.sim.behaviours import EXPERT, NUISANCE
     from r3_ops.sim.lidar import VLP16_HIRES
     from r3_ops.sim.roads import ROADS
     from r3_ops.sim.simulate import SIMULATOR
     from r3_ops.sim.traffic import TRAFFIC
     from r3_ops.sim.world import EGO
 
-    return code_version(SIMULATOR, ROADS, TRAFFIC, EXPERT, EGO, VLP16_HIRES,
+    return code_version(SIMULATOR, ROADS, TRAFFIC, EXPERT, NUISANCE, EGO, VLP16_HIRES,
                         extra=f"{settings.preset}:{settings.seed}")
 
 
@@ -51,7 +51,7 @@ def build_raw_logs(settings: Settings,
         key="raw_logs", partitions_def=categories, group_name="raw", kinds={"mcap"},
         code_version=raw_code_version(settings), pool="heavy",
         automation_condition=automation_condition,
-        description="One MCAP log per scenario (SPEC section 3). Default: the simulator writes "
+        description="One MCAP log per scenario (REFERENCE §3). Default: the simulator writes "
                     "the partition's scenarios; with R3_RAW set, a user's logs are observed.",
     )(raw_logs)
 

@@ -99,7 +99,8 @@ def _metrics(args: argparse.Namespace) -> int:
     from storage.layout import DataRoot
 
     root = DataRoot(load_settings().data_root)
-    path = root.uri_of(root.result_path(args.source, "metric_table.parquet"))
+    name = "published_metric_table.parquet" if args.protocol == "published" else "metric_table.parquet"
+    path = root.uri_of(root.result_path(args.source, name))
     if not Path(path).exists() and root.is_local:
         print(f"{path} does not exist: run `r3 materialize --select '{args.source}/*'` first",
               file=sys.stderr)
@@ -138,10 +139,24 @@ def _at_least_one(text: str) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    arguments = sys.argv[1:] if argv is None else list(argv)
+    if arguments[:1] == ["reproduce"]:
+        from r3_assets.runtime import reproduce
+
+        return reproduce.main(arguments[1:])
     parser = argparse.ArgumentParser(prog="r3", description="r3-pipeline: driving demonstrations "
                                      "of mixed quality, from raw logs to anomaly metric tables.")
     commands = parser.add_subparsers(dest="command", required=True)
+    commands.add_parser("reproduce", add_help=False,
+                        help="the published variant for several seeds against the paper's "
+                             "Table III, into docs/results/published (r3 reproduce --help)")
+    for add in (_add_simulate, _add_materialize, _add_metrics, _add_evaluate_lidar):
+        add(commands)
+    args = parser.parse_args(argv)
+    return args.run(args)
 
+
+def _add_simulate(commands) -> None:
     simulate = commands.add_parser("simulate", help="write simulated raw MCAP logs",
                                    description="Simulate a preset's scenarios into DIR: one MCAP "
                                    "log plus summary.json per scenario, in "
@@ -157,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
                           help="output folder (created if missing)")
     simulate.set_defaults(run=_simulate)
 
+
+def _add_materialize(commands) -> None:
     materialize = commands.add_parser(
         "materialize", help="materialize assets (one run per partition)",
         description="Materialize a selection of assets for every partition (or the named ones) "
@@ -185,18 +202,23 @@ def main(argv: list[str] | None = None) -> int:
                                   "under half its rows (refused otherwise; R3_ALLOW_SHRINK=1)")
     materialize.set_defaults(run=_materialize)
 
+
+def _add_metrics(commands) -> None:
     metrics = commands.add_parser("metrics", help="print the metric table",
                                   description="Print the AUROC / AUPR table of every anomaly "
                                   "score against every abnormal category.")
     metrics.add_argument("--source", choices=["release", "logs"], default="release",
                          help="which chain's table: the R3 release or the MCAP logs. "
                               "Default: release")
-    metrics.add_argument("--protocol", choices=["blocked", "paper"], default=None,
-                         help="evaluation protocol (SPEC section 8): blocked (30 s blocks of "
-                              "expert scenarios held out) or paper (random 80/20 frames). "
-                              "Default: both")
+    metrics.add_argument("--protocol", choices=["blocked", "paper", "published"], default=None,
+                         help="evaluation protocol (REFERENCE §8): blocked (30 s blocks of "
+                              "expert scenarios held out) or paper (random 80/20 frames); "
+                              "published: the authors' code re-implemented, on their split "
+                              "(release only). Default: blocked and paper")
     metrics.set_defaults(run=_metrics)
 
+
+def _add_evaluate_lidar(commands) -> None:
     evaluate = commands.add_parser(
         "evaluate-lidar", help="score the detector on recorded LiDAR with labelled boxes",
         description="Run the production detector on every labelled sweep of DIR (a source "
@@ -212,9 +234,6 @@ def main(argv: list[str] | None = None) -> int:
                           help="a rig TOML file for every source (default: the shipped rig "
                                "matching each source's folder name)")
     evaluate.set_defaults(run=_evaluate_lidar)
-
-    args = parser.parse_args(argv)
-    return args.run(args)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Anomaly models of SPEC section 7: MDN, VAE, a deep ensemble of MDNs, classical detectors.
+"""Anomaly models of REFERENCE §7: MDN, VAE, a deep ensemble of MDNs, classical detectors.
 
 For one protocol, :func:`train_models` trains every model on the expert training samples only:
 
@@ -25,7 +25,7 @@ constant dimension gets standard deviation 1) with statistics of the expert trai
 (``"expert_abnormal"``, as the public baseline did). The statistics are stored with the models and
 all scores are in normalised units.
 
-Published baseline options (``baseline=True``; SPEC section 7): MDN hidden ReLU with dropout 0.25,
+Published baseline options (``baseline=True``; REFERENCE §7): MDN hidden ReLU with dropout 0.25,
 standard deviations ``sig_max * sigmoid(.)`` with ``sig_max = 1`` instead of ``softplus(.) + 1e-3``,
 baseline scoring (see :mod:`r3_ops.learning.scores`), VAE trained on reconstruction only.
 
@@ -63,7 +63,7 @@ ACTION_DIM = 2
 """Action values: ego longitudinal acceleration and yaw rate."""
 
 INPUT_DIMS: dict[int, int] = {1: 33, 5: 5 * 33 + 4 * ACTION_DIM}
-"""Model input size per frames count (SPEC section 6)."""
+"""Model input size per frames count (REFERENCE §6)."""
 
 FRAMES: tuple[int, ...] = (1, 5)
 
@@ -75,9 +75,11 @@ _FORMAT = "r3-modelset-1"
 
 @dataclass(frozen=True)
 class TrainingConfig:
-    """Hyperparameters of every model and of training (SPEC section 7)."""
+    """Hyperparameters of every model and of training (REFERENCE §7)."""
 
-    version: str = "1"
+    version: str = "2"
+    """2: blocked-protocol training leaves out the guard frames next to test blocks
+    (``features.BLOCKED_GUARD_FRAMES``)."""
     epochs: int = 100
     """Training epochs per network."""
     batch_size: int = 128
@@ -113,7 +115,7 @@ class TrainingConfig:
     isolation_forest_estimators: int = 100
     """Trees of the IsolationForest."""
     gradient_clip_norm: float | None = None
-    """Clip each step's gradient to this global L2 norm (None = no clipping, the SPEC's training).
+    """Clip each step's gradient to this global L2 norm (None = no clipping, REFERENCE §7's training).
     An option against the MDN's occasional negative log-likelihood spikes (tiny variances meeting
     an outlier target); not part of the published training."""
     threads: int | None = None
@@ -247,7 +249,7 @@ class VariationalAutoEncoder(nn.Module):
 
 
 @contextlib.contextmanager
-def _torch_settings(threads: int | None) -> Iterator[None]:
+def torch_settings(threads: int | None) -> Iterator[None]:
     """Deterministic algorithms (and a thread count) for the duration of a block."""
     deterministic = torch.are_deterministic_algorithms_enabled()
     previous_threads = torch.get_num_threads()
@@ -297,7 +299,7 @@ def train_network(kind: str, n_frames: int, inputs: np.ndarray, targets: np.ndar
     if inputs.shape[1] != INPUT_DIMS[n_frames]:
         raise ValueError(f"{name}: inputs have {inputs.shape[1]} columns; expected {INPUT_DIMS[n_frames]}")
     seed = _seed(kind, n_frames, config)
-    with _torch_settings(config.threads):
+    with torch_settings(config.threads):
         torch.manual_seed(seed)
         network = _network(kind, n_frames, config)
         members = network.head.weight.shape[0] if isinstance(network, MixtureDensityNetwork) else 1
@@ -372,7 +374,7 @@ class ModelSet:
         vae = self.networks[f"vae_{n_frames}f"]
         ensemble = self.networks[f"ensemble_{n_frames}f"]
         parts: dict[str, list[np.ndarray]] = {}
-        with _torch_settings(self.config.threads), torch.no_grad():
+        with torch_settings(self.config.threads), torch.no_grad():
             for start in range(0, len(x), self.config.score_batch):
                 chunk = torch.from_numpy(x[start:start + self.config.score_batch])
                 pi, mu, variance = (t[0].double().numpy() for t in mdn(chunk.unsqueeze(0)))
