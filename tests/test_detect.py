@@ -1,8 +1,8 @@
 """Detection end to end (r3_ops.perception.detect) and its scoring (r3_ops.perception.detection_quality).
 
 Simulated: the crowned, sloped road of test_ground with cars, a parked car, a truck and clutter.
-Real: KITTI sweeps with labelled vehicles (the KITTI rig file, one configuration for every rig),
-via the ``real_lidar_dir`` fixture; every real source is scored in test_lidar_eval.
+Real sweeps (KITTI, PandaSet, SUSTech, with their rig files and one detector configuration) are
+scored in test_lidar_eval.
 """
 
 from __future__ import annotations
@@ -16,8 +16,7 @@ import pyarrow as pa
 import pytest
 from support.road import VEHICLES, road_frame, road_height
 
-from r3_ops.perception.detect import DEFAULT, OBJECT_COLUMNS, detect, detect_frame, rig_config
-from r3_ops.perception.rigs import RIG_DIR, load_rig
+from r3_ops.perception.detect import DEFAULT, OBJECT_COLUMNS, detect, detect_frame
 from r3_ops.perception.detection_quality import (QualityConfig, bev_iou, bev_png, box_polygons, detection_counts,
                                       returns_in_boxes, summarize_quality)
 from r3_ops.core.schemas import GROUND_TRUTH, OBJECT_LISTS, POINT_CLOUDS
@@ -147,65 +146,3 @@ def test_bev_png_is_a_png_image(frame):
     assert len(bev_png(points, pl.from_arrow(detect(points, DEFAULT)), _ground_truth())) > 1000
 
 
-# --- real data: KITTI -------------------------------------------------------------------------
-
-VEHICLE_TYPES = ("Car", "Truck", "Van")
-
-
-def _kitti_frames(root: Path):
-    """(name, points N x 3 in the Velodyne frame, vehicle labels as rows) for every labelled sweep."""
-    for velodyne in sorted(root.glob("*/velodyne/*.bin")):
-        base = velodyne.parent.parent
-        stem = velodyne.stem
-        points = np.fromfile(velodyne, np.float32).reshape(-1, 4)[:, :3].astype(np.float64)
-        calib = {}
-        for line in (base / "calib" / f"{stem}.txt").read_text().splitlines():
-            if ":" in line:
-                key, values = line.split(":", 1)
-                calib[key] = np.array(values.split(), float)
-        r0 = np.eye(4)
-        r0[:3, :3] = calib["R0_rect"].reshape(3, 3)
-        velo_to_cam = np.eye(4)
-        velo_to_cam[:3, :] = calib["Tr_velo_to_cam"].reshape(3, 4)
-        rect_to_velo = np.linalg.inv(r0 @ velo_to_cam)
-        labels = []
-        for line in (base / "label_2" / f"{stem}.txt").read_text().splitlines():
-            f = line.split()
-            if f[0] not in VEHICLE_TYPES:
-                continue
-            h, w, length, x, y, z, rotation_y = map(float, f[8:15])
-            centre = rect_to_velo @ np.array([x, y - h / 2, z, 1.0])
-            labels.append(dict(type=f[0], occluded=int(f[2]), truncated=float(f[1]), x=centre[0],
-                               y=centre[1], z=centre[2], theta=-rotation_y - np.pi / 2, l=length,
-                               w=w, h=h))
-        yield f"{base.name}/{stem}", points, labels
-
-
-def test_kitti_vehicles_within_30m_are_detected(real_lidar_dir):
-    found, total, clearly_visible_missed, report = 0, 0, [], []
-    for name, points, labels in _kitti_frames(real_lidar_dir):
-        objects = detect_frame(points, rig_config(load_rig(RIG_DIR / "kitti_hdl64e.toml")))
-        for label in labels:
-            distance = np.hypot(label["x"], label["y"])
-            if distance > 30.0:
-                continue
-            # returns inside the labelled box (grown 0.1 m): what the sensor actually saw
-            c, s = np.cos(label["theta"]), np.sin(label["theta"])
-            dx, dy = points[:, 0] - label["x"], points[:, 1] - label["y"]
-            inside = ((np.abs(c * dx + s * dy) <= label["l"] / 2 + 0.1)
-                      & (np.abs(-s * dx + c * dy) <= label["w"] / 2 + 0.1)
-                      & (np.abs(points[:, 2] - label["z"]) <= label["h"] / 2 + 0.1))
-            centre = np.hypot(objects["cx"] - label["x"], objects["cy"] - label["y"])
-            hit = bool(centre.size) and centre.min() <= 1.0
-            total += 1
-            found += hit
-            report.append(f"{name} {label['type']} {distance:.1f} m occluded={label['occluded']} "
-                          f"returns={int(inside.sum())} found={hit}")
-            if label["occluded"] == 0 and inside.sum() >= 100 and not hit:
-                clearly_visible_missed.append(report[-1])
-    recall = found / total
-    print(f"KITTI recall of cars/trucks within 30 m (centre within 1 m): {found}/{total} = {recall:.2f}")
-    print("\n".join(report))
-    assert total >= 6
-    assert not clearly_visible_missed, clearly_visible_missed
-    assert recall >= 0.6

@@ -59,17 +59,20 @@ def test_single_component_mixture_has_zero_epistemic_and_zero_entropy() -> None:
 
 
 def test_baseline_scoring_flattens_weights_and_takes_max_of_square_roots_over_action_dims() -> None:
-    pi = np.array([[0.9, 0.1]])
-    mu = np.array([[[2.0, 0.5], [0.0, -0.5]]])
+    # worked by hand: equal weights stay equal under softmax(0.1 pi); components at +-1 on the
+    # first action dim, so the spread is 1 there and 0 on the second: epistemic = max(1, 0) = 1;
+    # aleatoric = max(sqrt((0.04 + 0.16) / 2), sqrt((0.09 + 0.01) / 2)) = sqrt(0.1)
+    pi = np.array([[0.5, 0.5]])
+    mu = np.array([[[1.0, 0.5], [-1.0, 0.5]]])
     variance = np.array([[[0.04, 0.09], [0.16, 0.01]]])
-    flat = np.exp(0.1 * pi[0]) / np.exp(0.1 * pi[0]).sum()
-    mean = flat @ mu[0]
-    epistemic = np.sqrt(flat @ (mu[0] - mean) ** 2).max()
-    aleatoric = np.sqrt(flat @ variance[0]).max()
     result = uncertainty.mixture_scores(pi, mu, variance, baseline=True)
-    assert result["mdn_epistemic"][0] == pytest.approx(epistemic)
-    assert result["mdn_aleatoric"][0] == pytest.approx(aleatoric)
-    assert result["mdn_pi_entropy"][0] == pytest.approx(-(flat * np.log(flat)).sum())
+    assert result["mdn_epistemic"][0] == pytest.approx(1.0)
+    assert result["mdn_aleatoric"][0] == pytest.approx(math.sqrt(0.1))
+    assert result["mdn_pi_entropy"][0] == pytest.approx(math.log(2))
+    # unequal weights are flattened: 0.9 / 0.1 become softmax(0.09, 0.01) = 0.51999 / 0.48001
+    flat = uncertainty.mixture_scores(np.array([[0.9, 0.1]]), mu, variance, baseline=True)
+    assert flat["mdn_pi_entropy"][0] == pytest.approx(
+        -(0.519989 * math.log(0.519989) + 0.480011 * math.log(0.480011)), abs=1e-6)
 
 
 def test_ensemble_disagreement_is_the_spread_of_member_means() -> None:
