@@ -41,7 +41,7 @@ TABLES = ("point_clouds", "ego_states", "ground_truth", "object_lists", "detecti
           "tracks", "tracking_quality", "features")
 RESULTS = ("scores", "metric_table", "perception_quality")
 # the killed-worker test: one partition, raw logs to tracks
-KILL_CHAIN = "raw_logs,logs/point_clouds,logs/object_lists,logs/tracks"
+KILL_CHAIN = "logs/point_clouds,logs/object_lists,logs/tracks"  # raw_logs: observed (R3_RAW)
 KILL_PARTITION = [k for k in PARTITION_KEYS if k.endswith("/any/expert")][2]
 KILL_TABLES = ("point_clouds", "ego_states", "ground_truth", "object_lists", "tracks")
 
@@ -268,9 +268,7 @@ def test_rewriting_a_partition_on_s3_commits_one_new_version(cluster_chain, loca
     sweep_partition(root, "logs", "tracks", key, now=time.time() + GRACE_S + 1)
     assert versions() == {after[0]}  # and is dropped after it
     tracks = _tables(cluster_chain["root"], [key], ("tracks",))["tracks"]
-    expected = local_chain["tables"]["tracks"].filter(pl.col("location") + "/"
-                                                      + pl.col("road_type") + "/"
-                                                      + pl.col("hazards") == key)
+    expected = _tables(local_chain["root"], [key], ("tracks",))["tracks"]
     assert tracks.height > 0 and tracks.equals(expected)
 
 
