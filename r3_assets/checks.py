@@ -82,21 +82,27 @@ def _value_ranges(table: pl.LazyFrame, ranges: Mapping[str, tuple[float, float]]
             "metadata": {"out_of_range": dg.MetadataValue.json(offenders)}}
 
 
-def _frames(table: pl.LazyFrame) -> int:
-    return table.select(pl.struct("scenario", "frame").n_unique()).collect().item()
+def _frames(table: pl.LazyFrame, skipped: int = 0) -> int:
+    """Distinct (scenario, frame) of ``table``, less the first ``skipped`` frames of every
+    scenario."""
+    per_scenario = table.group_by("scenario").agg(
+        pl.col("frame").n_unique().cast(pl.Int64).alias("n"))
+    return per_scenario.select((pl.col("n") - skipped).clip(lower_bound=0).sum()).collect().item()
 
 
 def table_checks(key: list[str], schema: pa.Schema | None = None,
                  value_ranges: Mapping[str, tuple[float, float]] | None = None,
                  must_have_rows: bool = True, partitioned: bool = True,
                  frame_count: FrameCount | None = None,
-                 frames_match: tuple[list[str], str] | None = None) -> dg.AssetChecksDefinition:
+                 frames_match: tuple[list[str], str] | None = None,
+                 skipped_frames: int = 0) -> dg.AssetChecksDefinition:
     """The checks of one table asset, evaluated together in one step (the table is read once):
     ``schema`` (columns and types), ``non_empty`` (a warning only where ``must_have_rows`` is
     False), ``finite`` (no NaN/inf in float columns), ``value_ranges`` (column -> (low, high),
     inclusive), ``frame_count`` (frames vs the source's summaries) and
-    ``frames_match_<upstream>`` (distinct (scenario, frame) equal to the upstream table's;
-    ``frames_match = (upstream key, description)``)."""
+    ``frames_match_<upstream>`` (distinct (scenario, frame) equal to the upstream table's, less
+    the first ``skipped_frames`` of every scenario; ``frames_match = (upstream key,
+    description)``)."""
     asset_key = dg.AssetKey(key)
     described: dict[str, str] = {}
     if schema is not None:
@@ -138,7 +144,7 @@ def table_checks(key: list[str], schema: pa.Schema | None = None,
         if frame_count is not None:
             results["frame_count"] = _frame_count(table, frame_count.expected(context))
         if upstream is not None:
-            mine, theirs = _frames(table), _frames(upstream)
+            mine, theirs = _frames(table), _frames(upstream, skipped_frames)
             results[match_name] = {"passed": mine == theirs,
                                    "metadata": {"frames": mine, "upstream_frames": theirs}}
         for name, result in results.items():
@@ -200,8 +206,9 @@ LEAKAGE_SEVERITY = {"logs": dg.AssetCheckSeverity.ERROR, "release": dg.AssetChec
 it is ours to fix); WARN for the release (its leakage is a fact of the real data to report)."""
 
 
-def learning_checks(source: str) -> list[dg.AssetChecksDefinition]:
-    """Checks of features, models and metric tables of one source."""
+def learning_checks(source: str, warmup_frames: int = 0) -> list[dg.AssetChecksDefinition]:
+    """Checks of features, models and metric tables of one source, whose features leave out
+    the first ``warmup_frames`` of every scenario (``FeatureConfig.warmup_frames``)."""
     from r3_ops.learning.models import unpack_model_sets
 
     @dg.asset_check(asset=dg.AssetKey([source, "models"]), name="training_loss_decreased",
@@ -240,8 +247,11 @@ def learning_checks(source: str) -> list[dg.AssetChecksDefinition]:
 
     return [
         no_label_leakage,
-        table_checks([source, "features"],
-                     frames_match=([source, "ego_states"], "One feature row per ego-state frame.")),
+        table_checks([source, "features"], skipped_frames=warmup_frames,
+                     frames_match=([source, "ego_states"],
+                                   "One feature row per ego-state frame" + (
+                                       f" after the first {warmup_frames} of every scenario "
+                                       f"(the tracker's warm-up)." if warmup_frames else "."))),
         training_loss_decreased,
         auroc_above_chance,
         table_checks([source, "scores"], partitioned=False),

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import dagster as dg
 
-from r3_assets.assets.learning_chain import build_learning_assets
+from r3_assets.assets.learning_chain import build_learning_assets, features_config
 from r3_assets.assets.logs_chain import build_logs_assets
 from r3_assets.assets.release_import import build_release_import, build_release_source
 from r3_assets.automation import (build_new_logs_sensor, build_nightly_sensor, nightly_condition,
@@ -41,10 +41,11 @@ def build_assets(settings: Settings, stages: Stages) -> list:
             for a in assets]
 
 
-def build_checks() -> list:
+def build_checks(stages: Stages) -> list:
     """Every asset check."""
-    return [*ingest_checks(), *perception_checks(), *learning_checks("logs"),
-            *learning_checks("release")]
+    return [*ingest_checks(), *perception_checks(),
+            *learning_checks("logs", features_config("logs", stages).warmup_frames),
+            *learning_checks("release", features_config("release", stages).warmup_frames)]
 
 
 def build_resources(settings: Settings) -> dict:
@@ -74,7 +75,7 @@ def build_definitions(settings: Settings | None = None,
 
     resources = build_resources(settings)
     return dg.Definitions(
-        assets=assets, asset_checks=build_checks(), resources=resources,
+        assets=assets, asset_checks=build_checks(stages), resources=resources,
         sensors=[build_nightly_sensor(),
                  build_new_logs_sensor(logs_chain, observe=not settings.simulate)],
         executor=executor_for(settings),

@@ -143,3 +143,19 @@ def test_frame_count_names_the_scenario_and_its_counts():
     assert result["metadata"]["wrong_scenarios"].data == {
         "s1": {"frames": 20, "summary_frames": 30}, "s3": {"frames": 0, "summary_frames": 4}}
     assert (result["metadata"]["frames"], result["metadata"]["summary_frames"]) == (25, 39)
+
+
+def test_frames_match_counts_upstream_frames_less_the_warmup_of_every_scenario():
+    """Features that leave out the tracker's warm-up match their ego states less those frames per
+    scenario (a scenario shorter than the warm-up contributes none); one frame more or less fails."""
+    import polars as pl
+
+    from r3_assets.checks import _frames
+
+    upstream = pl.LazyFrame({"scenario": ["a"] * 10 + ["b"] * 6 + ["c"] * 2,
+                             "frame": [*range(10), *range(6), *range(2)]})
+    assert _frames(upstream) == 18
+    assert _frames(upstream, 3) == 7 + 3 + 0
+    kept = upstream.filter(pl.int_range(pl.len()).over("scenario") >= 3)
+    assert _frames(kept) == _frames(upstream, 3)
+    assert _frames(kept.filter(pl.col("frame") != 5)) != _frames(upstream, 3)

@@ -318,3 +318,36 @@ def test_blocked_training_windows_keep_a_guard_gap_of_five_frames_to_test_frames
     # without the guard, training windows would start right after a test block
     paper_like = features.filter(pl.col("is_expert") & (pl.col("split_blocked") == "train"))
     assert len(train.index) < len(paper_like) - 5 * len(by_scenario)
+
+
+def test_warmup_frames_leave_out_the_same_first_frames_of_every_scenario(release_tables, features):
+    """Expert and abnormal scenarios alike lose exactly their first ``warmup_frames`` frames;
+    the states of the frames kept are those of the whole table."""
+    ego_states, tracks, keys = release_tables
+    warm = build_features(ego_states, tracks, keys, FeatureConfig(warmup_frames=3))
+    first = features.group_by("scenario").agg(pl.col("frame").sort().head(3).alias("dropped"))
+    assert len(warm) == len(features) - 3 * features["scenario"].n_unique()
+    dropped = first.explode("dropped").rename({"dropped": "frame"})
+    kept = features.join(dropped, on=["scenario", "frame"], how="anti")
+    assert warm.select("scenario", "frame", *STATES).equals(kept.select("scenario", "frame",
+                                                                        *STATES))
+    assert set(warm.filter(~pl.col("is_expert"))["scenario"]) == set(
+        features.filter(~pl.col("is_expert"))["scenario"])
+    with pytest.raises(ValueError, match="warmup_frames"):
+        FeatureConfig(warmup_frames=-1)
+
+
+def test_logs_features_drop_their_trackers_warmup_and_release_features_keep_every_frame():
+    from dataclasses import replace
+
+    from r3_assets.assets.learning_chain import features_config
+    from r3_assets.stages import Stages
+    from r3_ops.learning.features import tracker_warmup
+
+    stages = Stages()
+    assert features_config("release", stages).warmup_frames == 0
+    assert features_config("logs", stages).warmup_frames == stages.tracking.min_hits_to_report - 1
+    later = replace(stages, tracking=replace(stages.tracking, min_hits_to_report=6))
+    assert features_config("logs", later).warmup_frames == 5 == tracker_warmup(6)
+    with pytest.raises(ValueError, match="min_hits_to_report"):
+        tracker_warmup(0)

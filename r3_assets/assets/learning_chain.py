@@ -1,6 +1,7 @@
 """Features, models, scores and metric tables: one factory, built for both sources
 (``release`` and ``logs``), so the two chains are the same code side by side."""
 
+from dataclasses import replace
 
 import dagster as dg
 import polars as pl
@@ -46,13 +47,23 @@ def build_features_asset(source: str, name: str, config: features.FeatureConfig,
     return features_asset
 
 
+def features_config(source: str, stages: Stages) -> features.FeatureConfig:
+    """The feature stage of ``source``: the logs chain's features leave out its own tracker's
+    warm-up frames at the start of every scenario (:func:`~r3_ops.learning.features.tracker_warmup`,
+    the same for both classes); the release's frames come tracked and are kept whole."""
+    if source != "logs":
+        return stages.features
+    return replace(stages.features,
+                   warmup_frames=features.tracker_warmup(stages.tracking.min_hits_to_report))
+
+
 def build_learning_assets(source: str, stages: Stages) -> list:
     """``<source>/features`` (partitioned), ``<source>/models``, ``<source>/scores`` and
     ``<source>/metric_table`` (over all partitions)."""
     training = stages.training
 
     features_asset = build_features_asset(
-        source, "features", stages.features,
+        source, "features", features_config(source, stages),
         "33-d state and 2-d action per frame (REFERENCE §6), category labels and the splits of "
         "both protocols.")
 
@@ -76,7 +87,7 @@ def build_learning_assets(source: str, stages: Stages) -> list:
         })
 
     @dg.asset(key=[source, "scores"], group_name=source, kinds={"parquet"},
-              code_version=code_version(training, stages.features),
+              code_version=code_version(training, features_config(source, stages)),
               ins={"models": dg.AssetIn([source, "models"]),
                    "features": dg.AssetIn([source, "features"])},
               description="Anomaly scores of every test frame, per protocol.")
@@ -119,7 +130,7 @@ def nuisance_leakage_asset(source: str) -> dg.AssetsDefinition:
     """``<source>/nuisance_leakage``: the nuisance table and the leakage AUROC (FMTC frames)."""
 
     @dg.asset(key=[source, "nuisance_leakage"], group_name=source, kinds={"parquet"},
-              code_version="1",
+              code_version="2",
               ins={"features": dg.AssetIn([source, "features"]),
                    "ego_states": dg.AssetIn([source, "ego_states"]),
                    "tracks": dg.AssetIn([source, "tracks"])},
@@ -134,7 +145,9 @@ def nuisance_leakage_asset(source: str) -> dg.AssetsDefinition:
         keys = keys.filter(pl.col("partition_key").str.starts_with(f"{LEAKAGE_LOCATION}/"))
         chosen = keys["scenario"].to_list()
         is_expert = dict(zip(chosen, keys["is_expert"].to_list()))
-        ego = ego_states.filter(pl.col("scenario").is_in(chosen)).collect()
+        # the frames the features keep (after the tracker's warm-up), as the detectors see them
+        kept = features.filter(pl.col("scenario").is_in(chosen)).select("scenario", "frame")
+        ego = ego_states.join(kept, on=["scenario", "frame"], how="semi").collect()
         objects = tracks.filter(pl.col("scenario").is_in(chosen)).collect()
         table = nuisance.nuisance_features(ego, objects, is_expert)
         auroc = nuisance.leakage_auroc(table)

@@ -68,7 +68,7 @@ import polars as pl
 from r3_ops.core.categories import CATEGORY_NAMES, category_membership, is_expert
 
 __all__ = ["FeatureConfig", "Samples", "build_features", "sample_arrays", "state_columns",
-           "feature_schema", "ACTION_COLUMNS", "INDEX_COLUMNS"]
+           "tracker_warmup", "feature_schema", "ACTION_COLUMNS", "INDEX_COLUMNS"]
 
 VEHICLE_FIELDS: tuple[str, ...] = ("x", "y", "theta", "v", "ax", "omega")
 """Per-vehicle state values, in state order (``theta`` becomes the relative heading)."""
@@ -100,7 +100,7 @@ PROTOCOLS: tuple[str, ...] = ("blocked", "paper")
 class FeatureConfig:
     """How frames become states, actions and splits."""
 
-    version: str = "1"
+    version: str = "2"
     """Code version of the feature stage (bumped when its output changes)."""
     dummies: Literal["paper", "baseline"] = "paper"
     """``paper``: nearest-first vehicles, dummies moving with the ego; ``baseline``: list order,
@@ -121,8 +121,17 @@ class FeatureConfig:
     """Share of expert frames (paper) or blocks (blocked) held out for testing, 0..1."""
     seed: int = 0
     """Seed of both split permutations."""
+    warmup_frames: int = 0
+    """Frames at the start of every scenario left out of the table, the same for every scenario
+    and class: a tracker reports a vehicle only after it has matched it
+    ``min_hits_to_report`` times, so the first ``min_hits_to_report - 1`` frames of a log
+    show no traffic (about 10 % of a 3 s abnormal clip, nothing of a long expert drive, if
+    kept). The logs chain sets it from its tracker (:func:`tracker_warmup`); the release's
+    object lists come tracked, its frames are kept whole."""
 
     def __post_init__(self) -> None:
+        if self.warmup_frames < 0:
+            raise ValueError(f"FeatureConfig: warmup_frames {self.warmup_frames}; expected >= 0")
         if self.dummies not in ("paper", "baseline"):
             raise ValueError(f"FeatureConfig: dummies {self.dummies!r}; expected 'paper' or "
                              f"'baseline'")
@@ -149,6 +158,15 @@ class Samples:
     inputs: np.ndarray
     targets: np.ndarray
     index: pl.DataFrame
+
+
+def tracker_warmup(min_hits_to_report: int) -> int:
+    """Frames at the start of a log before a tracker that reports a track after
+    ``min_hits_to_report`` matches (birth included) can report anything: the
+    :attr:`FeatureConfig.warmup_frames` of features built from its tracks."""
+    if min_hits_to_report < 1:
+        raise ValueError(f"min_hits_to_report {min_hits_to_report}; expected >= 1")
+    return min_hits_to_report - 1
 
 
 def state_columns(n_vehicles: int = 5) -> tuple[str, ...]:
@@ -181,6 +199,11 @@ def build_features(ego_states: pl.DataFrame, tracks: pl.DataFrame,
     _require(tracks, ("scenario", "frame", *VEHICLE_FIELDS), "tracks")
     ego = ego_states.select("scenario", "frame", *EGO_FIELDS, *ACTION_FIELDS).sort(
         "scenario", "frame", maintain_order=True)
+    if config.warmup_frames:
+        warming = pl.int_range(pl.len()).over("scenario") < config.warmup_frames
+        tracks = tracks.join(ego.filter(warming).select("scenario", "frame"),
+                             on=["scenario", "frame"], how="anti")
+        ego = ego.filter(~warming)
     n = len(ego)
     scenario_names = ego["scenario"].unique(maintain_order=True).to_list()
     missing = [s for s in scenario_names if s not in partition_key_by_scenario]
