@@ -13,7 +13,7 @@ from r3_assets.resources import Dataset, RawLogs
 from r3_assets.stages import Stages
 from r3_assets.versions import code_version, parameters
 from r3_ops.core.schemas import EGO_STATES, GROUND_TRUTH
-from r3_ops.perception import detect, detection_quality
+from r3_ops.perception import detect, detection_quality, rigs
 from r3_ops.sources import ingest
 from r3_ops.tracking import track, tracking_quality
 from storage.parquet import TableStream
@@ -101,30 +101,53 @@ def ingest_asset(stages: Stages) -> dg.AssetsDefinition:
     return logs_ingest
 
 
+def log_detection_config(raw: RawLogs, partition_key: str, scenario: str,
+                         base: detect.DetectionConfig) -> tuple[detect.DetectionConfig, dict]:
+    """``base`` for the rig of ``scenario``'s raw log (sensor poses from its ``/tf_static``,
+    models and body from the project's rig file: :func:`r3_ops.perception.rigs.log_rig`), and
+    the rig's figures for the metadata. Raises ``ValueError`` naming the scenario when its raw
+    log is not in the folder."""
+    logs = {log.scenario: log for log in raw.logs_for(partition_key)}
+    if scenario not in logs:
+        raise ValueError(f"logs/object_lists {partition_key}: scenario {scenario!r} has no raw "
+                         f"log in {raw.folder} (the detector takes its rig, the sensor poses, "
+                         f"from the log's /tf_static)")
+    rig = rigs.log_rig(ingest.read_extrinsics(logs[scenario].path))
+    return detect.rig_config(rig, base), {
+        "log": str(logs[scenario].path), "sensor_height_m": round(rig.sensor_height_m, 3),
+        "sensors": {m.name: [round(v, 3) for v in m.position_m] for m in rig.sensors}}
+
+
 def object_lists_asset(stages: Stages) -> dg.AssetsDefinition:
     @dg.asset(key=["logs", "object_lists"], partitions_def=categories, group_name="logs",
               code_version=code_version(stages.detection), kinds={"parquet"}, pool="heavy",
               ins={"point_clouds": dg.AssetIn(["logs", "point_clouds"]),
                    "ego_states": dg.AssetIn(["logs", "ego_states"])},
               description="Detected vehicles per frame: ground removal, voxel Euclidean "
-                          "clustering, GJK hull merge, box fitting.")
+                          "clustering, GJK hull merge, box fitting; the rig (sensor heights, "
+                          "beam layout, ego body) from each log's /tf_static.")
     def logs_object_lists(context: dg.AssetExecutionContext, point_clouds: pl.LazyFrame,
-                          ego_states: pl.LazyFrame) -> dg.Output:
+                          ego_states: pl.LazyFrame, raw: RawLogs) -> dg.Output:
         scenarios = _scenarios(ego_states)
         counts = {"frames": 0, "objects": 0}
+        used_rigs: dict[str, dict] = {}
 
         def chunks() -> Iterator[pa.Table]:
-            for points in _point_chunks(point_clouds, scenarios):
-                objects = detect.detect(points, stages.detection)
-                counts["frames"] += points["frame"].n_unique()
-                counts["objects"] += objects.num_rows
-                yield objects
+            for scenario in scenarios:
+                config, used_rigs[scenario] = log_detection_config(
+                    raw, context.partition_key, scenario, stages.detection)
+                for points in _point_chunks(point_clouds, [scenario]):
+                    objects = detect.detect(points, config)
+                    counts["frames"] += points["frame"].n_unique()
+                    counts["objects"] += objects.num_rows
+                    yield objects
             context.log.info(f"{context.partition_key}: {counts['objects']} objects in "
                              f"{counts['frames']} frames")
 
         def summary() -> dict:
             return {"detected_objects": dg.MetadataValue.int(counts["objects"]),
                     "frames_with_points": dg.MetadataValue.int(counts["frames"]),
+                    "rigs": dg.MetadataValue.json(used_rigs),
                     "parameters": dg.MetadataValue.json(parameters(stages.detection))}
 
         return dg.Output(TableStream(chunks(), tuple(scenarios), summary))

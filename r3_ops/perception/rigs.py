@@ -191,6 +191,18 @@ def rig_for_source(folder: str | Path) -> Rig:
     raise ValueError(f"{folder}: no rig in {RIG_DIR} describes source {name!r} (give one with --rig)")
 
 
+PROJECT_RIG_FILE = RIG_DIR / "r3_sim_ioniq.toml"
+"""The project's car: which LiDAR model each sensor of a log is and the ego body box; a log's
+``/tf_static`` says where the sensors sit (:func:`log_rig`)."""
+
+
+def log_rig(extrinsics: Mapping[str, np.ndarray], models: str | Path = PROJECT_RIG_FILE) -> Rig:
+    """The rig of a log: its ``/tf_static`` poses (LiDAR name -> ``base_link <- sensor``, as
+    :attr:`r3_ops.sources.ingest.LogIngest.extrinsics` gives them) with the sensor models and
+    body of the rig file ``models`` (default: the project's car)."""
+    return rig_from_extrinsics(extrinsics, load_rig(models))
+
+
 def rig_from_extrinsics(extrinsics: Mapping[str, np.ndarray], models: Rig) -> Rig:
     """A rig with the sensor poses of a log's ``/tf_static`` (``base_link <- sensor frame`` 4x4
     per sensor frame) and the models and body of ``models`` (a rig file whose sensor names are

@@ -91,7 +91,8 @@ from r3_ops.core.categories import check_scenario_name
 from r3_ops.core.schemas import EGO_STATES, GROUND_TRUTH, LANE_COLUMNS, POINT_CLOUDS
 from r3_ops.logformat.contract import (BASE_FRAME, DECISION_TOPIC, FIX_TOPIC, GROUND_TRUTH_TOPIC,
                                       IMU_TOPIC, LANES_TOPIC, LIDAR_TOPICS, METADATA_NAME,
-                                      ODOM_TOPIC, POINT_FIELD_TYPES, SENSORS, TF_TOPIC, TOPICS)
+                                      ODOM_TOPIC, POINT_FIELD_TYPES, SENSOR_FRAMES, SENSORS,
+                                      TF_TOPIC, TOPICS)
 
 MAGIC = b"\x89MCAP0\r\n"
 _NATIVE = "<" if sys.byteorder == "little" else ">"
@@ -775,6 +776,13 @@ class LogIngest:
         self.stats: dict[str, int] = dict.fromkeys(STAT_KEYS, 0)
         self._consumed = False
 
+    @property
+    def extrinsics(self) -> dict[str, np.ndarray]:
+        """LiDAR name -> 4x4 ``base_link <- sensor frame`` from the log's ``/tf_static`` (where
+        its sensors are mounted; the rig the detector is configured for)."""
+        return {name: self.tree.transform(SENSOR_FRAMES[name], f"{self.path}: LiDAR {name!r}")
+                for name in SENSORS}
+
     def close(self) -> None:
         """Close the file (done automatically when :meth:`frames` ends)."""
         self._file.close()
@@ -982,6 +990,13 @@ class LogIngest:
 def open_log(path: str | os.PathLike, config: IngestConfig = IngestConfig()) -> LogIngest:
     """Open an MCAP raw log for ingest: checks the file, reads its summary and extrinsics."""
     return LogIngest(path, config)
+
+
+def read_extrinsics(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """A log's LiDAR extrinsics (:attr:`LogIngest.extrinsics`), reading only its summary and
+    ``/tf_static``."""
+    with LogIngest(path) as log:
+        return log.extrinsics
 
 
 def read_log(path: str | os.PathLike, config: IngestConfig = IngestConfig()

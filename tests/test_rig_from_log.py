@@ -1,0 +1,96 @@
+"""The detector's rig comes from the log (issue 12): a simulated log whose LiDARs sit 1.9 m high
+(a roof mount) instead of about 0.6 m is detected as well as the standard one, with no detector
+parameter touched, because ``logs/object_lists`` configures the detector from the log's
+``/tf_static``; assuming the standard mount height on it loses near vehicles."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from types import MappingProxyType
+
+import numpy as np
+import polars as pl
+import pytest
+
+from r3_assets.assets.logs_chain import log_detection_config
+from r3_assets.resources import RawLogs
+from r3_ops.perception import detect, detection_quality, rigs
+from r3_ops.sim.lidar import DEFAULT_RIG, SensorRig
+from r3_ops.sim.presets import preset_scenarios
+from r3_ops.sim.simulate import write_scenario
+from r3_ops.sources.ingest import read_extrinsics, read_log
+
+ROOF_M = 1.9
+"""m, a roof mount (KITTI's HDL-64E sits 1.73 m above the ground, PandaSet's Pandar64 about
+1.8 m): three times the project's 0.58-0.62 m."""
+KEY = "urban/any/expert"
+
+
+def _mounted_at(height_m: float) -> SensorRig:
+    mounts = {}
+    for name, pose in DEFAULT_RIG.mounts.items():
+        moved = np.array(pose, dtype=np.float64)
+        moved[2, 3] = height_m
+        mounts[name] = moved
+    return SensorRig(body=DEFAULT_RIG.body, mounts=MappingProxyType(mounts))
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    """One 15-frame urban drive, simulated with the standard and with the roof mount (same
+    traffic: same scenario and seed)."""
+    spec = replace(next(s for s in preset_scenarios("tiny") if s.partition_key == KEY),
+                   n_frames=15)
+    paths = {}
+    for name, rig in (("standard", DEFAULT_RIG), ("roof", _mounted_at(ROOF_M))):
+        folder = tmp_path_factory.mktemp(name)
+        paths[name] = write_scenario(spec, 0, folder / KEY / f"{spec.name}.mcap", "tiny", rig=rig)
+    return spec.name, paths
+
+
+def _quality(path, config) -> dict[str, dict[str, float]]:
+    """Precision and recall (centre matching) per range bin, and within 30 m."""
+    points, _, truth, _ = read_log(path)
+    points, truth = pl.from_arrow(points), pl.from_arrow(truth)
+    counts = detection_quality.scenario_counts(pl.from_arrow(detect.detect(points, config)),
+                                               truth, [points])
+    counts = counts.filter(pl.col("matching") == "centre")
+    near = detection_quality.quality_by(counts.filter(pl.col("range_bin") != "30-50"),
+                                        ["matching"]).with_columns(range_bin=pl.lit("0-30"))
+    table = pl.concat([detection_quality.quality_by(counts, ["matching", "range_bin"]), near],
+                      how="diagonal_relaxed")
+    return {row["range_bin"]: row for row in table.iter_rows(named=True)}
+
+
+def test_the_rig_read_from_tf_static_is_where_the_simulator_mounted_the_sensors(logs):
+    _, paths = logs
+    for name, height in (("standard", 0.6067), ("roof", ROOF_M)):
+        rig = rigs.log_rig(read_extrinsics(paths[name]))
+        assert rig.sensor_height_m == pytest.approx(height, abs=1e-3)
+        assert {s.model.name for s in rig.sensors} == {"VLP-16 Hi-Res"}
+        assert rig.body == DEFAULT_RIG.body
+
+
+def test_a_roof_mounted_rig_is_detected_as_well_without_touching_a_parameter(logs):
+    scenario, paths = logs
+    results = {}
+    for name in ("standard", "roof"):
+        raw = RawLogs(folder=str(paths[name].parents[3]), simulate=False)
+        config, described = log_detection_config(raw, KEY, scenario, detect.DEFAULT)
+        assert described["sensor_height_m"] == pytest.approx(
+            rigs.log_rig(read_extrinsics(paths[name])).sensor_height_m, abs=1e-3)
+        results[name] = _quality(paths[name], config)
+    roof, standard = results["roof"]["0-30"], results["standard"]["0-30"]
+    assert roof["recall"] >= 0.9 and roof["precision"] >= 0.85, roof
+    assert roof["recall"] >= standard["recall"] - 0.05, (roof, standard)
+    # the same log with the standard mount height assumed: near vehicles are lost
+    assumed = _quality(paths["roof"], detect.DEFAULT)
+    assert assumed["0-15"]["recall"] < results["roof"]["0-15"]["recall"] - 0.1, (
+        assumed["0-15"], results["roof"]["0-15"])
+
+
+def test_a_scenario_without_its_raw_log_is_named(logs, tmp_path):
+    scenario, _ = logs
+    with pytest.raises(ValueError, match=f"{scenario}.*no raw log.*tf_static"):
+        log_detection_config(RawLogs(folder=str(tmp_path), simulate=False), KEY, scenario,
+                             detect.DEFAULT)
