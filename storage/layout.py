@@ -59,6 +59,15 @@ INTERNAL_FOLDERS: frozenset[str] = frozenset({".objects", ".groups", ".staging"}
 """The store's own folders directly under the root (the only parts allowed to start with a dot)."""
 
 
+S3_REQUEST_TIMEOUT_S = 300.0
+"""s, longest one request to the object store may take. polars' object store client gives up
+after 30 s by default; one partition's point-cloud object is tens of MB (40 MB for a 40-frame
+tiny-preset scenario), which an S3-compatible server under load (MinIO on a small box; moto on
+the 2-core test machine) can take longer than that to serve."""
+S3_CONNECT_TIMEOUT_S = 30.0
+"""s, to open a connection to the object store (a loaded server accepts late, a dead one never)."""
+
+
 class UnsafePathError(ValueError):
     """A name that would make a path leave its place (traversal, separators, hidden names)."""
 
@@ -106,7 +115,9 @@ class DataRoot:
                 return pafs.FileSystem.from_uri(self.uri)
             scheme, _, host = endpoint.partition("://")
             return (pafs.S3FileSystem(endpoint_override=host, scheme=scheme,
-                                      region=os.environ.get("AWS_DEFAULT_REGION", "us-east-1")),
+                                      region=os.environ.get("AWS_DEFAULT_REGION", "us-east-1"),
+                                      request_timeout=S3_REQUEST_TIMEOUT_S,
+                                      connect_timeout=S3_CONNECT_TIMEOUT_S),
                     self.uri[len("s3://"):].rstrip("/"))
         if "://" in self.uri:
             return pafs.FileSystem.from_uri(self.uri)
@@ -124,6 +135,8 @@ class DataRoot:
         options = {option: os.environ[name] for name, option in names.items()
                    if os.environ.get(name)}
         options.setdefault("aws_region", "us-east-1")
+        options["timeout"] = f"{S3_REQUEST_TIMEOUT_S:.0f}s"
+        options["connect_timeout"] = f"{S3_CONNECT_TIMEOUT_S:.0f}s"
         if options.get("aws_endpoint_url", "").startswith("http://"):
             options["aws_allow_http"] = "true"
         return options

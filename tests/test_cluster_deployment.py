@@ -45,12 +45,13 @@ KILL_CHAIN = "logs/point_clouds,logs/object_lists,logs/tracks"  # raw_logs: obse
 KILL_PARTITION = [k for k in PARTITION_KEYS if k.endswith("/any/expert")][2]
 KILL_TABLES = ("point_clouds", "ego_states", "ground_truth", "object_lists", "tracks")
 
-# .ci/run installs the servers: in CI (CI=true) their absence fails the tests instead
-pytestmark = pytest.mark.skipif(
+# .ci/run installs the servers: in CI (CI=true) their absence fails the tests instead; the first
+# test of a module pays its fixtures (two whole tiny chains, local and cluster): a longer timeout
+pytestmark = [pytest.mark.timeout(2400), pytest.mark.skipif(
     os.environ.get("CI") != "true" and (
         shutil.which("redis-server") is None
         or not list(Path("/usr/lib/postgresql").glob("*/bin/initdb"))),
-    reason="needs the Debian packages postgresql and redis-server")
+    reason="needs the Debian packages postgresql and redis-server")]
 
 
 def _free_port() -> int:
@@ -192,7 +193,11 @@ def cluster_chain(local_chain, cluster, cluster_instance, s3_endpoint, release_a
     done = _r3(["materialize", "--select", FULL_CHAIN, "--parallel", "2"],
                _cluster_env(cluster, s3_endpoint, local_chain, release_archive))
     runs = [r for r in cluster_instance.get_runs() if r.run_id not in before]
-    return {"done": done, "output": done.stdout + done.stderr, "runs": runs,
+    # what a failure shows: the progress and failure lines (stdout), then the end of stderr
+    # without the warnings of every worker import
+    errors = [line for line in done.stderr.splitlines() if "Warning" not in line
+              and not line.startswith(("  ", "Existing:", "New:", "The new callable", "Every task"))]
+    return {"done": done, "output": done.stdout + "\n".join(errors)[-3000:], "runs": runs,
             "root": s3_endpoint["uri"]}
 
 
