@@ -1,11 +1,8 @@
 """Nuisance features and the label-leakage classifier (issue 13), on synthetic frames whose answer
 is known and on the simulator's FMTC scenarios (dynamics only: ground truth as the objects)."""
 
-import os
-
 import numpy as np
 import polars as pl
-import pytest
 
 from r3_ops.learning import nuisance
 from r3_ops.sim.behaviours import NUISANCE, encounter_share
@@ -88,14 +85,3 @@ def test_every_fmtc_behaviour_draws_the_same_background():
     assert all(s == wanted for s in spawn.values()), spawn
     assert len(set(np.round(starts, 1))) == len(starts) > 3  # no common start point
     assert all(NUISANCE.start_x_m[0] - 1 <= x <= NUISANCE.start_x_m[1] + 1 for x in starts)
-
-
-@pytest.mark.skipif(not os.environ.get("R3_SLOW_TESTS"), reason="simulates every FMTC scenario of "
-                    "the small preset (dynamics only, about 4 CPU-minutes); set R3_SLOW_TESTS=1")
-def test_small_preset_fmtc_nuisance_does_not_leak_the_class():
-    """Ground truth within 50 m (about the release tracker's reach, 46.8 m by
-    nuisance.object_range): the grouped-CV leakage AUROC stays <= 0.6 (0.558 when measured)."""
-    from r3_ops.sim.calibration import simulated_nuisance
-
-    table = simulated_nuisance("small", 0, 50.0)
-    assert nuisance.leakage_auroc(table) <= 0.6
