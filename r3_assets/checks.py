@@ -209,11 +209,12 @@ it is ours to fix); WARN for the release (its leakage is a fact of the real data
 def learning_checks(source: str, warmup_frames: int = 0) -> list[dg.AssetChecksDefinition]:
     """Checks of features, models and metric tables of one source, whose features leave out
     the first ``warmup_frames`` of every scenario (``FeatureConfig.warmup_frames``)."""
-    from r3_ops.learning.models import unpack_model_sets
 
     @dg.asset_check(asset=dg.AssetKey([source, "models"]), name="training_loss_decreased",
                     description="Every network's last-epoch training loss is below its first.")
     def training_loss_decreased(models: bytes) -> dg.AssetCheckResult:
+        from r3_ops.learning.models import unpack_model_sets
+
         curves = {f"{protocol}/{name}": curve for protocol, model_set in
                   unpack_model_sets(models).items()
                   for name, curve in model_set.training_curves.items() if len(curve) > 1}

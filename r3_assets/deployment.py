@@ -42,17 +42,29 @@ def celery_config(broker: str) -> dict:
             "broker_connection_retry_on_startup": True}
 
 
+STEP_MODULES: tuple[str, ...] = (
+    "r3_ops.sim.simulate", "r3_ops.sources.ingest", "r3_ops.sources.release",
+    "r3_ops.perception.detect", "r3_ops.perception.detection_quality", "r3_ops.tracking.track",
+    "r3_ops.tracking.tracking_quality", "r3_ops.learning.models", "r3_ops.learning.scores",
+    "r3_ops.learning.plots", "r3_ops.learning.published", "r3_ops.learning.paper_report")
+"""The stage modules the asset bodies import (torch, numba, scikit-learn, scipy, the simulator):
+not imported by the definitions, preloaded by the multiprocess executor's fork server."""
+
+
 def executor_for(settings: Settings) -> dg.ExecutorDefinition:
     """The executor of ``settings.deployment``: multiprocess (one process per step, at most one
     per core) or Celery on ``settings.broker``.
 
     Step processes are forked from a server that has imported the pipeline once (``forkserver``
-    preloading ``r3_assets.definitions``): a spawned process would import dagster, torch,
-    numba and scikit-learn again for every step, about 5 s each."""
+    preloading ``r3_assets.definitions`` and the :data:`STEP_MODULES`): a spawned process would
+    import dagster, torch, numba and scikit-learn again for every step, about 5 s each. The
+    definitions themselves do not import the stages (docs/ARCHITECTURE.md, Start-up), so the
+    server preloads them by name."""
     if settings.deployment == "local":
+        preload = ["r3_assets.definitions", *STEP_MODULES]
         return dg.multiprocess_executor.configured({
             "max_concurrent": os.cpu_count() or 2,
-            "start_method": {"forkserver": {"preload_modules": ["r3_assets.definitions"]}}})
+            "start_method": {"forkserver": {"preload_modules": preload}}})
     if settings.deployment == "cluster":
         from dagster_celery import celery_executor
 

@@ -1,8 +1,9 @@
 """Every stage's configuration, for both chains, in one place.
 
-Each stage's parameters live in its frozen ``r3_ops`` config; :class:`Stages` holds one of each,
-and the assets take their parameters (and, through :mod:`r3_assets.versions`, their code
-versions) from it. ``build_definitions(settings, stages)`` is the one way to run the pipeline
+Each stage's parameters live in its frozen ``r3_ops`` config (in :mod:`r3_ops.config`: the
+values without the algorithms, so this module loads without torch or numba); :class:`Stages`
+holds one of each, and the assets take their parameters (and, through :mod:`r3_assets.versions`,
+their code versions) from it. ``build_definitions(settings, stages)`` is the one way to run the pipeline
 with other parameters (a notebook, a test); :func:`stages_for` gives the defaults for a
 :class:`~r3_assets.settings.Settings` (its ``training`` preset picks the training configs).
 """
@@ -12,17 +13,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from r3_assets.settings import Settings
-from r3_ops.learning.features import FeatureConfig
-from r3_ops.learning.published import PublishedConfig
-from r3_ops.learning.models import TrainingConfig
-from r3_ops.perception.detect import DEFAULT as DEFAULT_DETECTION
-from r3_ops.perception.detect import DetectionConfig
-from r3_ops.perception.detection_quality import QualityConfig as DetectionQualityConfig
-from r3_ops.sources.ingest import IngestConfig
-from r3_ops.sources.release import ReleaseConfig
-from r3_ops.tracking.track import TrackingConfig
-from r3_ops.tracking.tracking_quality import NoiseConfig
-from r3_ops.tracking.tracking_quality import QualityConfig as TrackingQualityConfig
+from r3_ops.config.learning import FeatureConfig, PublishedConfig, TrainingConfig
+from r3_ops.config.perception import DEFAULT_DETECTION, DetectionConfig
+from r3_ops.config.perception import QualityConfig as DetectionQualityConfig
+from r3_ops.config.sources import IngestConfig, ReleaseConfig
+from r3_ops.config.tracking import NoiseConfig, TrackingConfig
+from r3_ops.config.tracking import QualityConfig as TrackingQualityConfig
 
 QUICK_TRAINING = TrainingConfig(epochs=3, late_epoch=2, ensemble_size=2,
                                 isolation_forest_estimators=50)

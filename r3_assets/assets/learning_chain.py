@@ -1,5 +1,9 @@
 """Features, models, scores and metric tables: one factory, built for both sources
-(``release`` and ``logs``), so the two chains are the same code side by side."""
+(``release`` and ``logs``), so the two chains are the same code side by side.
+
+Models, scores and plots (torch, scikit-learn, matplotlib) are imported in the asset bodies, so
+loading the definitions does not (docs/ARCHITECTURE.md, Start-up).
+"""
 
 from dataclasses import replace
 
@@ -11,13 +15,10 @@ from r3_assets.partitions import categories
 from r3_assets.resources import Dataset
 from r3_assets.stages import Stages
 from r3_assets.versions import code_version, parameters
+from r3_ops.config.learning import FeatureConfig
 from r3_ops.learning import features
 from r3_ops.learning import metrics
-from r3_ops.learning import models
-from r3_ops.learning.models import unpack_model_sets
 from r3_ops.learning import nuisance
-from r3_ops.learning import plots
-from r3_ops.learning import scores
 
 PROTOCOLS = features.PROTOCOLS
 
@@ -27,7 +28,7 @@ LEAKAGE_LOCATION = "fmtc"
 LEAKAGE_ROW = nuisance.LEAKAGE_ROW
 
 
-def build_features_asset(source: str, name: str, config: features.FeatureConfig,
+def build_features_asset(source: str, name: str, config: FeatureConfig,
                          description: str) -> dg.AssetsDefinition:
     """``<source>/<name>``: features of one partition's ego states and tracks with ``config``."""
 
@@ -73,6 +74,8 @@ def build_learning_assets(source: str, stages: Stages) -> list:
               description="MDN and VAE (1 and 5 frames), a five-MDN ensemble and classical "
                           "detectors, trained on expert training frames, per protocol.")
     def models_asset(context: dg.AssetExecutionContext, features: pl.LazyFrame) -> dg.Output:
+        from r3_ops.learning import models, plots
+
         table = features.collect()
         sets = models.train_protocols(table, training, log=context.log.info)
         seconds = pl.DataFrame([{"protocol": p, "model": name, "seconds": round(t, 2)}
@@ -92,6 +95,9 @@ def build_learning_assets(source: str, stages: Stages) -> list:
                    "features": dg.AssetIn([source, "features"])},
               description="Anomaly scores of every test frame, per protocol.")
     def scores_asset(models: bytes, features: pl.LazyFrame) -> dg.Output:
+        from r3_ops.learning import scores
+        from r3_ops.learning.models import unpack_model_sets
+
         table = features.collect()
         sets = unpack_model_sets(models)
         frames = [scores.score_frames(sets[p], table, p).with_columns(protocol=pl.lit(p))
@@ -104,6 +110,8 @@ def build_learning_assets(source: str, stages: Stages) -> list:
               description="AUROC / AUPR of every score against every abnormal category "
                           "(REFERENCE §8), per protocol; also CSV, Markdown and ROC PNG.")
     def metric_table_asset(scores: pl.LazyFrame, dataset: Dataset) -> dg.Output:
+        from r3_ops.learning import plots
+
         table = scores.collect()
         tables = []
         meta: dict = {}

@@ -1,5 +1,9 @@
 """The MCAP chain: ``logs/point_clouds``, ``logs/ego_states``, ``logs/ground_truth`` from raw
-logs, then detection, tracking and their quality against ground truth."""
+logs, then detection, tracking and their quality against ground truth.
+
+The stages (numba, mcap, shapely, motmetrics) are imported in the asset bodies, so loading the
+definitions does not (docs/ARCHITECTURE.md, Start-up).
+"""
 
 from collections.abc import Iterator
 
@@ -12,10 +16,8 @@ from r3_assets.partitions import categories
 from r3_assets.resources import Dataset, RawLogs
 from r3_assets.stages import Stages
 from r3_assets.versions import code_version, parameters
+from r3_ops.config.perception import DetectionConfig
 from r3_ops.core.schemas import EGO_STATES, GROUND_TRUTH
-from r3_ops.perception import detect, detection_quality, rigs
-from r3_ops.sources import ingest
-from r3_ops.tracking import track, tracking_quality
 from storage.parquet import TableStream
 
 FRAMES_PER_CHUNK = 100
@@ -58,6 +60,8 @@ def ingest_asset(stages: Stages) -> dg.AssetsDefinition:
     def logs_ingest(context: dg.AssetExecutionContext, raw: RawLogs, dataset: Dataset):
         """Frame assembly of every log in the partition, streamed to Parquet frame by frame;
         the three tables are committed as one unit (no materialization before the commit)."""
+        from r3_ops.sources import ingest
+
         opened = [ingest.open_log(log.path, stages.ingest)
                   for log in raw.logs_for(context.partition_key)]
         names = tuple(log.scenario for log in opened)
@@ -102,11 +106,14 @@ def ingest_asset(stages: Stages) -> dg.AssetsDefinition:
 
 
 def log_detection_config(raw: RawLogs, partition_key: str, scenario: str,
-                         base: detect.DetectionConfig) -> tuple[detect.DetectionConfig, dict]:
+                         base: DetectionConfig) -> tuple[DetectionConfig, dict]:
     """``base`` for the rig of ``scenario``'s raw log (sensor poses from its ``/tf_static``,
     models and body from the project's rig file: :func:`r3_ops.perception.rigs.log_rig`), and
     the rig's figures for the metadata. Raises ``ValueError`` naming the scenario when its raw
     log is not in the folder."""
+    from r3_ops.perception import detect, rigs
+    from r3_ops.sources import ingest
+
     logs = {log.scenario: log for log in raw.logs_for(partition_key)}
     if scenario not in logs:
         raise ValueError(f"logs/object_lists {partition_key}: scenario {scenario!r} has no raw "
@@ -128,6 +135,8 @@ def object_lists_asset(stages: Stages) -> dg.AssetsDefinition:
                           "beam layout, ego body) from each log's /tf_static.")
     def logs_object_lists(context: dg.AssetExecutionContext, point_clouds: pl.LazyFrame,
                           ego_states: pl.LazyFrame, raw: RawLogs) -> dg.Output:
+        from r3_ops.perception import detect
+
         scenarios = _scenarios(ego_states)
         counts = {"frames": 0, "objects": 0}
         used_rigs: dict[str, dict] = {}
@@ -167,6 +176,8 @@ def detection_quality_asset(stages: Stages) -> dg.AssetsDefinition:
     def logs_detection_quality(context: dg.AssetExecutionContext, object_lists: pl.LazyFrame,
                                ground_truth: pl.LazyFrame, point_clouds: pl.LazyFrame,
                                ego_states: pl.LazyFrame) -> dg.Output:
+        from r3_ops.perception import detection_quality
+
         scenarios = _scenarios(ego_states)
         objects, truth = object_lists.collect(), ground_truth.collect()
         counts = detection_quality.scenario_counts(
@@ -193,6 +204,8 @@ def tracks_asset(stages: Stages) -> dg.AssetsDefinition:
               description="Tracked vehicles per frame (EKF, greedy cost-ordered matching), in "
                           "the release's object fields.")
     def logs_tracks(object_lists: pl.LazyFrame, ego_states: pl.LazyFrame) -> dg.Output:
+        from r3_ops.tracking import track
+
         ego = ego_states.collect()
         tracks = track.run(object_lists.collect(), ego, stages.tracking)
         scenarios = tuple(sorted(ego["scenario"].unique().to_list()))
@@ -217,6 +230,8 @@ def tracking_quality_asset(stages: Stages) -> dg.AssetsDefinition:
                           "on noisy ground-truth boxes.")
     def logs_tracking_quality(context: dg.AssetExecutionContext, tracks: pl.LazyFrame,
                               ground_truth: pl.LazyFrame, ego_states: pl.LazyFrame) -> dg.Output:
+        from r3_ops.tracking import tracking_quality
+
         rows = tracking_quality.detector_and_reference_quality(
             tracks.collect(), ground_truth.collect(), ego_states.collect(), stages.tracking,
             stages.tracking_quality, stages.tracking_noise)
@@ -237,6 +252,9 @@ def tracking_quality_asset(stages: Stages) -> dg.AssetsDefinition:
                       "in one table each (the figures the targets refer to).")
 def logs_perception_quality(detection_quality_rows: pl.LazyFrame,
                             tracking_quality_rows: pl.LazyFrame) -> dg.Output:
+    from r3_ops.perception import detection_quality
+    from r3_ops.tracking import tracking_quality
+
     detections = detection_quality_rows.collect()
     tracking = tracking_quality_rows.collect()
     overall = detection_quality.quality_by(detections, ["matching", "range_bin"])

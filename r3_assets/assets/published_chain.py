@@ -4,6 +4,9 @@ re-implemented (:mod:`r3_ops.learning.published`), beside the project's own defi
 ``<source>/published_features`` (partitioned, the authors' feature rules), ``published_models``,
 ``published_scores``, ``published_metric_table`` (protocol ``published``, the same layout as
 ``metric_table``) and ``paper_comparison`` (Table III of the paper, cell by cell).
+
+The variant's code (torch, matplotlib) is imported in the asset bodies; the definitions need only
+its configs (:mod:`r3_ops.config.learning`).
 """
 
 
@@ -17,23 +20,21 @@ from r3_assets.assets.learning_chain import build_features_asset
 from r3_assets.metadata import describe, image, markdown_table
 from r3_assets.resources import Dataset
 from r3_assets.versions import code_version, parameters
+from r3_ops.config.learning import PUBLISHED_FEATURES, PublishedConfig
 from r3_ops.learning import metrics
-from r3_ops.learning import paper_report
-from r3_ops.learning import plots
-from r3_ops.learning import published
 
 
-def build_published_assets(source: str, config: published.PublishedConfig,
+def build_published_assets(source: str, config: PublishedConfig,
                            paper_table_path: str) -> list:
     """The published variant's assets for one source (``release``)."""
     return [*_learning_assets(source, config), *_report_assets(source, config, paper_table_path)]
 
 
-def _learning_assets(source: str, config: published.PublishedConfig) -> list:
+def _learning_assets(source: str, config: PublishedConfig) -> list:
     """``<source>/published_features``, ``published_models``, ``published_scores``."""
 
     published_features = build_features_asset(
-        source, "published_features", published.FEATURES,
+        source, "published_features", PUBLISHED_FEATURES,
         "Features as the authors' loader reads them: objects in list order, zero dummies, raw "
         "headings.")
 
@@ -45,6 +46,8 @@ def _learning_assets(source: str, config: published.PublishedConfig) -> list:
                           "(split, normalisation, optimiser, schedule, clipping).")
     def published_models(context: dg.AssetExecutionContext,
                          published_features: pl.LazyFrame) -> dg.Output:
+        from r3_ops.learning import published
+
         table = published_features.collect()
         trained = published.train_published(table, config, progress=context.log.info)
         seconds = pl.DataFrame([{"model": name, "seconds": round(t, 2)}
@@ -55,13 +58,15 @@ def _learning_assets(source: str, config: published.PublishedConfig) -> list:
         })
 
     @dg.asset(key=[source, "published_scores"], group_name=source, kinds={"parquet"},
-              code_version=code_version(config, published.FEATURES),
+              code_version=code_version(config, PUBLISHED_FEATURES),
               ins={"published_models": dg.AssetIn([source, "published_models"]),
                    "published_features": dg.AssetIn([source, "published_features"])},
               description="The authors' scores of their test windows (held-out expert, every "
                           "abnormal window), per window length.")
     def published_scores(published_models: bytes,
                          published_features: pl.LazyFrame) -> dg.Output:
+        from r3_ops.learning import published
+
         table = published_features.collect()
         result = published.score_published(published.PublishedModels.from_bytes(published_models),
                                            table)
@@ -70,7 +75,7 @@ def _learning_assets(source: str, config: published.PublishedConfig) -> list:
     return [published_features, published_models, published_scores]
 
 
-def _report_assets(source: str, config: published.PublishedConfig, paper_table_path: str) -> list:
+def _report_assets(source: str, config: PublishedConfig, paper_table_path: str) -> list:
     """``<source>/published_metric_table`` and ``<source>/paper_comparison``."""
 
     @dg.asset(key=[source, "published_metric_table"], group_name=source, kinds={"parquet"},
@@ -78,6 +83,8 @@ def _report_assets(source: str, config: published.PublishedConfig, paper_table_p
               description="AUROC / AUPR of the published variant (protocol 'published'), the "
                           "metric table's layout; also CSV, Markdown and ROC PNG.")
     def published_metric_table(published_scores: pl.LazyFrame, dataset: Dataset) -> dg.Output:
+        from r3_ops.learning import plots, published
+
         scores = published_scores.collect()
         table = published.published_metric_table(scores)
         markdown = metrics.format_table(table, style="markdown")
@@ -99,6 +106,8 @@ def _report_assets(source: str, config: published.PublishedConfig, paper_table_p
                           "paper, ours, difference; mean and max |dAUROC| and |dAUPR|.")
     def paper_comparison(context: dg.AssetExecutionContext, published_metric_table: pl.LazyFrame,
                          dataset: Dataset) -> dg.Output:
+        from r3_ops.learning import paper_report, published
+
         path = Path(paper_table_path)
         if not path.exists():
             raise FileNotFoundError(f"{path}: the paper's Table III (paper_table3.json) is "

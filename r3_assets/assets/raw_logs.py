@@ -15,6 +15,7 @@ from r3_assets.partitions import categories
 from r3_assets.resources import RawLogs
 from r3_assets.settings import Settings
 from r3_assets.versions import code_version
+from r3_ops.config.sim import EGO, EXPERT, NUISANCE, ROADS, SIMULATOR, TRAFFIC, VLP16_HIRES
 from r3_ops.sources.catalogue import LogFile, LogScan, logs_fingerprint
 from storage.log_folder import replace_partition_logs
 
@@ -25,13 +26,6 @@ def raw_code_version(settings: Settings) -> str:
     """Simulator version, parameters, preset and seed; ``observe-1`` for a user's folder."""
     if not settings.simulate:
         return "observe-1"
-    from r3_ops.sim.behaviours import EXPERT, NUISANCE
-    from r3_ops.sim.lidar import VLP16_HIRES
-    from r3_ops.sim.roads import ROADS
-    from r3_ops.sim.simulate import SIMULATOR
-    from r3_ops.sim.traffic import TRAFFIC
-    from r3_ops.sim.world import EGO
-
     return code_version(SIMULATOR, ROADS, TRAFFIC, EXPERT, NUISANCE, EGO, VLP16_HIRES,
                         extra=f"{settings.preset}:{settings.seed}")
 

@@ -92,10 +92,7 @@ def _materialize_plan(args: argparse.Namespace, settings, instance) -> int:
 
 
 def _metrics(args: argparse.Namespace) -> int:
-    import polars as pl
-
     from r3_assets.settings import load_settings
-    from r3_ops.learning.metrics import format_table
     from storage.layout import DataRoot
 
     root = DataRoot(load_settings().data_root)
@@ -105,6 +102,10 @@ def _metrics(args: argparse.Namespace) -> int:
         print(f"{path} does not exist: run `r3 materialize --select '{args.source}/*'` first",
               file=sys.stderr)
         return 1
+    import polars as pl  # after the check: a missing table is reported without loading polars
+
+    from r3_ops.learning.metrics import format_table
+
     table = pl.read_parquet(path)
     protocols = [args.protocol] if args.protocol else sorted(table["protocol"].unique())
     for protocol in protocols:

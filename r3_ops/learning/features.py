@@ -66,6 +66,7 @@ import numpy as np
 import polars as pl
 
 from r3_ops.core.categories import CATEGORY_NAMES, category_membership, is_expert
+from r3_ops.config.learning import FeatureConfig
 
 __all__ = ["FeatureConfig", "Samples", "build_features", "sample_arrays", "state_columns",
            "tracker_warmup", "feature_schema", "ACTION_COLUMNS", "INDEX_COLUMNS"]
@@ -94,56 +95,6 @@ frames next to a test block)."""
 
 SPLITS: tuple[str, ...] = ("train", "test")
 PROTOCOLS: tuple[str, ...] = ("blocked", "paper")
-
-
-@dataclass(frozen=True)
-class FeatureConfig:
-    """How frames become states, actions and splits."""
-
-    version: str = "2"
-    """Code version of the feature stage (bumped when its output changes)."""
-    dummies: Literal["paper", "baseline"] = "paper"
-    """``paper``: nearest-first vehicles, dummies moving with the ego; ``baseline``: list order,
-    zero dummies (the public baseline code)."""
-    n_vehicles: int = 5
-    """Other vehicles in the state (state size 3 + 6 * n_vehicles), 1..16."""
-    wrap_heading: bool = True
-    """Wrap the relative heading to [-pi, pi) rad."""
-    block_s: float = 30.0
-    """Target duration of a ``blocked``-protocol block, s."""
-    frame_period_s: float = 0.1
-    """Time between frames, s (10 Hz); converts ``block_s`` to frames."""
-    min_blocks: int = 5
-    """Fewest blocks per expert scenario (short scenarios get shorter blocks, of at least five
-    frames, so that every scenario holds test blocks); the release's scenarios (>= 220 s) are
-    cut by ``block_s`` alone."""
-    test_fraction: float = 0.2
-    """Share of expert frames (paper) or blocks (blocked) held out for testing, 0..1."""
-    seed: int = 0
-    """Seed of both split permutations."""
-    warmup_frames: int = 0
-    """Frames at the start of every scenario left out of the table, the same for every scenario
-    and class: a tracker reports a vehicle only after it has matched it
-    ``min_hits_to_report`` times, so the first ``min_hits_to_report - 1`` frames of a log
-    show no traffic (about 10 % of a 3 s abnormal clip, nothing of a long expert drive, if
-    kept). The logs chain sets it from its tracker (:func:`tracker_warmup`); the release's
-    object lists come tracked, its frames are kept whole."""
-
-    def __post_init__(self) -> None:
-        if self.warmup_frames < 0:
-            raise ValueError(f"FeatureConfig: warmup_frames {self.warmup_frames}; expected >= 0")
-        if self.dummies not in ("paper", "baseline"):
-            raise ValueError(f"FeatureConfig: dummies {self.dummies!r}; expected 'paper' or "
-                             f"'baseline'")
-        if not 1 <= self.n_vehicles <= 16:
-            raise ValueError(f"FeatureConfig: n_vehicles {self.n_vehicles}; expected 1..16 "
-                             f"(state columns s00 .. s98)")
-        if not 0.0 < self.test_fraction < 1.0:
-            raise ValueError(f"FeatureConfig: test_fraction {self.test_fraction}; "
-                             f"expected in (0, 1)")
-        if self.block_s <= 0 or self.frame_period_s <= 0:
-            raise ValueError(f"FeatureConfig: block_s {self.block_s} s and frame_period_s "
-                             f"{self.frame_period_s} s must be positive")
 
 
 @dataclass(frozen=True)

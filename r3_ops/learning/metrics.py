@@ -16,7 +16,6 @@ from typing import Literal
 
 import numpy as np
 import polars as pl
-from sklearn.metrics import average_precision_score, roc_auc_score
 
 from r3_ops.core.categories import CATEGORY_NAMES
 
@@ -43,6 +42,8 @@ def score_column_names(scores: pl.DataFrame) -> list[str]:
 
 def metric_table(scores: pl.DataFrame) -> pl.DataFrame:
     """AUROC / AUPR of every score column against every category (module docstring)."""
+    from sklearn.metrics import average_precision_score, roc_auc_score  # seconds to import
+
     required = ["is_expert", *CATEGORY_NAMES]
     missing = [c for c in required if c not in scores.columns]
     if missing:

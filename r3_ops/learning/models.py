@@ -48,7 +48,7 @@ import zipfile
 from concurrent.futures import ProcessPoolExecutor
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Literal, Protocol
+from typing import Protocol
 
 import numpy as np
 import polars as pl
@@ -58,6 +58,7 @@ from torch import nn
 from r3_ops.learning import features as feature_stage
 from r3_ops.learning import uncertainty
 from r3_ops.learning.classical import ClassicalDetectors
+from r3_ops.config.learning import TrainingConfig
 
 ACTION_DIM = 2
 """Action values: ego longitudinal acceleration and yaw rate."""
@@ -71,65 +72,6 @@ _SEED_OFFSETS: dict[str, int] = {"mdn": 11, "vae": 23, "ensemble": 37, "classica
 """Per-model seed offsets, so each network's seed is distinct but fixed by ``TrainingConfig.seed``."""
 
 _FORMAT = "r3-modelset-1"
-
-
-@dataclass(frozen=True)
-class TrainingConfig:
-    """Hyperparameters of every model and of training (REFERENCE §7)."""
-
-    version: str = "2"
-    """2: blocked-protocol training leaves out the guard frames next to test blocks
-    (``features.BLOCKED_GUARD_FRAMES``)."""
-    epochs: int = 100
-    """Training epochs per network."""
-    batch_size: int = 128
-    """Samples per minibatch."""
-    learning_rate: float = 1e-3
-    """Adam learning rate before ``late_epoch``."""
-    late_learning_rate: float = 9e-4
-    """Adam learning rate from epoch ``late_epoch`` (0-based) on."""
-    late_epoch: int = 50
-    weight_decay: float = 1e-4
-    """Adam L2 weight decay."""
-    seed: int = 0
-    ensemble_size: int = 5
-    """MDNs in the deep ensemble."""
-    components: int = 10
-    """Gaussian components of each MDN."""
-    mdn_hidden: int = 128
-    """Width of the MDN's two hidden layers."""
-    vae_hidden: tuple[int, int] = (128, 256)
-    """Width of the VAE's two encoder and two decoder layers for 1 and 5 frames."""
-    latent: int = 32
-    """VAE latent size."""
-    baseline: bool = False
-    """Use the published baseline's details (module docstring) instead of the plain definitions."""
-    dropout: float = 0.25
-    """MDN dropout probability, used only with ``baseline``."""
-    sigma_max: float = 1.0
-    """Baseline standard deviation bound (normalised action units), used only with ``baseline``."""
-    normalisation: Literal["expert_train", "expert_abnormal"] = "expert_train"
-    """Whose statistics standardise the inputs and targets."""
-    knn_neighbours: int = 5
-    """Neighbours averaged by the kNN distance score."""
-    isolation_forest_estimators: int = 100
-    """Trees of the IsolationForest."""
-    gradient_clip_norm: float | None = None
-    """Clip each step's gradient to this global L2 norm (None = no clipping, REFERENCE §7's training).
-    An option against the MDN's occasional negative log-likelihood spikes (tiny variances meeting
-    an outlier target); not part of the published training."""
-    threads: int | None = None
-    """torch intra-op threads during training and scoring (None = leave torch's setting)."""
-    score_batch: int = 8192
-    """Samples per forward pass when scoring."""
-
-    def __post_init__(self) -> None:
-        if self.normalisation not in ("expert_train", "expert_abnormal"):
-            raise ValueError(f"TrainingConfig: normalisation {self.normalisation!r}; expected "
-                             f"'expert_train' or 'expert_abnormal'")
-        if self.epochs < 1 or self.batch_size < 1 or self.ensemble_size < 2:
-            raise ValueError(f"TrainingConfig: epochs={self.epochs}, batch_size={self.batch_size}, "
-                             f"ensemble_size={self.ensemble_size}; need >= 1, >= 1, >= 2")
 
 
 class SampleArrays(Protocol):

@@ -83,16 +83,14 @@ import torch
 from torch import nn
 
 from r3_ops.core.categories import CATEGORY_NAMES
-from r3_ops.learning.features import FeatureConfig
 from r3_ops.learning.models import torch_settings
+from r3_ops.config.learning import PUBLISHED_FEATURES as FEATURES
+from r3_ops.config.learning import PublishedConfig
 
 __all__ = ["PublishedConfig", "FEATURES", "Windows", "windows", "mixture_uncertainties",
            "reconstruction_score", "train_published", "PublishedModels", "score_published",
            "published_metric_table", "paper_comparison", "SCORE_NAMES"]
 
-FEATURES = FeatureConfig(dummies="baseline", wrap_heading=False)
-"""Features as ``tools/mixquality.py`` reads them: objects in list order, zero dummies, raw
-headings."""
 
 SCORE_NAMES: tuple[str, ...] = ("mdn_epistemic", "mdn_aleatoric", "mdn_pi_entropy",
                                 "vae_reconstruction")
@@ -107,78 +105,6 @@ order ``v, decision, deviation, vehicles`` (``tools/mixquality.py``, ``data.appe
 
 _SEED_OFFSETS: dict[str, int] = {"mdn": 11, "vae": 23, "vae_score": 29}
 _FORMAT = "r3-published-1"
-
-
-@dataclass(frozen=True)
-class PublishedConfig:
-    """The authors' configuration (sources per field)."""
-
-    version: str = "1"
-    seed: int = 0
-    """``main.py``: ``SEED = 0`` (split permutation; network seeds are derived from it)."""
-    train_fraction: float = 0.8
-    """``tools/mixquality.py MixQuality.load``: ``rand_e_idx[:int(self.e_size*0.8)]``."""
-    epochs: int = 100
-    """``main.py --epoch`` default 100."""
-    batch_size: int = 128
-    """``main.py --batch_size`` default 128."""
-    learning_rate: float = 1e-3
-    """``main.py --lr`` default 1e-3."""
-    weight_decay: float = 1e-4
-    """``main.py --wd`` default 1e-4 (Adam's L2 term)."""
-    adam_eps: float = 1e-8
-    """``solver.py``: ``optim.Adam(..., eps=1e-8)``."""
-    lr_gamma: float = 0.9
-    """``main.py --lr_rate`` default 0.9 (``StepLR`` gamma)."""
-    lr_step: int = 50
-    """``main.py --lr_step`` default 50 (``StepLR`` step size, epochs)."""
-    components: int = 10
-    """``main.py --k`` default 10."""
-    mdn_hidden: tuple[int, ...] = (128, 128)
-    """``solver.py load_model``: ``h_dims=[128,128]``."""
-    dropout: float = 0.25
-    """``main.py --dropout`` default 0.25 (after every hidden ReLU, ``MDN/network.py``)."""
-    sigma_max: float = 1.0
-    """``main.py --sig_max`` default 1; ``sigma = sig_max * (sigmoid + 1e-8)``."""
-    sigma_floor: float = 1e-8
-    """``MDN/network.py MixturesOfGaussianLayer.forward``: ``torch.sigmoid(sigma) + 1e-8``."""
-    mu_bias_range: tuple[float, float] = (-3.0, 3.0)
-    """``solver.py load_model``: ``mu_min=-3, mu_max=+3``; ``init_param`` draws ``fc_mu.bias``
-    from U(mu_min, mu_max)."""
-    likelihood_floor: float = 1e-8
-    """``MDN/loss.py mdn_loss``: ``torch.clamp(prob, min=1e-8)``."""
-    mdn_gradient_clip_norm: float | None = None
-    """``solver.py train_mdn``: the ``clip_grad_norm_`` line is commented out at 923d0b2."""
-    vae_gradient_clip_norm: float | None = 1.0
-    """``solver.py``: ``self.CLIP = 1``, applied in ``train_VAE``."""
-    vae_layers: tuple[tuple[int, int, int], ...] = ((1, 128, 32), (5, 256, 128))
-    """(frames, hidden width, latent size) of the VAE per input (``script/run.sh``: ``--h_dim 128
-    --z_dim 32`` for ``--frame 1``, ``--h_dim 256 --z_dim 128`` for ``--frame 5``)."""
-    pi_temperature: float = 0.1
-    """``MDN/loss.py mdn_uncertainties``: ``M = 0.1``, ``pi = softmax(M * pi)``."""
-    entropy_epsilon: float = 1e-8
-    """``MDN/loss.py mdn_uncertainties``: ``torch.log(pi + 1e-8)``."""
-    reconstruction_temperature: float = 10.0
-    """``VAE/loss.py VAE_eval``: ``TEMP = 10``."""
-    frames: tuple[int, ...] = (1, 5)
-    """Window lengths (``main.py --frame``; the paper reports 1 and 5)."""
-    threads: int | None = 1
-    """torch intra-op threads while training and scoring (None = leave torch's setting)."""
-
-    def __post_init__(self) -> None:
-        if not 0.0 < self.train_fraction < 1.0:
-            raise ValueError(f"PublishedConfig: train_fraction {self.train_fraction}; expected "
-                             f"in (0, 1)")
-        if self.epochs < 1 or self.batch_size < 1:
-            raise ValueError(f"PublishedConfig: epochs={self.epochs}, batch_size="
-                             f"{self.batch_size}; need >= 1")
-        missing = [n for n in self.frames if n not in dict((f, h) for f, h, _ in self.vae_layers)]
-        if missing:
-            raise ValueError(f"PublishedConfig: no VAE size for frames {missing}")
-
-    def vae_size(self, n_frames: int) -> tuple[int, int]:
-        """(hidden width, latent size) of the VAE for ``n_frames`` input."""
-        return {f: (h, z) for f, h, z in self.vae_layers}[n_frames]
 
 
 # ---------------------------------------------------------------------------------------------

@@ -34,44 +34,13 @@ The accepted losses therefore never increase. All clusters of a frame run in one
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from r3_ops.perception.gjk import _polygon_distance
-
-
-@dataclass(frozen=True)
-class BoxFitConfig:
-    """Weights of the loss, priors and optimiser settings."""
-
-    version: str = "1"
-    weight_width: float = 0.05
-    """a_w, per m^2 of width deviation from w_g."""
-    weight_length: float = 0.05
-    """a_l, per m^2 of length deviation from l_g."""
-    weight_points: float = 1.0
-    """a_p, per m^2 of mean squared vertex-to-outline distance."""
-    weight_hull: float = 0.5
-    """a_cvh, per m^2 of (hull distance - box distance) from the origin."""
-    expected_length_m: float = 4.0
-    """Smallest expected vehicle length l_g, m (the prior completing a partly seen vehicle)."""
-    expected_width_m: float = 1.7
-    """Smallest expected vehicle width w_g, m."""
-    max_face_width_m: float = 2.6
-    """A single seen face shorter than this is a front/rear face (its extent is the width), m."""
-    thin_m: float = 0.4
-    """A hull thinner than this shows one face only ("I shape"), m."""
-    initial_step_m: float = 0.1
-    """Initial gradient step size, m per unit gradient."""
-    min_step_m: float = 1e-5
-    """The descent stops when the adapted step falls below this, m."""
-    tolerance: float = 1e-9
-    """The descent stops when an accepted step lowers the loss by less than this."""
-    max_iterations: int = 200
-    """Upper bound on steps (accepted or rejected) per box."""
+from r3_ops.config.perception import BoxFitConfig
 
 
 class BoxFit(NamedTuple):

@@ -24,27 +24,16 @@ the hulls' bounding boxes grown by the threshold.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from r3_ops.perception.gjk import _polygon_distance
+from r3_ops.config.perception import ClusterConfig
 
 _AXIS = np.int64(1 << 20)
 _OFFSET = np.int64(1 << 19)
-
-
-@dataclass(frozen=True)
-class ClusterConfig:
-    """Parameters of the two clustering steps."""
-
-    version: str = "1"
-    tolerance_m: float = 0.5
-    """Euclidean clustering tolerance d, m: points at most this far apart (3-D) share a cluster."""
-    merge_distance_m: float = 0.6
-    """Hulls whose bird's-eye-view GJK distance is below this are merged, m."""
 
 
 class Hulls(NamedTuple):

@@ -66,7 +66,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 import polars as pl
@@ -77,120 +77,17 @@ from r3_ops.perception.boxfit import BoxFit, BoxFitConfig, fit_boxes
 from r3_ops.perception.clustering import ClusterConfig, Hulls, cluster_points
 from r3_ops.perception.ground import GroundConfig, segment_ground
 from r3_ops.core.schemas import OBJECT_LISTS
+from r3_ops.config.perception import DEFAULT_DETECTION as DEFAULT
+from r3_ops.config.perception import VLP16_ELEVATIONS_DEG, DetectionConfig, VehicleFilter
 
 OBJECT_COLUMNS: tuple[str, ...] = tuple(name for name in OBJECT_LISTS.names
                                         if name not in ("scenario", "frame"))
 """Columns of :func:`detect_frame`'s result (OBJECT_LISTS minus scenario and frame)."""
 
 
-VLP16_ELEVATIONS_DEG: tuple[float, ...] = tuple(float(e) for e in np.linspace(-10.0, 10.0, 16))
-"""VLP-16 Hi-Res laser elevations, deg (sorted; 1.33 degrees apart)."""
-
 HDL64E_ELEVATIONS_DEG: tuple[float, ...] = tuple(
     float(e) for e in np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.33, 32)]))
 """Velodyne HDL-64E laser elevations, deg (upper block 1/3 degree apart, lower block 1/2)."""
-
-
-@dataclass(frozen=True)
-class VehicleFilter:
-    """What a vehicle looks like (module docstring, step 6)."""
-
-    version: str = "1"
-    min_points: int = 8
-    """Fewest points of a reported object."""
-    min_top_m: float = 0.85
-    """Lowest acceptable top of the cluster above the local ground, m (a car 30 m from a 0.6 m
-    high VLP-16 shows returns up to about 1 m)."""
-    max_top_m: float = 4.0
-    """Highest acceptable top above the local ground, m (trucks are lower; walls and trees taller)."""
-    tall_cell_m: float = 1.0
-    """Bird's-eye-view cell size of the check above the clustering ceiling, m."""
-    tall_fraction: float = 0.5
-    """A cluster with at least this fraction of its points under returns above the ceiling is tall."""
-    tall_gap_m: float = 0.5
-    """Returns above the ceiling count over a cell only when they start at most this much (plus
-    the ring spacing there) above the cell's highest obstacle point, m: a truck's or a wall's
-    face continues above the ceiling; a tree crown or a sign over a parked car floats above its
-    roof (street-tree crowns are kept at least 2.4-2.5 m above footways, e.g. the London Tree
-    Officers' Association and US municipal clearance codes, car roofs are at 1.4-1.9 m)."""
-    bottom_margin_m: float = 0.3
-    """Largest bottom above the lowest visible height at the cluster's range, m."""
-    shadow_bin_deg: float = 0.5
-    """Azimuth bins of the occlusion shadow test, deg."""
-    shadow_gap_m: float = 0.5
-    """Obstacles at least this much nearer than a cluster can shadow its lower part, m."""
-    min_observed_m: float = 1.0
-    """Shortest acceptable longer extent of the hull itself, m (poles, trunks, bollards)."""
-    min_length_m: float = 2.0
-    """Shortest fitted box, m."""
-    max_length_m: float = 18.75
-    """Longest fitted box and longest observed hull extent, m (EU type-approval limit of an
-    articulated vehicle, Directive 96/53/EC annex I)."""
-    min_width_m: float = 1.0
-    """Narrowest fitted box, m."""
-    max_width_m: float = 3.2
-    """Widest fitted box, m (EU limit 2.55 m, Directive 96/53/EC, plus mirrors and fit error)."""
-    thin_m: float = 0.4
-    """A hull thinner than this across the box heading shows one face, m."""
-    max_low_side_m: float = 6.0
-    """Longest single seen face allowed for an object lower than ``min_long_side_top_m``, m."""
-    min_long_side_top_m: float = 2.0
-    """Top above ground a long single-face object must reach (a truck side), m."""
-    max_car_length_m: float = 6.5
-    """Longest car-height vehicle, m: the longest pickups (Ford F-150 SuperCrew 6.5 ft bed 6.36 m,
-    RAM 1500 crew cab 6.14 m) are about 2.0 m high; longer vehicles are vans, trucks and buses,
-    at least ``min_long_vehicle_top_m`` high. Longer, lower hulls are hedges, walls, fences."""
-    min_long_vehicle_top_m: float = 2.3
-    """Top a hull longer than ``max_car_length_m`` must reach, m (long-wheelbase vans are 2.5 m
-    and more, e.g. Mercedes Sprinter 7.4 m long, 2.4-2.8 m high; buses about 3 m)."""
-    min_truck_length_m: float = 5.5
-    """Shortest observed extent of a tall cluster (a truck, two faces seen), m."""
-    max_truck_length_m: float = 12.0
-    """Longest box of a tall cluster seen on two faces whose top is not seen, m (EU limit of a
-    rigid vehicle, 12 m, Directive 96/53/EC; longer is a facade)."""
-
-    min_truck_width_m: float = 2.0
-    """Narrowest box of a tall cluster, m."""
-    interior_below_m: float = 0.7
-    """Only returns lower than this above the ground are tested for being interior, m: below a
-    car's bonnet (leading edges about 0.7-1.0 m high) a sensor sees body panels only, while a
-    roof sensor sees the bonnet and roof inside the box outline."""
-    interior_depth_m: float = 0.35
-    """Depth inside the box outline beyond which a return is interior, m."""
-    max_interior_fraction: float = 0.6
-    """Largest fraction of interior returns (below ``interior_below_m``) of a vehicle. Measured
-    on the real sources (within 30 m): vehicles 0-0.3 (a few partly seen ones to 0.77),
-    bushes and hedges 0.1-0.9."""
-    max_rms_m: float = 0.3
-    """Largest RMS distance of the valid hull vertices to the box outline, m."""
-
-
-@dataclass(frozen=True)
-class DetectionConfig:
-    """The detection stage: all steps' parameters. ``version`` covers the nested configs."""
-
-    version: str = "1"
-    ground: GroundConfig = field(default_factory=GroundConfig)
-    cluster: ClusterConfig = field(default_factory=ClusterConfig)
-    boxfit: BoxFitConfig = field(default_factory=BoxFitConfig)
-    tall_boxfit: BoxFitConfig = field(default_factory=lambda: BoxFitConfig(
-        expected_length_m=8.0, expected_width_m=2.4, max_face_width_m=3.2))
-    """Box fitting of clusters reaching the clustering ceiling (truck priors)."""
-    vehicle: VehicleFilter = field(default_factory=VehicleFilter)
-    origin_xy: tuple[float, float] = (0.0, 0.0)
-    """Ego origin O in the points' frame (x, y), m: the viewpoint of the occlusion rule."""
-    sensor_z_m: float = 0.6
-    """Height of the LiDARs in the points' frame, m (0.6 in base_link; 0 in a sensor frame)."""
-    elevations_deg: tuple[float, ...] = VLP16_ELEVATIONS_DEG
-    """Laser elevations of the sensor, deg (the beam layout; order irrelevant)."""
-    ego_body: tuple[float, float, float, float, float, float] | None = None
-    """Ego body box (x_min, x_max, y_min, y_max, z_min, z_max) in the points' frame, m: returns
-    inside are the car itself and are dropped first (the rig's self-filter); None: none."""
-
-
-DEFAULT = DetectionConfig(ground=GroundConfig(max_height_m=1.95))
-"""The project's rig: three VLP-16 Hi-Res about 0.6 m high, points in ``base_link`` (ground at z 0)."""
-
 
 
 def rig_config(rig, config: DetectionConfig = DEFAULT) -> DetectionConfig:

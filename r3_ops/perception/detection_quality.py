@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import io
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 import polars as pl
@@ -34,34 +33,13 @@ from numba import njit
 from scipy.optimize import linear_sum_assignment
 
 from r3_ops.core.tables import sum_by
+from r3_ops.config.perception import QualityConfig
 
 COUNT_COLUMNS: tuple[str, ...] = ("tp", "fp", "fn", "heading_error_sum_rad", "length_error_sum_m",
                                   "width_error_sum_m", "centre_error_sum_m")
 """Additive columns of :func:`detection_counts`."""
 
 MATCHINGS: tuple[str, ...] = ("iou", "centre")
-
-
-@dataclass(frozen=True)
-class QualityConfig:
-    """How detections are scored (module docstring)."""
-
-    version: str = "1"
-    range_bins_m: tuple[float, ...] = (0.0, 15.0, 30.0, 50.0)
-    """Edges of the range bins (horizontal distance of a box centre from the origin), m."""
-    iou_threshold: float = 0.5
-    """Smallest bird's-eye-view IoU of a match."""
-    centre_threshold_m: float = 1.0
-    """Largest centre distance of a match, m."""
-    min_returns: int = 20
-    """Fewest points inside a ground-truth box for it to be evaluated."""
-    box_margin_m: float = 0.1
-    """Growth of a ground-truth box (each side and the top) when counting its returns, m."""
-    clearance_m: float = 0.2
-    """Returns count from this height above the box bottom: the road under a box's edges is not a
-    return from the vehicle, m."""
-    count_parked: bool = True
-    """Parked cars are vehicles to detect (module docstring)."""
 
 
 def _frame(table) -> pl.DataFrame:

@@ -28,37 +28,12 @@ the distance since the last ground observation). Cost: O(N) per frame.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
-
-@dataclass(frozen=True)
-class GroundConfig:
-    """Parameters of the polar-grid ground removal."""
-
-    version: str = "1"
-    ground_z_m: float = 0.0
-    """Ground height under the frame origin, m (0 for ``base_link``; -1.73 for KITTI's Velodyne frame)."""
-    sector_deg: float = 2.0
-    """Azimuth width of a polar cell, degrees."""
-    range_bin_m: float = 1.0
-    """Radial length of a polar cell, m."""
-    max_range_m: float = 100.0
-    """Points farther than this (horizontal range, m) are not ground-tested and count as non-ground."""
-    max_slope: float = 0.08
-    """Largest ground rise per metre of range accepted between two ground cells (8 %)."""
-    tolerance_m: float = 0.12
-    """Extra rise, m, allowed on top of the slope gate (range noise, crown, most of a curb step)."""
-    max_drop: float = 3.0
-    """A cell may drop below the ground line by up to this multiple of the rise gate (embankments
-    and ditches are followed; isolated low outliers, e.g. multipath returns, are not)."""
-    height_threshold_m: float = 0.2
-    """Points less than this above the local ground estimate are ground, m (above curb height)."""
-    max_height_m: float = 4.5
-    """Points more than this above the local ground are dropped (foliage, gantries), m."""
+from r3_ops.config.perception import GroundConfig
 
 
 class GroundSegmentation(NamedTuple):

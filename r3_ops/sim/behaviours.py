@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import abc
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -42,6 +41,7 @@ from r3_ops.sim.roads import AMBER, RED, RoadNetwork, Route, path_from_segments
 from r3_ops.sim.traffic import TRAFFIC, idm_acceleration, quintic
 from r3_ops.sim.world import (DECISION_CHANGE_LEFT, DECISION_CHANGE_RIGHT, DECISION_KEEP_LANE,
                               DECISION_STOP, Command, EgoState, World)
+from r3_ops.config.sim import EXPERT, NUISANCE, ExpertConfig, NuisanceConfig
 
 BEHAVIOUR_FLAGS: dict[str, tuple[str, tuple[str, ...]]] = {
     "rapid_acceleration": ("straight", ("unstable_driving",)),
@@ -60,68 +60,6 @@ BEHAVIOUR_FLAGS: dict[str, tuple[str, tuple[str, ...]]] = {
 }
 """Abnormal behaviour -> (road type, hazard flags)."""
 
-
-@dataclass(frozen=True)
-class ExpertConfig:
-    """The expert driver."""
-
-    version: str = "2"
-    comfortable_lateral_accel_mps2: float = 1.8
-    """Curve speed limit: v <= sqrt(a_lat / curvature), m/s^2."""
-    max_accel_mps2: float = 1.5
-    max_decel_mps2: float = 3.5
-    """Braking the expert allows itself (IDM output is clipped), m/s^2."""
-    time_headway_s: float = 1.8
-    """Expert IDM time headway, s."""
-    signal_s: float = 2.0
-    """Turn signal before a lane change starts, s."""
-    lane_change_s: float = 5.0
-    """Duration of an expert lane change, s."""
-    lane_change_gain_mps2: float = 0.5
-    """MOBIL incentive threshold for the expert, m/s^2."""
-    safe_decel_mps2: float = 1.5
-    """The new follower must not need to brake harder than this, m/s^2."""
-
-
-EXPERT = ExpertConfig()
-
-
-@dataclass(frozen=True)
-class NuisanceConfig:
-    """What expert and abnormal scenarios of one location share (issue 13, nuisance parity): the
-    background traffic (routes, density, speeds, exclusion zone), the start stretch of the
-    straight-road situations and the benign encounters that give expert drives the extra vehicle
-    a hazard puts in an abnormal scenario. Only the ego's behaviour and its hazard's actors
-    differ between the classes."""
-
-    version: str = "1"
-    fmtc_background_per_km_lane: float = 0.6
-    """Background vehicles per km per lane on every FMTC road, both directions and the cross road.
-    ``CalibrationReport.suggested_density`` of :func:`r3_ops.sim.calibration.calibration_report`
-    (small preset, seed 0, run at 0.6) asks for 0.436 to match the release's FMTC objects per frame
-    (both classes pooled), but at 0.44 the hazard vehicles stand out (leakage AUROC 0.629 > 0.6,
-    object count alone 0.677); 0.6 keeps the leakage at 0.558 (README, nuisance table): leakage
-    first, calibration second, until expert encounters match hazard exposure better."""
-    fmtc_routes: tuple[str, ...] = ("main_east", "main_west", "cross_north", "cross_south")
-    speeds_mps: tuple[float, float] = (9.0, 13.9)
-    """Desired speed range of background traffic (FMTC limit 50 km/h), m/s."""
-    exclude_m: float = 40.0
-    """No background vehicle starts closer to the ego, m (the hazard actors are placed apart)."""
-    start_x_m: tuple[float, float] = (-410.0, -250.0)
-    """Straight-road abnormal situations start on main_east in this x range (the west half,
-    before the crossroad), m."""
-    encounter_gap_m: tuple[float, float] = (20.0, 45.0)
-    """Benign encounter (expert): the vehicle appears this far ahead, m (within the release's
-    object range)."""
-    encounter_speed_ratio: tuple[float, float] = (0.0, 0.8)
-    """... moving at this share of the ego's speed (0 = stopped, as a stopped hazard)."""
-    encounter_oncoming_share: float = 0.5
-    """Share of encounters coming the other way (oncoming_vehicle, overtaking's oncoming variant,
-    right_of_way and the crossing traffic of red_light: about half of the hazard vehicles), at
-    twice the gap (they close at twice the speed)."""
-
-
-NUISANCE = NuisanceConfig()
 
 HAZARD_ACTOR_BEHAVIOURS: frozenset[str] = frozenset({
     "stopped_vehicle", "oncoming_vehicle", "u_turning_vehicle", "lane_change_cut_in", "overtaking",

@@ -33,6 +33,7 @@ from numba import njit
 
 from r3_ops.logformat.contract import POINT_DTYPE
 from r3_ops.sim.scene import REFLECTIVITY, Scene
+from r3_ops.config.sim import VLP16_HIRES, LidarConfig
 
 
 OCCLUDER_MATERIAL = 255
@@ -40,57 +41,6 @@ OCCLUDER_MATERIAL = 255
 
 _LASER_FIRING_S = 2.304e-6
 """VLP-16 time between two consecutive lasers of one firing cycle, s."""
-
-
-@dataclass(frozen=True)
-class LidarConfig:
-    """Velodyne VLP-16 Hi-Res sensor model."""
-
-    elevations_deg: tuple[float, ...] = (
-        -10.00, 0.67, -8.67, 2.00, -7.33, 3.33, -6.00, 4.67,
-        -4.67, 6.00, -3.33, 7.33, -2.00, 8.67, -0.67, 10.00,
-    )
-    """Laser elevations in firing order (index = ring), deg."""
-    azimuth_steps: int = 1800
-    """Firing cycles per revolution (0.2 deg at 10 Hz)."""
-    rate_hz: float = 10.0
-    """Revolutions per second, Hz."""
-    start_azimuth_deg: float = 180.0
-    """Sensor-frame azimuth (ccw from +x) of the sweep's first firing, deg; 180 = cut behind."""
-    max_range_m: float = 100.0
-    """Farthest return, m."""
-    min_range_m: float = 0.5
-    """Nearest return (closer hits block the ray and return nothing), m."""
-    range_noise_m: float = 0.015
-    """Gaussian range noise standard deviation, m."""
-    range_quantum_m: float = 0.002
-    """Range resolution: ranges are rounded to multiples of this, m."""
-    dropout: float = 0.005
-    """Probability that a ray with a hit returns nothing, 0..1."""
-    intensity_ambient: float = 0.2
-    """Share of the intensity independent of the angle of incidence, 0..1."""
-    azimuth_bins: int = 360
-    """Culling bins per revolution (performance only; results do not depend on it)."""
-    ground_block_cells: int = 8
-    """Cells per side of a ground max-height block (performance only)."""
-    version: str = "1"
-
-    def __post_init__(self) -> None:
-        if len(self.elevations_deg) < 1 or self.azimuth_steps < 1 or self.rate_hz <= 0:
-            raise ValueError(f"LidarConfig: need lasers, azimuth_steps >= 1, rate_hz > 0; got {self}")
-        if not 0 < self.min_range_m < self.max_range_m:
-            raise ValueError(f"LidarConfig: need 0 < min_range_m < max_range_m, got {self.min_range_m}, "
-                             f"{self.max_range_m}")
-        if not 0 <= self.dropout < 1:
-            raise ValueError(f"LidarConfig: dropout must be in [0, 1), got {self.dropout}")
-
-    @property
-    def rays_per_sweep(self) -> int:
-        """Lasers x azimuth steps (28,800 for the default)."""
-        return len(self.elevations_deg) * self.azimuth_steps
-
-
-VLP16_HIRES = LidarConfig()
 
 
 def _pose(x: float, y: float, z: float, yaw_deg: float) -> np.ndarray:

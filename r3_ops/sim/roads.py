@@ -26,43 +26,10 @@ from scipy.optimize import brentq
 from scipy.spatial import cKDTree
 
 from r3_ops.sim.scene import Heightmap, Material
+from r3_ops.config.sim import ROADS, RoadConfig
 
 GREEN, AMBER, RED = 0, 1, 2
 """Traffic light states returned by :meth:`RoadNetwork.light_state`."""
-
-
-@dataclass(frozen=True)
-class RoadConfig:
-    """Geometry of the three road kinds."""
-
-    version: str = "1"
-    step_m: float = 0.5
-    """Path sampling step, m."""
-    lane_width_m: float = 3.5
-    """Lane width on the FMTC track and urban roads, m."""
-    highway_lane_width_m: float = 3.6
-    """Lane width on the highway, m."""
-    crown_slope: float = 0.02
-    """Cross slope of the road crown (height drop per metre from the centre line)."""
-    curb_height_m: float = 0.15
-    """Curb step between the road edge and the sidewalk, m."""
-    sidewalk_m: float = 3.0
-    """Sidewalk width behind the curb, m."""
-    fmtc_half_length_m: float = 420.0
-    """Half length of the FMTC straight road (crossroad in the middle, roundabouts at both ends), m."""
-    urban_block_m: float = 130.0
-    """Urban block pitch (street centre line to street centre line), m."""
-    light_cycle_s: float = 60.0
-    """Traffic light cycle: green, amber, all-red for each axis in turn, s."""
-    amber_s: float = 3.0
-    all_red_s: float = 2.0
-    window_half_size_m: float = 72.0
-    """Half size of the ground heightmap window around the ego, m."""
-    window_resolution_m: float = 0.5
-    """Heightmap cell size, m."""
-
-
-ROADS = RoadConfig()
 
 
 class Path:

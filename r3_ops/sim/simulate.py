@@ -34,65 +34,9 @@ from r3_ops.sim.roads import RoadNetwork, Route, build_network
 from r3_ops.sim.scene import Material, Scene
 from r3_ops.sim.traffic import VEHICLE_CLASSES
 from r3_ops.sim.world import EgoConfig, EgoState, World
+from r3_ops.config.sim import SIMULATOR, SimulatorConfig
 
 EARTH_RADIUS_M = 6_378_137.0
-
-
-@dataclass(frozen=True)
-class SimulatorConfig:
-    """Rates, sensor timing and noise of the simulated logs."""
-
-    version: str = "3"
-    frame_rate_hz: float = 10.0
-    """Frame (front-left sweep) rate, Hz; ground truth uses it too."""
-    ins_rate_hz: float = 50.0
-    """INS fix / IMU / odometry rate, Hz (the ego is integrated at this rate)."""
-    lane_rate_hz: float = 15.0
-    """Lane sensor rate, Hz."""
-    decision_heartbeat_s: float = 1.0
-    """Decision messages repeat at least this often, s."""
-    lidar_phase_s: tuple[float, float, float] = (0.0, 0.02, 0.04)
-    """Sweep start offsets of front_left, front_right, rear after the frame time, s (multiples of
-    the INS period)."""
-    sweep_slices: int = 10
-    """Each sweep is cast in this many azimuth slices, each at its middle firing time's ego pose
-    and traffic positions (10 ms slices: at most 12.5 cm of ego motion frozen at 25 m/s, half a
-    slice; every slice costs a scene build, so 20 slices cast about 3x slower than one)."""
-    ground_truth_range_m: float = 100.0
-    """Vehicles within this distance of base_link are reported, m."""
-    scene_range_m: float = 110.0
-    """Static clutter and vehicles farther than this are left out of the ray casting, m."""
-    window_recentre_m: float = 30.0
-    """The ground window is rebuilt when the ego moves this far from its centre, m."""
-    reference_lat_deg: float = 37.3654
-    reference_lon_deg: float = 126.7246
-    """Latitude / longitude of the world origin (near the FMTC test track), deg."""
-    reference_alt_m: float = 30.0
-    """Altitude of world z = 0, m."""
-    start_epoch_s: int = 1_627_549_200
-    """Stamp of scenario 1's start (2021-07-29T09:00:00Z), s; scenario n starts n - 1 hours later."""
-    position_noise_m: float = 0.02
-    accel_noise_mps2: float = 0.03
-    yaw_rate_noise_rps: float = 0.002
-    lane_noise_m: float = 0.02
-    """Lane offset noise (c0), m."""
-    lane_quantum_m: float = 1.0 / 256.0
-    """The lane sensor reports c0 in steps of 1/256 m (as the release shows)."""
-    lane_fit_range_m: float = 40.0
-    """Lane polynomials are fitted over this distance ahead, m."""
-
-    def __post_init__(self) -> None:
-        ins_period = 1.0 / self.ins_rate_hz
-        steps = self.ins_rate_hz / self.frame_rate_hz
-        if abs(steps - round(steps)) > 1e-9:
-            raise ValueError("SimulatorConfig: ins_rate_hz must be a multiple of frame_rate_hz")
-        for phase in self.lidar_phase_s:
-            if abs(phase / ins_period - round(phase / ins_period)) > 1e-9 or not 0 <= phase < 0.05:
-                raise ValueError(f"SimulatorConfig: lidar phase {phase} s must be a multiple of the INS "
-                                 f"period below 0.05 s")
-
-
-SIMULATOR = SimulatorConfig()
 
 
 def scenario_seed(seed: int, name: str) -> np.random.SeedSequence:

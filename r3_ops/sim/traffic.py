@@ -20,52 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from r3_ops.sim.roads import VEHICLE_SIZES, RoadNetwork, Route
+from r3_ops.config.sim import TRAFFIC, TrafficConfig
 
 VEHICLE_CLASSES: tuple[str, ...] = ("car", "suv", "truck")
-
-
-@dataclass(frozen=True)
-class TrafficConfig:
-    """IDM / MOBIL parameters and traffic density."""
-
-    version: str = "1"
-    max_accel_mps2: float = 1.4
-    """IDM maximum acceleration a, m/s^2."""
-    comfortable_decel_mps2: float = 2.0
-    """IDM comfortable deceleration b, m/s^2."""
-    time_headway_s: float = 1.5
-    """IDM desired time headway T, s."""
-    min_gap_m: float = 2.0
-    """IDM jam distance s0, m."""
-    accel_exponent: float = 4.0
-    """IDM acceleration exponent delta."""
-    max_decel_mps2: float = 9.0
-    """Physical braking limit, m/s^2."""
-    politeness: float = 0.3
-    """MOBIL politeness factor p."""
-    lane_change_threshold_mps2: float = 0.25
-    """MOBIL incentive threshold, m/s^2."""
-    safe_decel_mps2: float = 3.5
-    """MOBIL safety criterion: the new follower must not need to brake harder, m/s^2."""
-    keep_right_bias_mps2: float = 0.15
-    """MOBIL asymmetric bias towards the right lane, m/s^2."""
-    lane_change_duration_s: float = 4.0
-    """Duration of a traffic lane change, s."""
-    lane_change_interval_s: float = 1.0
-    """How often each vehicle evaluates MOBIL, s."""
-    recycle_distance_m: float = 240.0
-    """Vehicles farther than this from the ego reappear elsewhere, m."""
-    spawn_distance_m: tuple[float, float] = (130.0, 210.0)
-    """Distance band from the ego where recycled vehicles reappear (out of LiDAR range), m."""
-    class_mix: tuple[float, float, float] = (0.62, 0.26, 0.12)
-    """Probabilities of car, suv, truck."""
-    curve_accel_mps2: float = 2.5
-    """Traffic slows for curves so that v^2 * curvature stays below this, m/s^2."""
-    corridor_margin_m: float = 0.3
-    """Extra lateral clearance for a vehicle to count as 'in my corridor', m."""
-
-
-TRAFFIC = TrafficConfig()
 
 
 def quintic(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

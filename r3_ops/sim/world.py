@@ -15,38 +15,10 @@ import numpy as np
 
 from r3_ops.sim.roads import RoadNetwork, Route
 from r3_ops.sim.traffic import Actor, Traffic
+from r3_ops.config.sim import EGO, EgoConfig
 
 DECISION_KEEP_LANE, DECISION_CHANGE_LEFT, DECISION_CHANGE_RIGHT, DECISION_STOP = 1, 2, 3, 4
 """Driver decision codes (the release's opaque 1..4; this simulator's meaning)."""
-
-
-@dataclass(frozen=True)
-class EgoConfig:
-    """The ego car (Hyundai Ioniq-like) and its low-level control."""
-
-    version: str = "1"
-    wheelbase_m: float = 2.70
-    body_x_m: tuple[float, float] = (-0.80, 3.67)
-    """Body extent along x in base_link (rear, front), m."""
-    width_m: float = 1.82
-    max_lateral_accel_mps2: float = 9.0
-    """Friction limit on v * yaw_rate, m/s^2."""
-    max_decel_mps2: float = 9.5
-    """Braking limit, m/s^2."""
-    max_accel_mps2: float = 6.0
-    """Traction limit, m/s^2."""
-
-    @property
-    def length_m(self) -> float:
-        return self.body_x_m[1] - self.body_x_m[0]
-
-    @property
-    def centre_offset_m(self) -> float:
-        """Distance from the rear axle forward to the body centre, m."""
-        return 0.5 * (self.body_x_m[0] + self.body_x_m[1])
-
-
-EGO = EgoConfig()
 
 
 @dataclass

@@ -74,7 +74,6 @@ import struct
 import sys
 from collections import deque
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
@@ -93,6 +92,7 @@ from r3_ops.logformat.contract import (BASE_FRAME, DECISION_TOPIC, FIX_TOPIC, GR
                                       IMU_TOPIC, LANES_TOPIC, LIDAR_TOPICS, METADATA_NAME,
                                       ODOM_TOPIC, POINT_FIELD_TYPES, SENSOR_FRAMES, SENSORS,
                                       TF_TOPIC, TOPICS)
+from r3_ops.config.sources import IngestConfig
 
 MAGIC = b"\x89MCAP0\r\n"
 _NATIVE = "<" if sys.byteorder == "little" else ">"
@@ -131,41 +131,6 @@ STAT_KEYS: tuple[str, ...] = (
     "ground_truth_objects", "unmatched_ground_truth", "messages", "bytes",
     "frames_with_nonfinite_ins", "compensated_points", "sweeps_without_point_time",
 )
-
-
-@dataclass(frozen=True)
-class IngestConfig:
-    """Frame assembly parameters (REFERENCE §3)."""
-
-    version: str = "2"
-    """Bumped whenever the ingest's output for the same log changes."""
-    max_sensor_offset_s: float = 0.05
-    """s; largest |stamp difference| between a frame's front-left sweep and the front-right /
-    rear sweep (and ground truth) matched to it."""
-    max_ins_gap_s: float = 0.1
-    """s; largest gap between the two INS samples that bracket a frame time for it to count as
-    covered (interpolated); beyond it the nearest sample is held and the frame is incomplete."""
-    max_message_delay_s: float = 0.3
-    """s; how far past a frame's time the stream must have moved (in log time) before the frame
-    is assembled, i.e. the longest header-stamp-to-log-time delay a message may have and still be
-    used. Bounds the buffered frames to about ``10 Hz x (offset + delay)``."""
-    motion_compensation: bool = True
-    """Move every point from its capture time to the frame time with the INS (module docs)."""
-    sweep_duration_s: float = 0.1
-    """s; longest capture span of one sweep (a VLP-16 turns once in 100 ms at 10 Hz): with
-    compensation the INS must be buffered until ``max_sensor_offset_s + sweep_duration_s`` after
-    the frame time."""
-
-    def __post_init__(self) -> None:
-        for name in ("max_sensor_offset_s", "max_ins_gap_s", "max_message_delay_s",
-                     "sweep_duration_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"IngestConfig.{name} must be > 0, got {getattr(self, name)}")
-        span = self.max_sensor_offset_s + self.sweep_duration_s
-        if self.motion_compensation and self.max_message_delay_s <= span:
-            raise ValueError(f"IngestConfig.max_message_delay_s ({self.max_message_delay_s} s) "
-                             f"must exceed max_sensor_offset_s + sweep_duration_s ({span} s) for "
-                             f"motion compensation (the INS up to the last point's time)")
 
 
 class Sweep(NamedTuple):
@@ -751,7 +716,6 @@ class FrameAssembler:
               for c in ("x", "y", "z", "intensity", "ring")),
         ]
         return pa.Table.from_arrays(columns, schema=POINT_CLOUDS)
-
 
 
 class LogIngest:

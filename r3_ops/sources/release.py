@@ -63,6 +63,7 @@ import pyarrow as pa
 
 from r3_ops.core.categories import check_scenario_name, partition_key
 from r3_ops.core.schemas import EGO_STATES, LANE_COLUMNS, OBJECT_FIELDS, TRACKS
+from r3_ops.config.sources import ReleaseConfig
 
 __all__ = ["ReleaseConfig", "ReleaseScenario", "Release", "open_release", "release_fingerprint"]
 
@@ -82,17 +83,6 @@ _SUMMARY_KEYS: tuple[str, ...] = ("data_name", "data_type", "n_frames")
 _GROUP_KEYS: dict[str, tuple[str, ...]] = {"expert": ("location",), "abnormal": ("road", "hazard")}
 _FRAME_NAME = re.compile(r"^(\d{6})\.json$")
 _MEMBER = re.compile(r"(?:^|/)(expert|abnormal)/(scenario_[^/]+)/(summary\.json|data/([^/]+))$")
-
-
-@dataclass(frozen=True)
-class ReleaseConfig:
-    """How release frames become table rows."""
-
-    version: str = "1"
-    """Code version of the importer (bumped when its output changes)."""
-    frame_period_s: float = 0.1
-    """Time between consecutive frame files, s (the release is 10 Hz); ``time_s`` is
-    ``(frame - 1) * frame_period_s``."""
 
 
 @dataclass(frozen=True)

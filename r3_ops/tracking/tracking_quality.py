@@ -24,7 +24,6 @@ separate tracking error from detection error (synthetic scenes with exact truth:
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import motmetrics as mm
 import numpy as np
@@ -35,6 +34,7 @@ from r3_ops.core.schemas import GROUND_TRUTH, OBJECT_LISTS, TRACKS
 from r3_ops.core.tables import sum_by
 from r3_ops.tracking import track
 from r3_ops.tracking.track import TrackingConfig
+from r3_ops.config.tracking import NoiseConfig, QualityConfig
 
 COUNT_COLUMNS: tuple[str, ...] = (
     "num_frames", "num_objects", "num_predictions", "num_matches", "num_misses",
@@ -46,42 +46,6 @@ COUNT_COLUMNS: tuple[str, ...] = (
 
 METRIC_COLUMNS: tuple[str, ...] = ("mota", "motp_m", "idf1", "speed_rmse_mps",
                                    "accel_rmse_mps2", "yaw_rate_rmse_rps")
-
-
-@dataclass(frozen=True)
-class QualityConfig:
-    """What counts as a truth object and when a track matches it."""
-
-    version: str = "1"
-    max_range_m: float = 30.0
-    """m, truth vehicles whose centre is within this distance of the ego origin are evaluated."""
-    match_distance_m: float = 2.0
-    """m, largest centre distance at which a track can match a truth box (CLEAR-MOT threshold)."""
-    include_parked: bool = False
-    """evaluate parked cars too (otherwise they are distractors)."""
-    vehicle_classes: tuple[str, ...] = ("car", "suv", "truck")
-    """truth classes evaluated; other classes are distractors."""
-
-
-@dataclass(frozen=True)
-class NoiseConfig:
-    """Noise turning truth boxes into detections."""
-
-    version: str = "1"
-    position_std_m: float = 0.2
-    """m, Gaussian noise on the box centre, per axis."""
-    heading_std_rad: float = 0.05
-    """rad, Gaussian noise on the box heading."""
-    flip_probability: float = 0.5
-    """probability that a detection's heading is reported turned by 180 degrees."""
-    size_std_m: float = 0.15
-    """m, Gaussian noise on the box length and width."""
-    dropout_probability: float = 0.05
-    """probability that a truth box yields no detection in a frame."""
-    max_range_m: float = 60.0
-    """m, truth boxes beyond this distance from the ego origin are not detected."""
-    include_parked: bool = True
-    """detect parked cars too (a real detector sees them)."""
 
 
 def _frame(table: pa.Table | pl.DataFrame) -> pl.DataFrame:

@@ -1,0 +1,119 @@
+"""Start-up stays light: loading the definitions and ``r3 metrics`` import no stage library.
+
+Each case runs in a fresh interpreter and reports its ``sys.modules``; the heavy libraries (torch
+and its compiler, numba, scikit-learn, scipy.stats, the simulator) must be imported only by the
+steps that use them (docs/ARCHITECTURE.md, Start-up). No timings are asserted here; they are in
+``bench/bench_startup.py``.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import grimp
+import polars as pl
+import pytest
+
+from r3_assets.deployment import STEP_MODULES
+
+REPO = Path(__file__).resolve().parents[1]
+
+HEAVY = ("torch", "torch._dynamo", "numba", "sklearn", "scipy.stats", "r3_ops.sim")
+"""Packages that must not be imported (nor any of their submodules)."""
+
+LOAD_DEFINITIONS = """
+import json, sys
+import r3_assets.definitions as definitions
+repository = definitions.defs.get_repository_def()
+repository.get_all_jobs()
+definitions.build_definitions().resolve_asset_graph()
+print(json.dumps(sorted(sys.modules)))
+"""
+
+RUN_METRICS = """
+import contextlib, io, json, sys
+from r3_assets.runtime.cli import main
+out, err = io.StringIO(), io.StringIO()
+with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+    code = main(["metrics", "--source", "logs"])
+print(json.dumps({"code": code, "stdout": out.getvalue(), "stderr": err.getvalue(),
+                  "modules": sorted(sys.modules)}))
+"""
+
+
+def _fresh(code: str, data_root: Path, **env: str) -> object:
+    """Run ``code`` in a new interpreter with ``R3_DATA=data_root``; its last stdout line, parsed."""
+    environment = {k: v for k, v in os.environ.items() if not k.startswith("R3_")}
+    environment.update({"R3_DATA": str(data_root), "PYTHONWARNINGS": "ignore", **env})
+    result = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=environment,
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def _heavy(modules: list[str]) -> list[str]:
+    return sorted(m for m in modules for h in HEAVY if m == h or m.startswith(h + "."))
+
+
+@pytest.fixture(scope="module")
+def definitions_modules(tmp_path_factory) -> list[str]:
+    """``sys.modules`` after loading and building the definitions (simulated raw logs)."""
+    return _fresh(LOAD_DEFINITIONS, tmp_path_factory.mktemp("data"))
+
+
+def test_loading_the_definitions_imports_no_stage_library(definitions_modules):
+    assert "r3_assets.definitions" in definitions_modules
+    assert "r3_ops.config.sim" in definitions_modules  # raw_logs' code version was computed
+    assert _heavy(definitions_modules) == []
+
+
+def test_loading_the_definitions_for_a_log_folder_imports_no_stage_library(tmp_path):
+    modules = _fresh(LOAD_DEFINITIONS, tmp_path / "data", R3_RAW=str(tmp_path / "logs"))
+    assert "r3_assets.definitions" in modules
+    assert _heavy(modules) == []
+
+
+def test_r3_metrics_reports_a_missing_table_without_stage_libraries(tmp_path):
+    report = _fresh(RUN_METRICS, tmp_path)
+    assert report["code"] == 1
+    assert "metric_table.parquet does not exist" in report["stderr"]
+    assert _heavy(report["modules"]) == []
+
+
+def test_r3_metrics_prints_a_table_without_stage_libraries(tmp_path):
+    from r3_ops.learning.metrics import METRIC_COLUMNS
+    from storage.layout import DataRoot
+
+    cells = {f"{c}_{m}": [0.75, 0.5] for c in METRIC_COLUMNS for m in ("auroc", "aupr")}
+    table = pl.DataFrame({"score": ["mdn_epistemic", "mdn_epistemic"], "frames": [1, 1],
+                          "n_expert": [10, 10], **cells, "protocol": ["blocked", "paper"]},
+                         schema_overrides={"frames": pl.Int32})
+    root = DataRoot(str(tmp_path))
+    path = Path(root.uri_of(root.result_path("logs", "metric_table.parquet")))
+    path.parent.mkdir(parents=True)
+    table.write_parquet(path)
+    report = _fresh(RUN_METRICS, tmp_path)
+    assert report["code"] == 0, report["stderr"]
+    assert "logs - protocol blocked" in report["stdout"] and "logs - protocol paper" in report["stdout"]
+    assert "0.750" in report["stdout"] and "0.500" in report["stdout"]
+    assert _heavy(report["modules"]) == []
+
+
+def test_step_processes_preload_every_stage_module_the_assets_import(definitions_modules):
+    """The fork server of the multiprocess executor preloads :data:`STEP_MODULES`; every stage
+    module an asset or check imports in its body must be among them (or imported by them),
+    and every name must exist (the fork server skips a module it cannot import, silently)."""
+    assert [m for m in STEP_MODULES if importlib.util.find_spec(m) is None] == []
+    graph = grimp.build_graph("r3_ops", "r3_assets", "storage", include_external_packages=False)
+    importers = [m for m in graph.modules
+                 if m.startswith("r3_assets.assets.") or m == "r3_assets.checks"]
+    used = {d for m in importers for d in graph.find_modules_directly_imported_by(m)
+            if d.startswith("r3_ops.")}
+    preloaded = set(STEP_MODULES).union(*(graph.find_upstream_modules(m) for m in STEP_MODULES))
+    missing = sorted(used - preloaded - set(definitions_modules))
+    assert missing == []
