@@ -43,8 +43,10 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import pyarrow.fs as pafs
+if TYPE_CHECKING:
+    import pyarrow.fs as pafs
 
 PARTITION_DIMENSIONS: tuple[str, ...] = ("location", "road_type", "hazards")
 """The directory levels of a partition key ``location/road_type/hazards``."""
@@ -106,9 +108,13 @@ class DataRoot:
     @property
     def base(self) -> str:
         """The root as a path inside :attr:`filesystem` (absolute for local folders)."""
+        if "://" not in self.uri:  # a local folder: no filesystem object (pyarrow) needed
+            return str(Path(self.uri).resolve())
         return self._resolve()[1]
 
     def _resolve(self) -> tuple[pafs.FileSystem, str]:
+        import pyarrow.fs as pafs  # imported when needed: `r3 metrics` starts without pyarrow
+
         if self.uri.startswith("s3://"):
             endpoint = os.environ.get("AWS_ENDPOINT_URL")
             if not endpoint:
@@ -143,6 +149,10 @@ class DataRoot:
 
     @property
     def is_local(self) -> bool:
+        if "://" not in self.uri:  # what _resolve makes of a plain path
+            return True
+        import pyarrow.fs as pafs
+
         return isinstance(self.filesystem, pafs.LocalFileSystem)
 
     def path(self, *parts: str) -> str:
