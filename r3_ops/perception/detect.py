@@ -73,9 +73,9 @@ import polars as pl
 import pyarrow as pa
 from numba import njit
 
-from r3_ops.perception.boxfit import BoxFit, BoxFitConfig, fit_boxes
-from r3_ops.perception.clustering import ClusterConfig, Hulls, cluster_points
-from r3_ops.perception.ground import GroundConfig, segment_ground
+from r3_ops.perception.boxfit import BoxFit, fit_boxes
+from r3_ops.perception.clustering import Hulls, cluster_points
+from r3_ops.perception.ground import segment_ground
 from r3_ops.core.schemas import OBJECT_LISTS
 from r3_ops.config.perception import DEFAULT_DETECTION as DEFAULT
 from r3_ops.config.perception import VLP16_ELEVATIONS_DEG, DetectionConfig, VehicleFilter
