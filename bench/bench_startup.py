@@ -163,7 +163,10 @@ def main() -> str:
         started = os.getloadavg()[0]
         results = {"this checkout": _measure(REPO, empty, present)}
         if baseline:
-            results[f"baseline `{Path(baseline).name}`"] = _measure(Path(baseline), empty, present)
+            commit = subprocess.run(["git", "-C", baseline, "rev-parse", "--short", "HEAD"],
+                                    capture_output=True, text=True).stdout.strip()
+            results[f"baseline {commit or Path(baseline).name}"] = _measure(Path(baseline), empty,
+                                                                           present)
         ended = os.getloadavg()[0]
     return "\n".join([
         "## Start-up (issue 15)", "",

@@ -1,9 +1,9 @@
 """Start-up stays light: loading the definitions and ``r3 metrics`` import no stage library.
 
 Each case runs in a fresh interpreter and reports its ``sys.modules``; the heavy libraries (torch
-and its compiler, numba, scikit-learn, scipy.stats, the simulator) must be imported only by the
-steps that use them (docs/ARCHITECTURE.md, Start-up). No timings are asserted here; they are in
-``bench/bench_startup.py``.
+and its compiler, numba, scikit-learn, scipy, matplotlib, shapely, motmetrics, the simulator)
+must be imported only by the steps that use them (docs/ARCHITECTURE.md, Start-up). No timings
+are asserted here; they are in ``bench/bench_startup.py``.
 """
 
 from __future__ import annotations
@@ -23,8 +23,10 @@ from r3_assets.deployment import STEP_MODULES
 
 REPO = Path(__file__).resolve().parents[1]
 
-HEAVY = ("torch", "torch._dynamo", "numba", "sklearn", "scipy.stats", "r3_ops.sim")
-"""Packages that must not be imported (nor any of their submodules)."""
+HEAVY = ("torch", "torch._dynamo", "torch._inductor", "numba", "sklearn", "scipy", "matplotlib",
+         "shapely", "motmetrics", "r3_ops.sim")
+"""Packages that must not be imported (nor any of their submodules; ``scipy`` covers
+``scipy.stats``)."""
 
 LOAD_DEFINITIONS = """
 import json, sys
