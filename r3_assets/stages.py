@@ -3,8 +3,8 @@
 Each stage's parameters live in its frozen ``r3_ops`` config (in :mod:`r3_ops.config`: the
 values without the algorithms, so this module loads without torch or numba); :class:`Stages`
 holds one of each, and the assets take their parameters (and, through :mod:`r3_assets.versions`,
-their code versions) from it. ``build_definitions(settings, stages)`` is the one way to run the pipeline
-with other parameters (a notebook, a test); :func:`stages_for` gives the defaults for a
+their code versions) from it. ``build_definitions(settings, stages)`` is the one way to run the
+pipeline with other parameters (a notebook, a test); :func:`stages_for` gives the defaults for a
 :class:`~r3_assets.settings.Settings` (its ``training`` preset picks the training configs).
 """
 

@@ -90,7 +90,8 @@ class TrainingConfig:
     latent: int = 32
     """VAE latent size."""
     baseline: bool = False
-    """Use the published baseline's details (:mod:`r3_ops.learning.models` docstring) instead of the plain definitions."""
+    """Use the published baseline's details (:mod:`r3_ops.learning.models` docstring) instead of
+    the plain definitions."""
     dropout: float = 0.25
     """MDN dropout probability, used only with ``baseline``."""
     sigma_max: float = 1.0
