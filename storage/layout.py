@@ -62,10 +62,11 @@ INTERNAL_FOLDERS: frozenset[str] = frozenset({".objects", ".groups", ".staging"}
 
 
 S3_REQUEST_TIMEOUT_S = 300.0
-"""s, longest one request to the object store may take. polars' object store client gives up
-after 30 s by default; one partition's point-cloud object is tens of MB (40 MB for a 40-frame
-tiny-preset scenario), which an S3-compatible server under load (MinIO on a small box; moto on
-the 2-core test machine) can take longer than that to serve."""
+"""s, longest one request to the object store may take (also the longest polars keeps retrying
+one, and waits for a response's headers). polars' object store client gives up after 30 s by
+default, and on headers later than about 1.4 s; one partition's point-cloud object is tens of MB
+(40 MB for a 40-frame tiny-preset scenario), which an S3-compatible server under load (MinIO on
+a small box; moto on the 2-core test machine) can take longer than that to serve."""
 S3_CONNECT_TIMEOUT_S = 30.0
 """s, to open a connection to the object store (a loaded server accepts late, a dead one never)."""
 
@@ -130,7 +131,7 @@ class DataRoot:
         return pafs.LocalFileSystem(), str(Path(self.uri).resolve())
 
     @property
-    def storage_options(self) -> dict[str, str] | None:
+    def storage_options(self) -> dict[str, str | int] | None:
         """polars' ``storage_options`` for this root (None for a local folder): the endpoint
         override and credentials of :meth:`_resolve`."""
         if not self.uri.startswith("s3://"):
@@ -143,6 +144,10 @@ class DataRoot:
         options.setdefault("aws_region", "us-east-1")
         options["timeout"] = f"{S3_REQUEST_TIMEOUT_S:.0f}s"
         options["connect_timeout"] = f"{S3_CONNECT_TIMEOUT_S:.0f}s"
+        options["retry_timeout_ms"] = int(S3_REQUEST_TIMEOUT_S * 1000)
+        # polars also abandons a request whose response headers take longer than its stall
+        # timer (about 1.4 s seen), which only this variable sets; a user's own value wins
+        os.environ.setdefault("POLARS_HTTP_STALL_TIMEOUT_MS", str(int(S3_REQUEST_TIMEOUT_S * 1000)))
         if options.get("aws_endpoint_url", "").startswith("http://"):
             options["aws_allow_http"] = "true"
         return options
