@@ -109,7 +109,8 @@ class Normalisation:
 
 
 class _EnsembleLinear(nn.Module):
-    """``members`` independent linear layers applied to (members, batch, in) with one batched matmul."""
+    """``members`` independent linear layers applied to (members, batch, in) with one batched matmul;
+    with one member also to (batch, in) with one plain matmul (the single MDN)."""
 
     def __init__(self, members: int, n_in: int, n_out: int) -> None:
         super().__init__()
@@ -118,14 +119,106 @@ class _EnsembleLinear(nn.Module):
         self.bias = nn.Parameter(torch.empty(members, 1, n_out).uniform_(-bound, bound))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() == 2:       # views, not indexing: a view's backward is a view, not a scatter
+            return torch.addmm(self.bias.view(1, -1), x, self.weight.squeeze(0))
         return torch.baddbmm(self.bias, x, self.weight)
+
+
+_Dense = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
+"""A linear layer as the hand-written training step sees it: weight (in, out) or (members, in, out),
+bias broadcastable to the output, and the same views of their gradients."""
+
+
+def _dense(layer: nn.Module) -> _Dense:
+    """:data:`_Dense` views of an ``nn.Linear`` or ``_EnsembleLinear`` (gradients allocated on first
+    use; the training step overwrites them at every step)."""
+    if layer.weight.grad is None:
+        layer.weight.grad, layer.bias.grad = torch.zeros_like(layer.weight), torch.zeros_like(layer.bias)
+    weight, bias, grad_weight, grad_bias = layer.weight, layer.bias, layer.weight.grad, layer.bias.grad
+    if isinstance(layer, nn.Linear):
+        return weight.T, bias, grad_weight.T, grad_bias
+    if weight.shape[0] == 1:
+        return weight.squeeze(0), bias.view(1, -1), grad_weight.squeeze(0), grad_bias.view(1, -1)
+    return weight, bias, grad_weight, grad_bias
+
+
+def _stack_forward(layers: list[_Dense], x: torch.Tensor, dropout: float = 0.0,
+                   ) -> tuple[list[torch.Tensor], list[torch.Tensor | None], torch.Tensor]:
+    """Linear layers with ReLU (then dropout, if > 0) after each but the last, on (batch, in) or
+    (members, batch, in); returns each layer's input, the dropout masks and the output. Dropout
+    draws its mask as ``nn.Dropout`` does on CPU (Bernoulli(1 - p) / (1 - p), same generator calls)."""
+    inputs: list[torch.Tensor] = []
+    masks: list[torch.Tensor | None] = []
+    for index, (weight, bias, _, _) in enumerate(layers):
+        inputs.append(x)
+        x = torch.addmm(bias, x, weight) if x.dim() == 2 else torch.baddbmm(bias, x, weight)
+        if index < len(layers) - 1:
+            x = torch.relu_(x)
+            mask = torch.empty_like(x).bernoulli_(1.0 - dropout).div_(1.0 - dropout) if dropout > 0 else None
+            if mask is not None:
+                x = x * mask
+            masks.append(mask)
+    return inputs, masks, x
+
+
+def _stack_backward(layers: list[_Dense], inputs: list[torch.Tensor], masks: list[torch.Tensor | None],
+                    grad: torch.Tensor, input_gradient: bool) -> torch.Tensor | None:
+    """Backward of :func:`_stack_forward` from the output's gradient: writes every weight and bias
+    gradient, returns the input's gradient (if ``input_gradient``)."""
+    for index in reversed(range(len(layers))):
+        weight, _, grad_weight, grad_bias = layers[index]
+        torch.matmul(inputs[index].transpose(-2, -1), grad, out=grad_weight)
+        torch.sum(grad, dim=-2, keepdim=grad_bias.dim() > 1, out=grad_bias)
+        if index == 0 and not input_gradient:
+            return None
+        grad = torch.matmul(grad, weight.transpose(-2, -1))
+        if index > 0:
+            if masks[index - 1] is not None:
+                grad.mul_(masks[index - 1])
+            # ReLU (the layer's input is the ReLU's output): autograd's own kernel for it, one pass
+            # (a multiplication by ``inputs > 0`` is a bool tensor plus a slow mixed-type product)
+            grad = torch.ops.aten.threshold_backward(grad, inputs[index], 0)
+    return grad
+
+
+def _mixture_nll(head: torch.Tensor, targets: torch.Tensor, components: int,
+                 sigma_max: float | None) -> tuple[float, torch.Tensor]:
+    """The MDN loss of a minibatch and its gradient by the head output.
+
+    ``head`` (members, batch, K (1 + 2 D)): mixture logits (K), means (K x D), raw standard
+    deviations (K x D); ``targets`` (members, batch, D). Loss ``-sum_m mean_b log sum_k pi_k
+    N(y | mu_k, diag sigma_k^2)`` with ``pi = softmax(logits)`` and ``sigma = softplus(raw) + 1e-3``
+    (``sigma_max`` None) or ``sigma_max * sigmoid(raw) + 1e-4``, computed in the log-sum-exp form
+    by one numba kernel (:func:`r3_ops.learning.mixture_kernel.mixture_nll`)."""
+    from r3_ops.learning import mixture_kernel      # numba: imported and compiled by training only
+    grad = torch.empty(head.shape, dtype=head.dtype)
+    loss = mixture_kernel.mixture_nll(head.detach().contiguous().numpy(), targets.detach().numpy(),
+                                      components, -1.0 if sigma_max is None else float(sigma_max),
+                                      grad.numpy())
+    return loss, grad
+
+
+class _MixtureNegativeLogLikelihood(torch.autograd.Function):
+    """:func:`_mixture_nll` for autograd (``MixtureDensityNetwork.loss``)."""
+
+    @staticmethod
+    def forward(ctx, head: torch.Tensor, targets: torch.Tensor, components: int,
+                sigma_max: float | None) -> torch.Tensor:
+        loss, grad = _mixture_nll(head, targets, components, sigma_max)
+        ctx.save_for_backward(grad)
+        return torch.tensor(loss, dtype=head.dtype)
+
+    @staticmethod
+    def backward(ctx, grad_loss: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        (grad,) = ctx.saved_tensors
+        return grad * grad_loss, None, None, None
 
 
 class MixtureDensityNetwork(nn.Module):
     """``members`` MDNs (state -> diagonal Gaussian mixture over the action), batched.
 
     ``forward(x)`` with x (members, batch, n_in) returns mixture weights (members, batch, K), means
-    and variances (members, batch, K, D).
+    and variances (members, batch, K, D). With one member the layers run as plain matrix products.
     """
 
     def __init__(self, n_in: int, members: int, components: int, hidden: int,
@@ -137,10 +230,17 @@ class MixtureDensityNetwork(nn.Module):
         self.dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
         self.head = _EnsembleLinear(members, hidden, components * (1 + 2 * ACTION_DIM))
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _head(self, x: torch.Tensor) -> torch.Tensor:
+        """Head output of x (members, batch, n_in): (members, batch, K (1 + 2 D))."""
+        if x.shape[0] == 1:
+            x = x[0]
         for layer in self.hidden:
-            x = self.dropout(torch.relu(layer(x)))
+            x = self.dropout(torch.relu_(layer(x)))
         out = self.head(x)
+        return out.unsqueeze(0) if out.dim() == 2 else out
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        out = self._head(x)
         k, d = self.components, ACTION_DIM
         logits = out[..., :k]
         mu = out[..., k:k + k * d].unflatten(-1, (k, d))
@@ -153,12 +253,23 @@ class MixtureDensityNetwork(nn.Module):
 
     def loss(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """Negative log-likelihood of y (members, batch, D), mean over batch, summed over members."""
-        pi, mu, variance = self(x)
-        y = y.unsqueeze(-2)
-        log_normal = -0.5 * (((y - mu) ** 2) / variance + torch.log(variance)
-                             + math.log(2 * math.pi)).sum(-1)
-        log_likelihood = torch.logsumexp(torch.log(pi.clamp_min(1e-30)) + log_normal, dim=-1)
-        return -log_likelihood.mean(dim=1).sum()
+        return _MixtureNegativeLogLikelihood.apply(self._head(x), y, self.components, self.sigma_max)
+
+    def dense_layers(self) -> list[_Dense]:
+        """The layers as :meth:`gradient_step` takes them (allocates the gradients)."""
+        return [_dense(layer) for layer in (*self.hidden, self.head)]
+
+    @torch.no_grad()
+    def gradient_step(self, x: torch.Tensor, y: torch.Tensor, layers: list[_Dense]) -> float:
+        """:meth:`loss` of x (members, batch, n_in) and y (members, batch, D), with its gradient
+        written into every parameter's ``grad`` (forward and backward by hand: the same arithmetic
+        as autograd's, without its per-operation bookkeeping); ``layers`` from :meth:`dense_layers`."""
+        single = x.shape[0] == 1
+        dropout = self.dropout.p if isinstance(self.dropout, nn.Dropout) and self.training else 0.0
+        inputs, masks, out = _stack_forward(layers, x[0] if single else x, dropout)
+        loss, grad = _mixture_nll(out.unsqueeze(0) if single else out, y, self.components, self.sigma_max)
+        _stack_backward(layers, inputs, masks, grad[0] if single else grad, input_gradient=False)
+        return loss
 
 
 class VariationalAutoEncoder(nn.Module):
@@ -188,6 +299,46 @@ class VariationalAutoEncoder(nn.Module):
         reconstruction = 0.5 * ((self.decoder(z) - x) ** 2).sum(-1)
         kl = 0.5 * (mean ** 2 + log_var.exp() - 1.0 - log_var).sum(-1)
         return (reconstruction + kl).mean()
+
+    def dense_layers(self) -> list[_Dense]:
+        """The layers (encoder, then decoder) as :meth:`gradient_step` takes them (allocates the
+        gradients)."""
+        return [_dense(layer) for layer in (*self.encoder, *self.decoder) if isinstance(layer, nn.Linear)]
+
+    @torch.no_grad()
+    def gradient_step(self, x: torch.Tensor, layers: list[_Dense]) -> float:
+        """:meth:`loss` of x (batch, n_in) with its gradient written into every parameter's ``grad``
+        (forward and backward by hand; the same noise draw as :meth:`loss`); ``layers`` from
+        :meth:`dense_layers`."""
+        encoder, decoder = layers[:3], layers[3:]
+        batch = x.shape[0]
+        encoder_inputs, no_masks, encoded = _stack_forward(encoder, x)
+        mean, log_var = encoded.chunk(2, dim=-1)
+        if self.kl:
+            std, noise = torch.exp(0.5 * log_var), torch.randn_like(mean)
+            decoder_inputs, _, decoded = _stack_forward(decoder, torch.addcmul(mean, std, noise))
+            error = decoded.sub_(x)
+            variance = log_var.exp()
+            kl = (mean.square() + variance - 1.0 - log_var).sum(-1)
+            loss = (0.5 * error.square().sum(-1) + 0.5 * kl).mean()
+            grad_decoded = error.div_(batch)
+        else:
+            decoder_inputs, _, decoded = _stack_forward(decoder, mean)
+            error = decoded.sub_(x)
+            loss = error.square().mean()
+            grad_decoded = error.mul_(2.0 / error.numel())
+        grad_latent = _stack_backward(decoder, decoder_inputs, no_masks, grad_decoded, input_gradient=True)
+        grad_encoded = torch.empty_like(encoded)
+        grad_mean, grad_log_var = grad_encoded.chunk(2, dim=-1)
+        if self.kl:
+            torch.add(grad_latent, mean, alpha=1.0 / batch, out=grad_mean)
+            torch.mul(grad_latent, noise, out=grad_log_var).mul_(std).mul_(0.5)
+            grad_log_var.add_(variance.sub_(1.0), alpha=0.5 / batch)
+        else:
+            grad_mean.copy_(grad_latent)
+            grad_log_var.zero_()
+        _stack_backward(encoder, encoder_inputs, no_masks, grad_encoded, input_gradient=False)
+        return loss.item()
 
 
 @contextlib.contextmanager
@@ -226,6 +377,60 @@ def _seed(kind: str, n_frames: int, config: TrainingConfig) -> int:
     return config.seed * 1000 + _SEED_OFFSETS[kind] + n_frames
 
 
+class _FusedAdam:
+    """``torch.optim.Adam(fused=True)`` for one parameter group, without its per-step bookkeeping.
+
+    The same update (torch's fused Adam kernel ``torch._fused_adam_``: L2 weight decay added to the
+    gradient, bias-corrected moments, eps outside the square root), the same state (zero moments,
+    float32 step counters) and the same call sequence as ``Adam.step`` makes; what is left out is
+    the optimiser's Python around it (state lookup, tensor grouping, hooks, profiling records:
+    0.2-0.4 ms a step here, as long as the single MDN's matrix products). Every parameter must have
+    a gradient at every step (true of these networks). ``tests/test_models.py`` checks the updates
+    equal ``torch.optim.Adam``'s bit for bit.
+    """
+
+    def __init__(self, parameters: Iterator[nn.Parameter], lr: float, weight_decay: float,
+                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> None:
+        self.parameters = list(parameters)
+        self.lr, self.weight_decay, self.betas, self.eps = lr, weight_decay, betas, eps
+        self.exp_avgs = [torch.zeros_like(p) for p in self.parameters]
+        self.exp_avg_sqs = [torch.zeros_like(p) for p in self.parameters]
+        self.steps = [torch.zeros((), dtype=torch.float32) for _ in self.parameters]
+
+    @torch.no_grad()
+    def step(self) -> None:
+        torch._foreach_add_(self.steps, 1)
+        torch._fused_adam_(self.parameters, [p.grad for p in self.parameters], self.exp_avgs,
+                           self.exp_avg_sqs, [], self.steps, amsgrad=False, lr=self.lr,
+                           beta1=self.betas[0], beta2=self.betas[1], weight_decay=self.weight_decay,
+                           eps=self.eps, maximize=False, grad_scale=None, found_inf=None)
+
+
+def _train_epoch(network: nn.Module, optimiser: _FusedAdam, x: torch.Tensor, y: torch.Tensor,
+                 order: torch.Tensor, config: TrainingConfig) -> list[float]:
+    """One pass over the samples in ``order`` (members, n); returns the minibatch losses.
+
+    The epoch's samples are gathered once, in minibatch order, so each minibatch is a slice, not a
+    gather; each step is the network's hand-written ``gradient_step`` and one fused Adam update."""
+    mdn = isinstance(network, MixtureDensityNetwork)
+    if mdn:
+        inputs, targets = x[order], y[order]
+    else:
+        inputs, targets = x.index_select(0, order[0]), None
+    layers = network.dense_layers()
+    losses = []
+    for start in range(0, len(x), config.batch_size):
+        stop = start + config.batch_size
+        if mdn:
+            losses.append(network.gradient_step(inputs[:, start:stop], targets[:, start:stop], layers))
+        else:
+            losses.append(network.gradient_step(inputs[start:stop], layers))
+        if config.gradient_clip_norm is not None:
+            nn.utils.clip_grad_norm_(optimiser.parameters, config.gradient_clip_norm)
+        optimiser.step()
+    return losses
+
+
 def train_network(kind: str, n_frames: int, inputs: np.ndarray, targets: np.ndarray,
                   config: TrainingConfig, progress: Callable[[str], None] | None = None,
                   ) -> tuple[nn.Module, list[float]]:
@@ -248,30 +453,14 @@ def train_network(kind: str, n_frames: int, inputs: np.ndarray, targets: np.ndar
         x = torch.from_numpy(np.ascontiguousarray(inputs, dtype=np.float32))
         y = torch.from_numpy(np.ascontiguousarray(targets, dtype=np.float32))
         generator = torch.Generator().manual_seed(seed)
-        optimiser = torch.optim.Adam(network.parameters(), lr=config.learning_rate,
-                                     weight_decay=config.weight_decay, fused=True)
+        optimiser = _FusedAdam(network.parameters(), config.learning_rate, config.weight_decay)
         curve: list[float] = []
         network.train()
         for epoch in range(config.epochs):
-            rate = config.learning_rate if epoch < config.late_epoch else config.late_learning_rate
-            for group in optimiser.param_groups:
-                group["lr"] = rate
+            optimiser.lr = config.learning_rate if epoch < config.late_epoch else config.late_learning_rate
             order = torch.stack([torch.randperm(n, generator=generator) for _ in range(members)])
-            total, batches = 0.0, 0
-            for start in range(0, n, config.batch_size):
-                rows = order[:, start:start + config.batch_size]
-                if isinstance(network, MixtureDensityNetwork):
-                    loss = network.loss(x[rows], y[rows])
-                else:
-                    loss = network.loss(x[rows[0]])
-                optimiser.zero_grad(set_to_none=True)
-                loss.backward()
-                if config.gradient_clip_norm is not None:
-                    nn.utils.clip_grad_norm_(network.parameters(), config.gradient_clip_norm)
-                optimiser.step()
-                total += loss.item() / members
-                batches += 1
-            curve.append(total / batches)
+            losses = _train_epoch(network, optimiser, x, y, order, config)
+            curve.append(sum(loss / members for loss in losses) / len(losses))
             if not math.isfinite(curve[-1]):
                 raise ValueError(f"{name}: training loss became {curve[-1]} at epoch {epoch}")
             if progress is not None and ((epoch + 1) % 10 == 0 or epoch + 1 == config.epochs):
