@@ -185,9 +185,10 @@ def _training_lines(rows: list[dict], config: models.TrainingConfig) -> list[str
 def main() -> str:
     torch.set_num_threads(1)
     config = models.TrainingConfig(epochs=EPOCHS, threads=1)
-    warm_inputs, warm_targets = _samples(4096, 1, seed=99)      # untimed: torch's first-call setup
-    models.train_network("mdn", 1, warm_inputs, warm_targets, config)
-    reference_training.train_network("mdn", 1, warm_inputs, warm_targets, config)
+    warm_inputs, warm_targets = _samples(4096, 1, seed=99)      # untimed: torch's first-call setup,
+    for kind in ("mdn", "ensemble", "vae"):                     # numba's compilation (or cache load)
+        models.train_network(kind, 1, warm_inputs, warm_targets, config)
+        reference_training.train_network(kind, 1, warm_inputs, warm_targets, config)
     rows, networks, normalised = _training(config)
     per_epoch = {r["name"]: r["new_wall"] for r in rows}
 

@@ -277,3 +277,73 @@ def test_train_models_uses_expert_training_frames_only_and_scores_every_test_win
     assert roc_auc_score(~table["is_expert"].to_numpy(), table["knn_distance_5f"].to_numpy()) > 0.99
     with pytest.raises(ValueError, match="trained for protocol 'blocked'"):
         scores.score_frames(trained, features, "paper")
+
+
+def test_fused_adam_updates_equal_torch_adam_bit_for_bit() -> None:
+    torch.manual_seed(0)
+    shapes = [(3, 33, 16), (3, 1, 16), (16, 7), (7,)]
+    ours = [torch.nn.Parameter(torch.randn(*shape)) for shape in shapes]
+    theirs = [torch.nn.Parameter(p.detach().clone()) for p in ours]
+    optimiser = models._FusedAdam(ours, lr=1e-3, weight_decay=1e-4)
+    reference = torch.optim.Adam(theirs, lr=1e-3, weight_decay=1e-4, fused=True)
+    for step in range(6):
+        rate = 1e-3 if step < 3 else 9e-4                  # the late learning rate, as in training
+        optimiser.lr = rate
+        reference.param_groups[0]["lr"] = rate
+        for mine, other in zip(ours, theirs):
+            mine.grad = torch.randn_like(mine)
+            other.grad = mine.grad.clone()
+        optimiser.step()
+        reference.step()
+        for mine, other in zip(ours, theirs):
+            assert torch.equal(mine.detach(), other.detach()), step
+
+
+def _mixture_nll_by_torch_distributions(network: models.MixtureDensityNetwork, x: torch.Tensor,
+                                        y: torch.Tensor) -> torch.Tensor:
+    """The MDN loss from torch.distributions: -sum over members of the mean log-likelihood."""
+    pi, mu, variance = network(x)
+    components = torch.distributions.Independent(torch.distributions.Normal(mu, variance.sqrt()), 1)
+    mixture = torch.distributions.MixtureSameFamily(torch.distributions.Categorical(probs=pi), components)
+    return -mixture.log_prob(y).mean(dim=1).sum()
+
+
+@pytest.mark.parametrize("members, baseline", [(1, False), (1, True), (3, False), (3, True)])
+def test_mdn_gradient_step_equals_autograd_of_the_mixture_likelihood(members: int, baseline: bool) -> None:
+    torch.manual_seed(1)
+    network = models.MixtureDensityNetwork(33, members, components=4, hidden=16,
+                                           dropout=0.25 if baseline else 0.0,
+                                           sigma_max=1.0 if baseline else None).double().train()
+    x = torch.randn(members, 20, 33, dtype=torch.double)
+    y = torch.randn(members, 20, 2, dtype=torch.double)
+    torch.manual_seed(2)                                    # the same dropout masks in both
+    expected = _mixture_nll_by_torch_distributions(network, x, y)
+    expected_grads = torch.autograd.grad(expected, list(network.parameters()))
+    torch.manual_seed(2)
+    loss = network.gradient_step(x, y, network.dense_layers())
+    assert loss == pytest.approx(expected.item(), rel=1e-12)
+    for parameter, grad in zip(network.parameters(), expected_grads):
+        torch.testing.assert_close(parameter.grad, grad, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("kl", [True, False])
+def test_vae_gradient_step_equals_autograd_of_its_loss(kl: bool) -> None:
+    torch.manual_seed(3)
+    network = models.VariationalAutoEncoder(33, hidden=16, latent=4, kl=kl).double().train()
+    x = torch.randn(20, 33, dtype=torch.double)
+    torch.manual_seed(4)                                    # the same noise draw in both
+    expected = network.loss(x)
+    expected_grads = torch.autograd.grad(expected, list(network.parameters()))
+    torch.manual_seed(4)
+    loss = network.gradient_step(x, network.dense_layers())
+    assert loss == pytest.approx(expected.item(), rel=1e-12)
+    for parameter, grad in zip(network.parameters(), expected_grads):
+        torch.testing.assert_close(parameter.grad, grad, rtol=1e-10, atol=1e-12)
+
+
+def test_mdn_loss_gradient_matches_finite_differences() -> None:
+    head = torch.randn(2, 7, 4 * (1 + 2 * models.ACTION_DIM), dtype=torch.double, requires_grad=True)
+    targets = torch.randn(2, 7, models.ACTION_DIM, dtype=torch.double)
+    for sigma_max in (None, 1.0):
+        assert torch.autograd.gradcheck(
+            lambda h: models._MixtureNegativeLogLikelihood.apply(h, targets, 4, sigma_max), (head,))

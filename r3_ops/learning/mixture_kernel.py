@@ -32,7 +32,7 @@ def mixture_nll(head: np.ndarray, targets: np.ndarray, components: int, sigma_ma
     members, batch, _ = head.shape
     k_count, d_count = components, targets.shape[2]
     mean_at, raw_at = k_count, k_count + k_count * d_count
-    log_pi = np.empty(k_count)
+    pi = np.empty(k_count)
     joint = np.empty(k_count)
     z = np.empty((k_count, d_count))
     sigma = np.empty((k_count, d_count))
@@ -47,27 +47,31 @@ def mixture_nll(head: np.ndarray, targets: np.ndarray, components: int, sigma_ma
                 peak = max(peak, float(row[k]))
             norm = 0.0
             for k in range(k_count):
-                norm += math.exp(row[k] - peak)
+                pi[k] = math.exp(row[k] - peak)
+                norm += pi[k]
             log_norm = math.log(norm) + peak
+            top = -np.inf
             for k in range(k_count):
-                log_pi[k] = row[k] - log_norm
-                value = log_pi[k]
+                pi[k] /= norm
+                value = row[k] - log_norm                                  # log pi_k
                 for d in range(d_count):
                     raw = float(row[raw_at + k * d_count + d])
-                    if sigma_max <= 0.0:
-                        s = (raw if raw > 20.0 else math.log1p(math.exp(raw))) + 1e-3
-                        slope[k, d] = 1.0 / (1.0 + math.exp(-raw))
-                    else:
+                    if sigma_max > 0.0:
                         squashed = 1.0 / (1.0 + math.exp(-raw))
                         s = sigma_max * squashed + 1e-4
                         slope[k, d] = sigma_max * squashed * (1.0 - squashed)
+                    elif raw > 20.0:
+                        s = raw + 1e-3
+                        slope[k, d] = 1.0 / (1.0 + math.exp(-raw))
+                    else:
+                        e = math.exp(raw)
+                        s = math.log1p(e) + 1e-3
+                        slope[k, d] = e / (1.0 + e)                        # sigmoid(raw)
                     zz = (targets[m, b, d] - row[mean_at + k * d_count + d]) / s
                     sigma[k, d], z[k, d] = s, zz
                     value -= math.log(s) + 0.5 * zz * zz
                 joint[k] = value
-            top = -np.inf
-            for k in range(k_count):
-                top = max(top, joint[k])
+                top = max(top, value)
             mass = 0.0
             for k in range(k_count):
                 joint[k] = math.exp(joint[k] - top)
@@ -76,7 +80,7 @@ def mixture_nll(head: np.ndarray, targets: np.ndarray, components: int, sigma_ma
             out = grad[m, b]
             for k in range(k_count):
                 weighted = scale * joint[k] / mass                         # -g_k / batch
-                out[k] = weighted - scale * math.exp(log_pi[k])
+                out[k] = weighted - scale * pi[k]
                 for d in range(d_count):
                     per_sigma = weighted / sigma[k, d]
                     out[mean_at + k * d_count + d] = per_sigma * z[k, d]

@@ -19,6 +19,20 @@ each network's initialisation, dropout and minibatch order come from seeds deriv
 ``TrainingConfig.seed``, torch runs with deterministic algorithms, and ``threads`` (if given) fixes
 the number of intra-op threads.
 
+How a step runs (issue 15: at these sizes, 128 samples through layers of 128-256, each torch
+operation's fixed cost outweighed its arithmetic; main's autograd step made about 420 operator calls
+per MDN minibatch and ran 7-11x above its matrix-product floor): each epoch gathers its samples
+once in minibatch order (a minibatch is then a slice); each network's ``gradient_step`` runs the
+forward and the backward pass by hand (matrix products into preallocated gradients, autograd's
+own ReLU-gradient kernel; the single MDN as plain matrix products, not as a one-member ensemble);
+the MDN's loss and its gradient by the head output come from one numba kernel in the log-sum-exp
+form (:mod:`r3_ops.learning.mixture_kernel`); Adam is torch's fused kernel called directly
+(:class:`_FusedAdam`). The arithmetic is autograd's: ``tests/test_models.py`` checks the gradients
+against autograd of ``torch.distributions``' mixture likelihood and of :meth:`VariationalAutoEncoder.loss`,
+and the updates against ``torch.optim.Adam``; ``bench/bench_models_equivalence.py`` compares scores
+of the old and new step over seeds. The differentiable ``loss`` methods stay for use outside
+training. Speed against the floor: ``bench/results.md``.
+
 Normalisation: inputs and targets are standardised (mean, standard deviation per dimension; a
 constant dimension gets standard deviation 1) with statistics of the expert training samples
 (``normalisation="expert_train"``, default) or of expert training plus all abnormal samples
@@ -465,6 +479,8 @@ def train_network(kind: str, n_frames: int, inputs: np.ndarray, targets: np.ndar
                 raise ValueError(f"{name}: training loss became {curve[-1]} at epoch {epoch}")
             if progress is not None and ((epoch + 1) % 10 == 0 or epoch + 1 == config.epochs):
                 progress(f"{name}: epoch {epoch + 1}/{config.epochs} loss {curve[-1]:.4f}")
+        for parameter in network.parameters():
+            parameter.grad = None                  # the step's gradient buffers, not part of the model
         network.eval()
     return network, curve
 
@@ -505,7 +521,7 @@ class ModelSet:
         vae = self.networks[f"vae_{n_frames}f"]
         ensemble = self.networks[f"ensemble_{n_frames}f"]
         parts: dict[str, list[np.ndarray]] = {}
-        with torch_settings(self.config.threads), torch.no_grad():
+        with torch_settings(self.config.threads), torch.inference_mode():
             for start in range(0, len(x), self.config.score_batch):
                 chunk = torch.from_numpy(x[start:start + self.config.score_batch])
                 pi, mu, variance = (t[0].double().numpy() for t in mdn(chunk.unsqueeze(0)))
