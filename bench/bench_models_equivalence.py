@@ -75,17 +75,19 @@ class _NoClassical:
         return {"isolation_forest": np.zeros(len(x)), "knn_distance": np.zeros(len(x))}
 
 
-def _table(title: str, old: dict[int, dict], new: dict[int, dict], digits: int) -> list[str]:
+def _table(title: str, old: dict, new: dict, control: dict, digits: int) -> list[str]:
     lines = [f"| {title} | old step: mean (sd over seeds) | new step: mean (sd over seeds) "
-             "| largest same-seed difference | same-seed difference / seed sd |", "|---|---:|---:|---:|---:|"]
+             "| largest same-seed difference old - new (/ seed sd) "
+             "| control: old - old on inputs perturbed by 1e-7 (/ seed sd) |", "|---|---:|---:|---:|---:|"]
     for key in old[SEEDS[0]]:
-        a = [old[s][key] for s in SEEDS]
-        b = [new[s][key] for s in SEEDS]
+        a, b, c = ([runs[s][key] for s in SEEDS] for runs in (old, new, control))
         spread = max(statistics.stdev(a), statistics.stdev(b))
         difference = max(abs(x - y) for x, y in zip(a, b))
+        baseline = max(abs(x - y) for x, y in zip(a, c))
         lines.append(f"| {key} | {statistics.mean(a):.{digits}f} ({statistics.stdev(a):.{digits}f}) "
                      f"| {statistics.mean(b):.{digits}f} ({statistics.stdev(b):.{digits}f}) "
-                     f"| {difference:.{digits}f} | {difference / spread if spread > 0 else float('nan'):.2f} |")
+                     f"| {difference:.{digits}f} ({difference / spread:.2f}) "
+                     f"| {baseline:.{digits}f} ({baseline / spread:.2f}) |")
     return lines
 
 
@@ -93,22 +95,32 @@ def main() -> str:
     torch.set_num_threads(1)
     data = {n: (_samples(N_TRAIN, n, seed=n), _samples(N_TEST, n, seed=10 + n),
                 _samples(N_TEST, n, seed=20 + n, shift=SHIFT)) for n in models.FRAMES}
+    rng = np.random.default_rng(7)       # control: a change of the last float32 digits only
+    perturbed = {n: (((train[0] * (1 + 1e-7 * rng.normal(size=train[0].shape))).astype(np.float32), train[1]),
+                     expert, shifted) for n, (train, expert, shifted) in data.items()}
     base = models.TrainingConfig(epochs=EPOCHS, threads=1, late_epoch=EPOCHS // 2)
     old_auroc, new_auroc, old_loss, new_loss, old_curve, new_curve = {}, {}, {}, {}, {}, {}
+    control_auroc, control_loss = {}, {}
     for seed in SEEDS:
         config = dataclasses.replace(base, seed=seed)
         old_auroc[seed], old_loss[seed], old_curve[seed] = _train(reference_training.train_network, config, data)
         new_auroc[seed], new_loss[seed], new_curve[seed] = _train(models.train_network, config, data)
+        control_auroc[seed], control_loss[seed], _ = _train(reference_training.train_network, config, perturbed)
     lines = [
         "## Models: hand-written training step against main's (scores within seed noise)",
         "",
         f"{N_TRAIN:,} synthetic expert training frames, {EPOCHS} epochs (late learning rate from epoch "
         f"{EPOCHS // 2}), seeds {', '.join(map(str, SEEDS))}; AUROC of {N_TEST:,} held-out expert-like frames "
         f"against {N_TEST:,} frames with the first 8 input dims shifted by {SHIFT} standard deviations. "
-        "Old step: `bench/reference_training.py` (main at 4910e51); new: `models.train_network`.",
+        "Old step: `bench/reference_training.py` (main at 4910e51); new: `models.train_network`. "
+        "Control: the old step again on training inputs changed in their last float32 digits (relative "
+        "1e-7), i.e. how far a mere change of rounding moves the same training. AUROCs below 0.5: on this "
+        "synthetic shift the MDN scores rank the shifted frames lower (the table compares the two codes, "
+        "not the detectors).",
         "",
     ]
-    lines += _table("AUROC", old_auroc, new_auroc, 4) + [""] + _table("final training loss", old_loss, new_loss, 4)
+    lines += _table("AUROC", old_auroc, new_auroc, control_auroc, 4) + [""]
+    lines += _table("final training loss", old_loss, new_loss, control_loss, 4)
     lines += ["", "| same seed, old vs new | largest relative loss difference, epoch 1 | epoch 2 "
               "| first epoch above 1e-4 (per seed) |", "|---|---:|---:|---|"]
     for name in old_curve[SEEDS[0]]:
