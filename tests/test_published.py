@@ -209,3 +209,26 @@ def test_paper_comparison_of_the_paper_itself_has_zero_differences(paper_table3:
     summary = published.comparison_summary(published.paper_comparison(shifted, paper))
     assert summary["max_abs_d_auroc"] == pytest.approx(0.1)
     assert summary["mean_abs_d_auroc"] == pytest.approx(0.1 * 8 / 64)
+
+
+def test_gradient_clipping_follows_solver_py_and_bounds_a_huge_gradient() -> None:
+    # solver.py at 923d0b2: self.CLIP = 1 applied in train_VAE, commented out in train_mdn
+    config = published.PublishedConfig()
+    assert config.vae_gradient_clip_norm == 1.0 and config.mdn_gradient_clip_norm is None
+
+    def one_step(clip: float | None) -> tuple[float, torch.Tensor]:
+        torch.manual_seed(0)
+        network = torch.nn.Linear(3, 1)
+        before = network.weight.detach().clone()
+        optimiser = torch.optim.SGD(network.parameters(), lr=1.0)
+        loss = 1e6 * network(torch.ones(1, 3)).sum()      # gradient norm 2e6 (weights and bias)
+        published.optimiser_step(network, optimiser, loss, clip)
+        norm = torch.sqrt(sum((p.grad ** 2).sum() for p in network.parameters())).item()
+        return norm, network.weight.detach() - before
+
+    clipped_norm, clipped_update = one_step(config.vae_gradient_clip_norm)
+    assert clipped_norm == pytest.approx(1.0, rel=1e-5)           # rescaled to the clip norm
+    assert float(clipped_update.abs().max()) <= 1.0
+    raw_norm, raw_update = one_step(config.mdn_gradient_clip_norm)
+    assert raw_norm == pytest.approx(2e6, rel=1e-5)               # left alone without clipping
+    assert float(raw_update.abs().max()) == pytest.approx(1e6, rel=1e-5)

@@ -362,6 +362,21 @@ def _network(kind: str, n_frames: int, n_in: int, config: PublishedConfig) -> nn
     return PublishedVAE(n_in, hidden, latent)
 
 
+def optimiser_step(network: nn.Module, optimiser: torch.optim.Optimizer, loss: torch.Tensor,
+                   clip: float | None) -> None:
+    """One update as ``solver.py`` makes it: ``zero_grad``, ``backward``, then (if ``clip`` is set)
+    ``clip_grad_norm_(parameters, clip)`` on the total norm, then ``step``. ``train_VAE`` clips
+    (``self.CLIP = 1``); ``train_mdn`` at 923d0b2 has the clipping line commented out (so has the
+    earlier stored ``solver.py`` that first builds frame windows with ``mixquality_dataset(...,
+    frame=...)``; only older ones, on the ``total_dataset`` loader, clip the MDN, at
+    ``self.CLIP = 0.1``)."""
+    optimiser.zero_grad()
+    loss.backward()
+    if clip is not None:
+        nn.utils.clip_grad_norm_(network.parameters(), clip)
+    optimiser.step()
+
+
 def train_network(kind: str, n_frames: int, x: np.ndarray, y: np.ndarray,
                   config: PublishedConfig, progress: Callable[[str], None] | None = None
                   ) -> tuple[nn.Module, list[float]]:
@@ -390,11 +405,7 @@ def train_network(kind: str, n_frames: int, x: np.ndarray, y: np.ndarray,
                                     config.likelihood_floor).mean()
                 else:
                     loss = ((network(batch) - batch) ** 2).sum(dim=1).mean()
-                optimiser.zero_grad()
-                loss.backward()
-                if clip is not None:
-                    nn.utils.clip_grad_norm_(network.parameters(), clip)
-                optimiser.step()
+                optimiser_step(network, optimiser, loss, clip)
                 total += float(loss.item())
                 batches += 1
             scheduler.step()
