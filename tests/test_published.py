@@ -232,3 +232,21 @@ def test_gradient_clipping_follows_solver_py_and_bounds_a_huge_gradient() -> Non
     raw_norm, raw_update = one_step(config.mdn_gradient_clip_norm)
     assert raw_norm == pytest.approx(2e6, rel=1e-5)               # left alone without clipping
     assert float(raw_update.abs().max()) == pytest.approx(1e6, rel=1e-5)
+
+
+def test_reproduce_cache_names_the_training_code(tmp_path, monkeypatch):
+    """Models cached by ``r3 reproduce --cache`` are found again only by the same configuration
+    and the same training code: a changed ``published.py`` trains afresh."""
+    from pathlib import Path
+
+    from r3_assets.runtime import reproduce
+    from r3_ops.learning import published
+
+    config = published.PublishedConfig()
+    before = reproduce._cache_path(tmp_path, config)
+    assert before == reproduce._cache_path(tmp_path, config)
+    changed = tmp_path / "published.py"
+    changed.write_bytes(Path(published.__file__).read_bytes() + b"\n# changed\n")
+    monkeypatch.setattr(published, "__file__", str(changed))
+    assert reproduce._cache_path(tmp_path, config) != before
+    assert reproduce._cache_path(None, config) is None

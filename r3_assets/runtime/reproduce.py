@@ -52,11 +52,18 @@ def _features(release_path: str) -> pl.DataFrame:
 
 
 def _cache_path(cache: Path | None, config: published.PublishedConfig) -> Path | None:
+    """Where ``cache`` keeps the models of ``config``: named by the configuration and by the
+    training code itself (the source of :mod:`r3_ops.learning.published`), so models trained by
+    older code are never reused."""
+    import hashlib
+
     from r3_assets.versions import code_version
 
     if cache is None:
         return None
-    return cache / f"published_models_{code_version(config, published.FEATURES)}.bin"
+    source = hashlib.sha256(Path(published.__file__).read_bytes()).hexdigest()[:12]
+    return cache / (f"published_models_{code_version(config, published.FEATURES)}"
+                    f"_{source}.bin")
 
 
 def _run_seed(features_ipc: bytes, config: published.PublishedConfig,
