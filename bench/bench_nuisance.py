@@ -26,8 +26,8 @@ TARGET = 0.6
 def _markdown(table: pl.DataFrame) -> str:
     lines = ["| " + " | ".join(table.columns) + " |", "|" + "---|" * len(table.columns)]
     for row in table.iter_rows():
-        lines.append("| " + " | ".join(f"{v:.3f}" if isinstance(v, float) else str(v)
-                                       for v in row) + " |")
+        lines.append("| " + " | ".join(f"{v:.3f}" if isinstance(v, float)
+                                       else str(v).replace("|", "\\|") for v in row) + " |")
     return "\n".join(lines)
 
 
