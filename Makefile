@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 export DAGSTER_HOME ?= $(CURDIR)/.dagster
 export R3_DATA ?= $(CURDIR)/data
 
-.PHONY: install demo test bench ui clean cluster-up cluster-down
+.PHONY: install demo test bench results ui clean cluster-up cluster-down
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,13 @@ test: install  ## the test suite (tiny presets, real Dagster instances, the real
 
 bench: install  ## benchmarks, written to bench/results.md
 	$(BIN)/python bench/run.py
+
+RESULTS := metric_table_blocked.md metric_table_paper.md roc_blocked.png roc_paper.png nuisance_leakage.md
+
+results: install  ## the release's metric tables (full training) into docs/results: what is stale or missing, then a copy
+	$(BIN)/r3 materialize --select 'release/*' --stale
+	for f in $(RESULTS); do cp $(R3_DATA)/release/$$f docs/results/$$f; done
+	@echo "docs/results: $(RESULTS) from $(R3_DATA)/release"
 
 ui: install  ## the Dagster UI on 127.0.0.1:3000
 	$(BIN)/dagster dev -h 127.0.0.1 -p 3000 -w workspace.yaml

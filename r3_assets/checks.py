@@ -74,11 +74,12 @@ def _frame_count(table: pl.LazyFrame, wanted: Mapping[str, int]) -> dict:
         "wrong_scenarios": dg.MetadataValue.json(dict(sorted(wrong.items())))}}
 
 
-def _value_ranges(table: pl.LazyFrame, ranges: Mapping[str, tuple[float, float]]) -> dict:
+def _value_ranges(table: pl.LazyFrame, ranges: Mapping[str, tuple[float, float]],
+                  severity: dg.AssetCheckSeverity = dg.AssetCheckSeverity.ERROR) -> dict:
     out = table.select([((pl.col(c) < low) | (pl.col(c) > high)).sum().alias(c)
                         for c, (low, high) in ranges.items()]).collect()
     offenders = {c: int(out[c][0]) for c in ranges if out[c][0]}
-    return {"passed": not offenders,
+    return {"passed": not offenders, "severity": severity,
             "metadata": {"out_of_range": dg.MetadataValue.json(offenders)}}
 
 
@@ -95,11 +96,13 @@ def table_checks(key: list[str], schema: pa.Schema | None = None,
                  must_have_rows: bool = True, partitioned: bool = True,
                  frame_count: FrameCount | None = None,
                  frames_match: tuple[list[str], str] | None = None,
-                 skipped_frames: int = 0) -> dg.AssetChecksDefinition:
+                 skipped_frames: int = 0,
+                 range_severity: dg.AssetCheckSeverity = dg.AssetCheckSeverity.ERROR
+                 ) -> dg.AssetChecksDefinition:
     """The checks of one table asset, evaluated together in one step (the table is read once):
     ``schema`` (columns and types), ``non_empty`` (a warning only where ``must_have_rows`` is
     False), ``finite`` (no NaN/inf in float columns), ``value_ranges`` (column -> (low, high),
-    inclusive), ``frame_count`` (frames vs the source's summaries) and
+    inclusive; of severity ``range_severity``), ``frame_count`` (frames vs the source's summaries) and
     ``frames_match_<upstream>`` (distinct (scenario, frame) equal to the upstream table's, less
     the first ``skipped_frames`` of every scenario; ``frames_match = (upstream key,
     description)``)."""
@@ -140,7 +143,7 @@ def table_checks(key: list[str], schema: pa.Schema | None = None,
         results["non_empty"] = _non_empty(table, must_have_rows)
         results["finite"] = _finite(table)
         if value_ranges:
-            results["value_ranges"] = _value_ranges(table, value_ranges)
+            results["value_ranges"] = _value_ranges(table, value_ranges, range_severity)
         if frame_count is not None:
             results["frame_count"] = _frame_count(table, frame_count.expected(context))
         if upstream is not None:
@@ -192,8 +195,11 @@ def ingest_checks() -> list[dg.AssetChecksDefinition]:
         table_checks(["logs", "ego_states"], EGO_STATES, ego_ranges,
                      frame_count=FrameCount("raw", _log_frames)),
         table_checks(["logs", "ground_truth"], GROUND_TRUTH, object_ranges, must_have_rows=False),
+        # WARN: the release is real data as published (its expert_scenario_003 holds 7 frames
+        # at 112 m/s, a GNSS glitch the paper's code reads too); reported, never blocking
         table_checks(["release", "ego_states"], EGO_STATES, ego_ranges,
-                     frame_count=FrameCount("release_source", _release_frames)),
+                     frame_count=FrameCount("release_source", _release_frames),
+                     range_severity=dg.AssetCheckSeverity.WARN),
         table_checks(["release", "tracks"], TRACKS, object_ranges, must_have_rows=False),
     ]
 

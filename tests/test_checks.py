@@ -159,3 +159,13 @@ def test_frames_match_counts_upstream_frames_less_the_warmup_of_every_scenario()
     kept = upstream.filter(pl.int_range(pl.len()).over("scenario") >= 3)
     assert _frames(kept) == _frames(upstream, 3)
     assert _frames(kept.filter(pl.col("frame") != 5)) != _frames(upstream, 3)
+
+
+def test_value_ranges_of_warn_severity_report_without_failing_the_run(tmp_path):
+    """The release's ranges are reported as a warning (real data as published: a 112 m/s GNSS
+    glitch must not stop the chain); the logs' stay errors."""
+    results, _ = _evaluate(_tracks(3, v=[0.0, 99.0, 0.0]), tmp_path,
+                           range_severity=dg.AssetCheckSeverity.WARN)
+    assert results["value_ranges"] == (False, dg.AssetCheckSeverity.WARN)
+    errors, _ = _evaluate(_tracks(3, v=[0.0, 99.0, 0.0]), tmp_path / "error")
+    assert errors["value_ranges"] == (False, dg.AssetCheckSeverity.ERROR)
