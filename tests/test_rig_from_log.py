@@ -76,7 +76,8 @@ def test_a_roof_mounted_rig_is_detected_as_well_without_touching_a_parameter(log
     results = {}
     for name in ("standard", "roof"):
         raw = RawLogs(folder=str(paths[name].parents[3]), simulate=False)
-        config, described = log_detection_config(raw, KEY, scenario, detect.DEFAULT)
+        logs = {log.scenario: log for log in raw.logs_for(KEY)}
+        config, described = log_detection_config(logs, scenario, detect.DEFAULT, "test")
         assert described["sensor_height_m"] == pytest.approx(
             rigs.log_rig(read_extrinsics(paths[name])).sensor_height_m, abs=1e-3)
         results[name] = _quality(paths[name], config)
@@ -92,5 +93,6 @@ def test_a_roof_mounted_rig_is_detected_as_well_without_touching_a_parameter(log
 def test_a_scenario_without_its_raw_log_is_named(logs, tmp_path):
     scenario, _ = logs
     with pytest.raises(ValueError, match=f"{scenario}.*no raw log.*tf_static"):
-        log_detection_config(RawLogs(folder=str(tmp_path), simulate=False), KEY, scenario,
-                             detect.DEFAULT)
+        log_detection_config(
+            {log.scenario: log for log in RawLogs(folder=str(tmp_path), simulate=False)
+             .logs_for(KEY)}, scenario, detect.DEFAULT, "logs/object_lists")

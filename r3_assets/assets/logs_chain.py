@@ -5,7 +5,8 @@ The stages (numba, mcap, shapely, motmetrics) are imported in the asset bodies, 
 definitions does not (docs/ARCHITECTURE.md, Start-up).
 """
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
+from typing import TYPE_CHECKING
 
 import dagster as dg
 import polars as pl
@@ -19,6 +20,9 @@ from r3_assets.versions import code_version, parameters
 from r3_ops.config.perception import DetectionConfig
 from r3_ops.core.schemas import EGO_STATES, GROUND_TRUTH
 from storage.parquet import TableStream
+
+if TYPE_CHECKING:
+    from r3_ops.sources.catalogue import LogFile
 
 FRAMES_PER_CHUNK = 100
 """Frames of points held in memory at once by the per-frame stages."""
@@ -105,20 +109,19 @@ def ingest_asset(stages: Stages) -> dg.AssetsDefinition:
     return logs_ingest
 
 
-def log_detection_config(raw: RawLogs, partition_key: str, scenario: str,
-                         base: DetectionConfig) -> tuple[DetectionConfig, dict]:
-    """``base`` for the rig of ``scenario``'s raw log (sensor poses from its ``/tf_static``,
-    models and body from the project's rig file: :func:`r3_ops.perception.rigs.log_rig`), and
-    the rig's figures for the metadata. Raises ``ValueError`` naming the scenario when its raw
-    log is not in the folder."""
+def log_detection_config(logs: Mapping[str, "LogFile"], scenario: str, base: DetectionConfig,
+                         where: str) -> tuple[DetectionConfig, dict]:
+    """``base`` for the rig of ``scenario``'s raw log in ``logs`` (scenario -> log, as
+    :meth:`RawLogs.logs_for` lists a partition's; sensor poses from its ``/tf_static``, models
+    and body from the project's rig file: :func:`r3_ops.perception.rigs.log_rig`), and the rig's
+    figures for the metadata. Raises ``ValueError`` naming ``where`` and the scenario when its
+    raw log is missing."""
     from r3_ops.perception import detect, rigs
     from r3_ops.sources import ingest
 
-    logs = {log.scenario: log for log in raw.logs_for(partition_key)}
     if scenario not in logs:
-        raise ValueError(f"logs/object_lists {partition_key}: scenario {scenario!r} has no raw "
-                         f"log in {raw.folder} (the detector takes its rig, the sensor poses, "
-                         f"from the log's /tf_static)")
+        raise ValueError(f"{where}: scenario {scenario!r} has no raw log (the detector takes "
+                         f"its rig, the sensor poses, from the log's /tf_static)")
     rig = rigs.log_rig(ingest.read_extrinsics(logs[scenario].path))
     return detect.rig_config(rig, base), {
         "log": str(logs[scenario].path), "sensor_height_m": round(rig.sensor_height_m, 3),
@@ -140,11 +143,13 @@ def object_lists_asset(stages: Stages) -> dg.AssetsDefinition:
         scenarios = _scenarios(ego_states)
         counts = {"frames": 0, "objects": 0}
         used_rigs: dict[str, dict] = {}
+        logs = {log.scenario: log for log in raw.logs_for(context.partition_key)}
+        where = f"logs/object_lists {context.partition_key} (raw logs in {raw.folder})"
 
         def chunks() -> Iterator[pa.Table]:
             for scenario in scenarios:
                 config, used_rigs[scenario] = log_detection_config(
-                    raw, context.partition_key, scenario, stages.detection)
+                    logs, scenario, stages.detection, where)
                 for points in _point_chunks(point_clouds, [scenario]):
                     objects = detect.detect(points, config)
                     counts["frames"] += points["frame"].n_unique()
