@@ -485,6 +485,23 @@ def train_network(kind: str, n_frames: int, inputs: np.ndarray, targets: np.ndar
     return network, curve
 
 
+def payload_bytes(payload: dict) -> bytes:
+    """A model artefact's payload (tensors, numbers, strings) as ``torch.save`` bytes."""
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    return buffer.getvalue()
+
+
+def read_payload(data: bytes, expected_format: str, what: str) -> dict:
+    """Inverse of :func:`payload_bytes` (tensors only, no pickled code); ``what`` names the
+    artefact in the error raised when its ``format`` entry is not ``expected_format``."""
+    payload = torch.load(io.BytesIO(data), weights_only=True)
+    if not isinstance(payload, dict) or payload.get("format") != expected_format:
+        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise ValueError(f"{what}: format {found!r}; expected {expected_format!r}")
+    return payload
+
+
 @dataclass
 class ModelSet:
     """Every trained model of one protocol, with its normalisation, curves and training times."""
@@ -552,17 +569,12 @@ class ModelSet:
             "training_curves": self.training_curves,
             "training_seconds": self.training_seconds,
         }
-        buffer = io.BytesIO()
-        torch.save(payload, buffer)
-        return buffer.getvalue()
+        return payload_bytes(payload)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> ModelSet:
         """Inverse of :meth:`to_bytes`."""
-        payload = torch.load(io.BytesIO(data), weights_only=True)
-        if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
-            found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-            raise ValueError(f"model set bytes: format {found!r}; expected {_FORMAT!r}")
+        payload = read_payload(data, _FORMAT, "model set bytes")
         raw = dict(payload["config"])
         raw["vae_hidden"] = tuple(raw["vae_hidden"])
         config = TrainingConfig(**raw)

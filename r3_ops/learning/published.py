@@ -70,7 +70,6 @@ here); they are not bit-identical to the authors' CUDA runs (different generator
 from __future__ import annotations
 
 import dataclasses
-import io
 import json
 import math
 import time
@@ -83,7 +82,7 @@ import torch
 from torch import nn
 
 from r3_ops.core.categories import CATEGORY_NAMES
-from r3_ops.learning.models import torch_settings
+from r3_ops.learning.models import payload_bytes, read_payload, torch_settings
 from r3_ops.config.learning import PUBLISHED_FEATURES as FEATURES
 from r3_ops.config.learning import PublishedConfig
 
@@ -373,15 +372,12 @@ class PublishedModels:
             "training_curves": self.training_curves,
             "training_seconds": self.training_seconds,
         }
-        buffer = io.BytesIO()
-        torch.save(payload, buffer)
-        return buffer.getvalue()
+        return payload_bytes(payload)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> PublishedModels:
-        payload = torch.load(io.BytesIO(data), weights_only=True)
-        if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
-            raise ValueError(f"published model bytes: expected format {_FORMAT!r}")
+        """Inverse of :meth:`to_bytes`."""
+        payload = read_payload(data, _FORMAT, "published model bytes")
         raw = json.loads(payload["config"])
         raw["mdn_hidden"] = tuple(raw["mdn_hidden"])
         raw["mu_bias_range"] = tuple(raw["mu_bias_range"])

@@ -41,6 +41,11 @@ COUNT_COLUMNS: tuple[str, ...] = ("tp", "fp", "fn", "heading_error_sum_rad", "le
 
 MATCHINGS: tuple[str, ...] = ("iou", "centre")
 
+DETECTION_BOX: tuple[str, ...] = ("cx", "cy", "yaw", "length", "width")
+"""OBJECT_LISTS columns of a box, in the order :func:`count_frame` takes them."""
+TRUTH_BOX: tuple[str, ...] = ("x", "y", "theta", "l", "w")
+"""GROUND_TRUTH columns of a box, in the same order."""
+
 
 def _frame(table) -> pl.DataFrame:
     if isinstance(table, pl.DataFrame):
@@ -118,7 +123,8 @@ def bev_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return inter / np.maximum(union, 1e-12)
 
 
-def _bin_of(r: np.ndarray, edges: np.ndarray) -> np.ndarray:
+def range_bin(r: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Index of the range bin (``edges`` in m) of each range ``r`` (m); -1 outside every bin."""
     idx = np.searchsorted(edges, r, side="right") - 1
     idx[(r < edges[0]) | (r >= edges[-1])] = -1
     return idx
@@ -133,6 +139,53 @@ def _match(score: np.ndarray, ok: np.ndarray, maximise: bool) -> tuple[np.ndarra
     rows, cols = linear_sum_assignment(cost)
     keep = ok[rows, cols]
     return rows[keep], cols[keep]
+
+
+def count_frame(tables: dict[str, np.ndarray], det: Sequence[np.ndarray], gt: Sequence[np.ndarray],
+                evaluated: np.ndarray, edges: np.ndarray, config: QualityConfig
+                ) -> dict[str, np.ndarray]:
+    """Add one frame's counts and error sums to ``tables`` (matching -> (bins, COUNT_COLUMNS)).
+
+    ``det`` and ``gt`` are the boxes as ``(x, y, yaw, length, width)`` arrays (m, rad) in the
+    sensor frame; ``evaluated`` marks the ground-truth boxes that count (see the module
+    docstring). Returns, per matching, the indices of the unmatched detections inside a range
+    bin: the false positives just counted.
+    """
+    dx, dy, dyaw, dlength, dwidth = (np.asarray(a, dtype=np.float64) for a in det)
+    gx, gy, gyaw, glength, gwidth = (np.asarray(a, dtype=np.float64) for a in gt)
+    d_bin, g_bin = range_bin(np.hypot(dx, dy), edges), range_bin(np.hypot(gx, gy), edges)
+    if dx.size and gx.size:
+        iou = bev_iou(box_polygons(dx, dy, dyaw, dlength, dwidth),
+                      box_polygons(gx, gy, gyaw, glength, gwidth))
+        dist = np.hypot(dx[:, None] - gx[None, :], dy[:, None] - gy[None, :])
+    else:
+        iou = dist = np.zeros((dx.size, gx.size))
+    false_positives = {}
+    for matching in MATCHINGS:
+        if matching == "iou":
+            rows, cols = _match(iou, iou >= config.iou_threshold, maximise=True)
+        else:
+            rows, cols = _match(dist, dist <= config.centre_threshold_m, maximise=False)
+        table = tables[matching]
+        det_matched = np.zeros(dx.size, bool)
+        det_matched[rows] = True
+        gt_matched = np.zeros(gx.size, bool)
+        gt_matched[cols] = True
+        tp = evaluated[cols]
+        for r, c in zip(rows[tp], cols[tp]):
+            b = g_bin[c]
+            table[b, 0] += 1
+            table[b, 3] += abs((dyaw[r] - gyaw[c] + np.pi / 2) % np.pi - np.pi / 2)
+            table[b, 4] += abs(dlength[r] - glength[c])
+            table[b, 5] += abs(dwidth[r] - gwidth[c])
+            table[b, 6] += dist[r, c]
+        unmatched = np.flatnonzero(~det_matched & (d_bin >= 0))
+        for r in unmatched:
+            table[d_bin[r], 1] += 1
+        for c in np.flatnonzero(~gt_matched & evaluated):
+            table[g_bin[c], 2] += 1
+        false_positives[matching] = unmatched
+    return false_positives
 
 
 def detection_counts(object_lists, ground_truth, point_clouds,
@@ -152,52 +205,19 @@ def detection_counts(object_lists, ground_truth, point_clouds,
     gt = gt.with_columns(pl.Series("returns", returns, dtype=pl.Int64))
     det_groups = {key: part for key, part in det.group_by(["scenario", "frame"])} if det.height else {}
     gt_groups = {key: part for key, part in gt.group_by(["scenario", "frame"])} if gt.height else {}
+    none = np.empty(0)
     for key in sorted(set(det_groups) | set(gt_groups)):  # fixed order: same float sums
         d = det_groups.get(key)
         g = gt_groups.get(key)
-        dx = d["cx"].to_numpy() if d is not None else np.empty(0)
-        dy = d["cy"].to_numpy() if d is not None else np.empty(0)
-        d_bin = _bin_of(np.hypot(dx, dy), edges)
+        boxes = [d[c].to_numpy() if d is not None else none for c in DETECTION_BOX]
+        truth = [g[c].to_numpy() if g is not None else none for c in TRUTH_BOX]
+        evaluated = np.empty(0, bool)
         if g is not None:
-            gx, gy = g["x"].to_numpy(), g["y"].to_numpy()
-            g_bin = _bin_of(np.hypot(gx, gy), edges)
-            evaluated = (g["returns"].to_numpy() >= config.min_returns) & (g_bin >= 0)
+            in_bins = range_bin(np.hypot(truth[0], truth[1]), edges) >= 0
+            evaluated = (g["returns"].to_numpy() >= config.min_returns) & in_bins
             if not config.count_parked:
                 evaluated &= ~g["parked"].to_numpy()
-        else:
-            gx = gy = np.empty(0)
-            g_bin = np.empty(0, np.int64)
-            evaluated = np.empty(0, bool)
-        if d is not None and g is not None:
-            dpoly = box_polygons(dx, dy, d["yaw"], d["length"], d["width"])
-            gpoly = box_polygons(gx, gy, g["theta"], g["l"], g["w"])
-            iou = bev_iou(dpoly, gpoly)
-            dist = np.hypot(dx[:, None] - gx[None, :], dy[:, None] - gy[None, :])
-        else:
-            iou = dist = np.zeros((dx.size, gx.size))
-        for matching in MATCHINGS:
-            if matching == "iou":
-                rows, cols = _match(iou, iou >= config.iou_threshold, maximise=True)
-            else:
-                rows, cols = _match(dist, dist <= config.centre_threshold_m, maximise=False)
-            table = sums[matching]
-            det_matched = np.zeros(dx.size, bool)
-            det_matched[rows] = True
-            gt_matched = np.zeros(gx.size, bool)
-            gt_matched[cols] = True
-            tp = evaluated[cols]
-            for r, c in zip(rows[tp], cols[tp]):
-                b = g_bin[c]
-                table[b, 0] += 1
-                heading = abs((d["yaw"][int(r)] - g["theta"][int(c)] + np.pi / 2) % np.pi - np.pi / 2)
-                table[b, 3] += heading
-                table[b, 4] += abs(d["length"][int(r)] - g["l"][int(c)])
-                table[b, 5] += abs(d["width"][int(r)] - g["w"][int(c)])
-                table[b, 6] += dist[r, c] if dist.size else 0.0
-            for r in np.flatnonzero(~det_matched & (d_bin >= 0)):
-                table[d_bin[r], 1] += 1
-            for c in np.flatnonzero(~gt_matched & evaluated):
-                table[g_bin[c], 2] += 1
+        count_frame(sums, boxes, truth, evaluated, edges, config)
     labels = [f"{edges[i]:g}-{edges[i + 1]:g}" for i in range(n_bins)]
     rows_out = []
     for matching in MATCHINGS:

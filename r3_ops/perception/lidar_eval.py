@@ -34,10 +34,11 @@ from typing import NamedTuple
 
 import numpy as np
 import polars as pl
-from scipy.optimize import linear_sum_assignment
 
 from r3_ops.perception.detect import DEFAULT, DetectionConfig, detect_frame, rig_config
-from r3_ops.perception.detection_quality import COUNT_COLUMNS, QualityConfig, bev_iou, box_polygons, summarize_quality
+from r3_ops.perception.detection_quality import (COUNT_COLUMNS, MATCHINGS, QualityConfig, bev_iou,
+                                                 box_polygons, count_frame, range_bin,
+                                                 summarize_quality)
 from r3_ops.perception.rigs import Rig, rig_for_source
 
 LABEL_COLUMNS = ("category", "cx", "cy", "cz", "length", "width", "height", "yaw")
@@ -179,21 +180,6 @@ def returns_in_labels(points: np.ndarray, labels: pl.DataFrame, margin_m: float 
     return out
 
 
-def _bin_of(r: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    idx = np.searchsorted(edges, r, side="right") - 1
-    idx[(r < edges[0]) | (r >= edges[-1])] = -1
-    return idx
-
-
-def _match(score: np.ndarray, ok: np.ndarray, maximise: bool) -> tuple[np.ndarray, np.ndarray]:
-    if score.size == 0 or not ok.any():
-        return np.empty(0, np.int64), np.empty(0, np.int64)
-    cost = np.where(ok, -score if maximise else score, 1e6)
-    rows, cols = linear_sum_assignment(cost)
-    keep = ok[rows, cols]
-    return rows[keep], cols[keep]
-
-
 def score_sweep(objects: dict[str, np.ndarray], labels: pl.DataFrame, returns: np.ndarray,
                 vehicle: np.ndarray, config: QualityConfig, labelled_half_fov_deg: float = 180.0
                 ) -> tuple[dict[str, np.ndarray], list[tuple[str, int, str]]]:
@@ -206,17 +192,24 @@ def score_sweep(objects: dict[str, np.ndarray], labels: pl.DataFrame, returns: n
     in_view = np.abs(np.degrees(np.arctan2(dy, dx))) <= labelled_half_fov_deg
     objects = {k: np.asarray(v)[in_view] for k, v in objects.items()}
     dx, dy = dx[in_view], dy[in_view]
-    d_bin = _bin_of(np.hypot(dx, dy), edges)
     veh = labels.filter(pl.Series(vehicle))
-    v_returns = returns[vehicle]
-    gx, gy = veh["cx"].to_numpy(), veh["cy"].to_numpy()
-    g_bin = _bin_of(np.hypot(gx, gy), edges)
-    evaluated = (v_returns >= config.min_returns) & (g_bin >= 0)
+    g_bin = range_bin(np.hypot(veh["cx"].to_numpy(), veh["cy"].to_numpy()), edges)
+    evaluated = (returns[vehicle] >= config.min_returns) & (g_bin >= 0)
+    sits_on = _labels_under(dx, dy, objects, labels)
+    counts = {m: np.zeros((n_bins, len(COUNT_COLUMNS))) for m in MATCHINGS}
+    unmatched = count_frame(counts, [objects[c] for c in ("cx", "cy", "yaw", "length", "width")],
+                            [veh[c].to_numpy() for c in ("cx", "cy", "yaw", "length", "width")],
+                            evaluated, edges, config)
+    d_bin = range_bin(np.hypot(dx, dy), edges)
+    false_positives = [(m, int(d_bin[r]), sits_on[r]) for m in MATCHINGS for r in unmatched[m]]
+    return counts, false_positives
+
+
+def _labels_under(dx: np.ndarray, dy: np.ndarray, objects: dict[str, np.ndarray],
+                  labels: pl.DataFrame) -> list[str]:
+    """The label category each detection sits on: centre inside a box, else the most
+    overlapped box, else ``unlabelled``."""
     dpoly = box_polygons(dx, dy, objects["yaw"], objects["length"], objects["width"])
-    gpoly = box_polygons(gx, gy, veh["yaw"], veh["length"], veh["width"])
-    iou = bev_iou(dpoly, gpoly)
-    dist = np.hypot(dx[:, None] - gx[None, :], dy[:, None] - gy[None, :])
-    # the label each detection sits on: centre inside a box, else the most overlapped box
     all_poly = box_polygons(labels["cx"], labels["cy"], labels["yaw"], labels["length"],
                             labels["width"])
     all_iou = bev_iou(dpoly, all_poly)
@@ -230,32 +223,7 @@ def score_sweep(objects: dict[str, np.ndarray], labels: pl.DataFrame, returns: n
             sits_on.append(categories[int(np.argmax(all_iou[r]))])
         else:
             sits_on.append("unlabelled")
-    counts, false_positives = {}, []
-    for matching in ("iou", "centre"):
-        if matching == "iou":
-            rows, cols = _match(iou, iou >= config.iou_threshold, maximise=True)
-        else:
-            rows, cols = _match(dist, dist <= config.centre_threshold_m, maximise=False)
-        table = np.zeros((n_bins, len(COUNT_COLUMNS)))
-        det_matched = np.zeros(dx.size, bool)
-        det_matched[rows] = True
-        gt_matched = np.zeros(gx.size, bool)
-        gt_matched[cols] = True
-        good = evaluated[cols]
-        for r, c in zip(rows[good], cols[good]):
-            b = g_bin[c]
-            table[b, 0] += 1
-            table[b, 3] += abs((objects["yaw"][r] - veh["yaw"][int(c)] + np.pi / 2) % np.pi - np.pi / 2)
-            table[b, 4] += abs(objects["length"][r] - veh["length"][int(c)])
-            table[b, 5] += abs(objects["width"][r] - veh["width"][int(c)])
-            table[b, 6] += dist[r, c]
-        for r in np.flatnonzero(~det_matched & (d_bin >= 0)):
-            table[d_bin[r], 1] += 1
-            false_positives.append((matching, int(d_bin[r]), sits_on[r]))
-        for c in np.flatnonzero(~gt_matched & evaluated):
-            table[g_bin[c], 2] += 1
-        counts[matching] = table
-    return counts, false_positives
+    return sits_on
 
 
 def _point(x: float, y: float):
@@ -325,7 +293,8 @@ def false_positive_table(results: list[SourceResult]) -> pl.DataFrame:
     """False positives per source, matching and the category of the label they sit on."""
     fps = pl.concat([r.false_positives for r in results])
     return fps.group_by("source", "matching", "category").len("false_positives") \
-        .sort("source", "matching", "false_positives", descending=[False, False, True])
+        .sort("source", "matching", "false_positives", "category",
+              descending=[False, False, True, False])  # ties by name: the same table every run
 
 
 def format_summary(table: pl.DataFrame, fps: pl.DataFrame | None = None) -> str:
