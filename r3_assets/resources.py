@@ -38,7 +38,12 @@ class RawLogs(dg.ConfigurableResource):
     seed: int = 0
 
     def scan(self) -> LogScan:
-        """The folder's good, quarantined and still-being-written logs (empty when absent)."""
+        """The folder's good, quarantined and still-being-written logs. A simulated folder may
+        not exist yet (no logs); a user's folder that does not exist is an error naming R3_RAW
+        (a typo must not read as "no logs" and empty the partitions built from it)."""
+        if not self.simulate and not Path(self.folder).is_dir():
+            raise FileNotFoundError(f"R3_RAW={self.folder}: no such folder (the MCAP logs are "
+                                    f"read from it; check the path)")
         return scan_logs(self.folder)
 
     def logs_for(self, partition_key: str) -> list[LogFile]:

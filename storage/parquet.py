@@ -363,6 +363,33 @@ def sweep_partition(root: DataRoot, source: str, table: str, partition_key: str,
            _split_retired(manifest, now)[1] + _split_retired(group, now)[1])
 
 
+def sweep_root(root: DataRoot, now: float | None = None) -> int:
+    """:func:`sweep_partition` for every partition that has written versions under the root
+    (``.objects/<source>/<table>/<hive>``), so the leftovers of killed writers and superseded
+    copies go even where a partition is never written again; the number of partitions swept.
+    ``r3 materialize`` calls it on start."""
+    now = time.time() if now is None else now
+    fs = root.filesystem
+    swept = 0
+
+    def folders(path: str) -> list[str]:
+        return [i.base_name for i in fs.get_file_info(pafs.FileSelector(path, allow_not_found=True))
+                if i.type == pafs.FileType.Directory]
+
+    objects = root.path(".objects")
+    for source in folders(objects):
+        for table in folders(f"{objects}/{source}"):
+            levels = [([], f"{objects}/{source}/{table}")]
+            for dimension in PARTITION_DIMENSIONS:  # location=.. / road_type=.. / hazards=..
+                levels = [(values + [name.split("=", 1)[1]], f"{path}/{name}")
+                          for values, path in levels for name in folders(path)
+                          if name.startswith(f"{dimension}=")]
+            for values, _ in levels:
+                sweep_partition(root, source, table, "/".join(values), now)
+                swept += 1
+    return swept
+
+
 def _referenced(manifest: dict | None, now: float) -> list[dict]:
     """Every entry a manifest keeps alive: its own, its fallback, its tables', the retired
     ones still within the grace period."""

@@ -1,9 +1,16 @@
 """``r3 materialize``'s failures (r3_assets.runtime): every partition that can run runs, the
 fan-in run that needs a failed partition is skipped and says so, the root cause of each failed
 partition is printed last on one line and Dagster's tracebacks are not; a failed ERROR check
-fails its run and names the check."""
+fails its run and names the check. Through the ``r3`` command itself: a setting that is no
+number, and an ``R3_RAW`` that does not exist (a typo), each end with a line naming the variable
+and a non-zero exit code."""
 
 from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import dagster as dg
 import pyarrow as pa
@@ -11,6 +18,9 @@ import pyarrow as pa
 from r3_assets.checks import table_checks
 from r3_assets.runtime.materialize import materialize
 from r3_assets.runtime.runs import root_cause
+from r3_ops.core.categories import PARTITION_KEYS
+
+REPO = Path(__file__).resolve().parents[1]
 
 PARTITIONS = dg.StaticPartitionsDefinition(["a", "b", "c"])
 
@@ -124,3 +134,30 @@ def test_a_failed_non_blocking_error_check_fails_the_command_a_warning_does_not(
     assert lines[0].startswith("[1/1] (all partitions): model ... FAILED")
     assert lines[1:] == ["1 of 1 runs FAILED:",
                          "  (all partitions): check model:loss_decreased failed (ERROR)"]
+
+
+def _r3(tmp_path, *args: str, **env: str) -> subprocess.CompletedProcess:
+    """``r3`` in a subprocess with a fresh DAGSTER_HOME and data root in ``tmp_path``."""
+    environment = {**os.environ, "DAGSTER_HOME": str(tmp_path / "home"),
+                   "R3_DATA": str(tmp_path / "data"), "R3_PRESET": "tiny",
+                   "R3_DEPLOYMENT": "local", "PYTHONPATH": str(REPO), **env}
+    return subprocess.run([sys.executable, "-m", "r3_assets.runtime.cli", *args], cwd=REPO,
+                          env=environment, capture_output=True, text=True, timeout=900)
+
+
+def test_a_setting_that_is_not_a_number_is_named_and_nothing_runs(tmp_path):
+    result = _r3(tmp_path, "materialize", R3_SEED="abc")
+    assert result.returncode == 2, result
+    assert "R3_SEED='abc': expected an integer" in result.stderr.strip().splitlines()[-1]
+    assert not (tmp_path / "home").exists() or not list((tmp_path / "home").rglob("*.db"))
+
+
+def test_a_mistyped_r3_raw_fails_the_command_naming_the_folder_and_writes_nothing(tmp_path):
+    missing = tmp_path / "recordings-typo"
+    result = _r3(tmp_path, "materialize", "--select", "logs/point_clouds", "--partition",
+                 PARTITION_KEYS[0], R3_RAW=str(missing))
+    assert result.returncode == 1, result
+    last = result.stdout.strip().splitlines()[-1]
+    assert f"R3_RAW={missing}: no such folder" in last, result.stdout[-2000:]
+    assert not (tmp_path / "data" / "logs").exists() or \
+        not list((tmp_path / "data" / "logs").rglob("*.parquet"))

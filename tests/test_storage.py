@@ -255,6 +255,28 @@ def test_superseded_versions_wait_a_grace_period_and_orphans_are_swept(root):
     assert parquet.scan_partitions(root, "logs", "t", [KEY], SCHEMA).collect()["x"][0] == 2.0
 
 
+def test_sweeping_the_root_clears_partitions_that_are_never_written_again(root):
+    """A killed writer's version and a superseded copy of a partition nobody rewrites go at the
+    next r3 materialize (sweep_root), not only at that partition's next commit."""
+    other = "urban/any/expert"
+    for key in (KEY, other):
+        parquet.write_partition(root, "logs", "t", key, _table("a", 10, 1.0), SCHEMA)
+    first, _ = parquet.committed_partition(root, "logs", "t", KEY)
+    parquet.write_partition(root, "logs", "t", KEY, _table("a", 10, 2.0), SCHEMA)
+    second, _ = parquet.committed_partition(root, "logs", "t", KEY)
+    kept, _ = parquet.committed_partition(root, "logs", "t", other)
+    killed = Path(kept).parent / f"{int(time.time() - 3 * parquet.ORPHAN_S)}-deadbeef0000"
+    (killed / "scenario=a").mkdir(parents=True)
+    (killed / "scenario=a/part-0.parquet").write_bytes(b"partial")
+    _age(killed, 3 * parquet.ORPHAN_S)
+    assert parquet.sweep_root(root) == 2
+    assert not killed.exists() and Path(first).exists()  # within its grace period
+    assert parquet.sweep_root(root, now=time.time() + parquet.GRACE_S + 1) == 2
+    assert not Path(first).exists() and Path(second).exists() and Path(kept).exists()
+    assert [parquet.scan_partitions(root, "logs", "t", [k], SCHEMA).collect()["x"][0]
+            for k in (KEY, other)] == [2.0, 1.0]
+
+
 def test_group_commits_retire_the_tables_previous_versions(root):
     for value in (1.0, 2.0, 3.0):
         parquet.commit_partition(root, "logs", KEY, {"p": (_table("a", 10, value), SCHEMA),

@@ -11,6 +11,11 @@ storage:
 run_coordinator:
   module: dagster.core.run_coordinator
   class: QueuedRunCoordinator
+# Runs launched by the daemon or the UI: Dagster's default launcher plus a worker health check
+# (r3_assets/runtime/launcher.py), so run monitoring ends a run whose worker was killed.
+run_launcher:
+  module: r3_assets.runtime.launcher
+  class: LocalRunLauncher
 concurrency:
   runs:
     # one backfill run per partition: at most four run processes at once (each one mostly

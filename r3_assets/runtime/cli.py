@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -30,7 +31,10 @@ def _instance():
 
     home = Path(os.environ.setdefault("DAGSTER_HOME", str(Path(".dagster").resolve())))
     home.mkdir(parents=True, exist_ok=True)
-    (home / "dagster.yaml").touch(exist_ok=True)
+    if not (home / "dagster.yaml").exists():  # the local instance of deploy/dagster.yaml
+        from r3_assets.deployment import instance_yaml
+
+        shutil.copyfile(instance_yaml("local"), home / "dagster.yaml")
     return DagsterInstance.get()
 
 
@@ -61,6 +65,19 @@ def _materialize(args: argparse.Namespace) -> int:
         os._exit(130)  # a step may still compute in a worker thread: do not wait for it
 
 
+def _sweep_leftovers(settings) -> None:
+    """Delete what killed writers left and superseded copies past their grace period: the
+    data root's versions and the simulated raw folder's staging (a user's R3_RAW is only read)."""
+    from storage.layout import DataRoot
+    from storage.log_folder import sweep_staging
+    from storage.parquet import sweep_root
+
+    root = DataRoot(settings.data_root)
+    sweep_root(root)
+    if settings.simulate and root.is_local:
+        sweep_staging(Path(root.raw_dir()).parent / ".staging")
+
+
 def _materialize_plan(args: argparse.Namespace, settings, instance) -> int:
     from r3_assets.definitions import defs
     from r3_assets.planning import observe_sources, plan_runs, resolve_selection, stale_plan
@@ -69,6 +86,7 @@ def _materialize_plan(args: argparse.Namespace, settings, instance) -> int:
 
     for run_id in reap_orphaned_runs(instance):
         print(f"run {run_id}: its process is gone; marked failed, its pool slots freed")
+    _sweep_leftovers(settings)
     if args.stale:
         observe_sources(defs, instance)  # changed logs or release count as stale inputs
         plan = stale_plan(defs, instance, args.select)

@@ -2,11 +2,15 @@
 root cause of a failed run.
 
 Every run ``r3 materialize`` launches carries :func:`owner_tags` (host, pid and start time of the
-process executing it, pid of the ``r3`` command). A run whose process died without a word
-(``kill -9``, a power cut) stays STARTED for ever in Dagster's storage and keeps its concurrency
-slots (pool ``heavy``), so every later run waits for them: :func:`reap_orphaned_runs` (called by
-``r3 materialize`` on start) marks such runs failed and frees their slots. Runs launched by the
-daemon are watched by Dagster's own run monitoring (``run_monitoring`` in ``deploy/*dagster.yaml``).
+process executing it, pid of the ``r3`` command); a run the daemon or the UI launches through
+:class:`~r3_assets.runtime.launcher.LocalRunLauncher` carries its host, and its worker's pid is
+the one Dagster's engine event "Started process for run (pid: N)" records. A run whose process
+died without a word (``kill -9``, a power cut) stays STARTED for ever in Dagster's storage and
+keeps its concurrency slots (pool ``heavy``), so every later run waits for them. Two ways end
+such runs: :func:`reap_orphaned_runs` (called by ``r3 materialize`` on start) marks them failed
+and frees their slots; the daemon's run monitoring (``run_monitoring`` in
+``deploy/*dagster.yaml``) asks the launcher (:func:`worker_gone`, the same test) and frees the
+slots after ``free_slots_after_run_end_seconds``.
 """
 
 from __future__ import annotations
@@ -30,16 +34,31 @@ UNFINISHED = [dg.DagsterRunStatus.NOT_STARTED, dg.DagsterRunStatus.STARTING,
 without QUEUED: a queued run has no process yet)."""
 
 
-def _start_ticks(pid: int) -> str:
-    """The start time of process ``pid`` in clock ticks since boot (field 22 of
-    ``/proc/<pid>/stat``, see proc(5)), so a reused pid is not taken for the run's process;
-    ``""`` without ``/proc`` or when the process does not exist."""
+def _stat(pid: int) -> list[str] | None:
+    """The fields of ``/proc/<pid>/stat`` after ``pid (comm)`` (field 3 on, see proc(5));
+    ``[]`` when the process does not exist, ``None`` without ``/proc``."""
     try:
         with open(f"/proc/{pid}/stat") as stat:
-            text = stat.read()
+            return stat.read().rsplit(")", 1)[1].split()
+    except FileNotFoundError:
+        return [] if os.path.isdir("/proc/self") else None
     except OSError:
-        return ""
-    return text.rsplit(")", 1)[1].split()[19]  # fields after "pid (comm)" start at field 3
+        return None
+
+
+def _start_ticks(pid: int) -> str:
+    """The start time of process ``pid`` in clock ticks since boot (field 22 of
+    ``/proc/<pid>/stat``), so a reused pid is not taken for the run's process; ``""`` without
+    ``/proc`` or when the process does not exist."""
+    fields = _stat(pid)
+    return fields[19] if fields else ""
+
+
+def _started_at(ticks: str) -> float:
+    """Seconds since the epoch of a process start given in clock ticks since boot."""
+    with open("/proc/stat") as stat:
+        boot = next(float(line.split()[1]) for line in stat if line.startswith("btime "))
+    return boot + int(ticks) / os.sysconf("SC_CLK_TCK")
 
 
 def owner_tags(cli_pid: int | None = None) -> dict[str, str]:
@@ -50,14 +69,71 @@ def owner_tags(cli_pid: int | None = None) -> dict[str, str]:
             CLI_PID_TAG: str(cli_pid or pid)}
 
 
-def _alive(pid: int, start_ticks: str) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+def _alive(pid: int, start_ticks: str = "", started_by: float | None = None) -> bool:
+    """Whether process ``pid`` still runs: it exists, is no zombie and is the same process
+    (its start time equals ``start_ticks``, or it started no later than ``started_by``, seconds
+    since the epoch, with a second of clock granularity)."""
+    fields = _stat(pid)
+    if fields is None:  # no /proc: existence is all one can tell
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            pass  # exists, another user's
+        return True
+    if not fields or fields[0] in ("Z", "X"):  # gone, or a zombie its parent did not reap
         return False
-    except PermissionError:
-        pass  # exists, another user's
-    return not start_ticks or _start_ticks(pid) in ("", start_ticks)
+    if start_ticks:
+        return fields[19] == start_ticks
+    return started_by is None or _started_at(fields[19]) <= started_by + 1.0
+
+
+@dataclass(frozen=True)
+class Worker:
+    """The process executing a run: ``pid`` on ``host``, identified by its start time
+    (``start_ticks`` from the run's tags, or started no later than ``started_by``)."""
+
+    pid: int
+    host: str
+    start_ticks: str = ""
+    started_by: float | None = None
+
+    def alive(self) -> bool:
+        """Whether it still runs (only answerable on its own host)."""
+        return _alive(self.pid, self.start_ticks, self.started_by)
+
+
+STARTED_PROCESS = "Started process for run"
+"""How Dagster's engine event naming a run worker's pid begins (``dagster._grpc.impl``)."""
+
+
+def run_worker(instance: dg.DagsterInstance, run: dg.DagsterRun) -> Worker | None:
+    """The process executing ``run``: from its ``r3/pid`` tags (``r3 materialize``), else from
+    Dagster's "Started process for run (pid: N)" engine event (a run launched by the daemon or
+    the UI, on the ``r3/host`` its launcher tagged); ``None`` when neither is recorded yet."""
+    host = run.tags.get(HOST_TAG)
+    if not host:
+        return None
+    pid = run.tags.get(PID_TAG, "")
+    if pid.isdigit():
+        return Worker(int(pid), host, run.tags.get(PID_START_TAG, ""))
+    events = instance.all_logs(run.run_id, of_type=dg.DagsterEventType.ENGINE_EVENT)
+    for entry in reversed(events):
+        event = entry.dagster_event
+        metadata = event.engine_event_data.metadata or {}
+        if (event.message or "").startswith(STARTED_PROCESS) and "pid" in metadata:
+            return Worker(int(metadata["pid"].value), host, started_by=entry.timestamp)
+    return None
+
+
+def worker_gone(instance: dg.DagsterInstance, run: dg.DagsterRun) -> Worker | None:
+    """The worker of ``run`` when it ran on this host and is gone; ``None`` when it still runs,
+    ran elsewhere or is not recorded yet."""
+    worker = run_worker(instance, run)
+    if worker is None or worker.host != socket.gethostname() or worker.alive():
+        return None
+    return worker
 
 
 def _unfinished_runs_of_this_host(instance: dg.DagsterInstance) -> list[dg.DagsterRun]:
@@ -92,15 +168,16 @@ def free_slots_of_finished_runs(instance: dg.DagsterInstance) -> list[str]:
 
 
 def reap_orphaned_runs(instance: dg.DagsterInstance) -> list[str]:
-    """Mark failed every unfinished run of this host whose process (``r3/pid``) is gone, free
-    the slots of those and of every finished run; the ids of the runs marked failed."""
+    """Mark failed every unfinished run of this host whose process is gone (:func:`worker_gone`:
+    ``r3 materialize``'s runs and the daemon's alike), free the slots of those and of every
+    finished run; the ids of the runs marked failed."""
     reaped = []
     for run in _unfinished_runs_of_this_host(instance):
-        pid = run.tags.get(PID_TAG, "")
-        if not pid.isdigit() or _alive(int(pid), run.tags.get(PID_START_TAG, "")):
+        worker = worker_gone(instance, run)
+        if worker is None:
             continue
-        _end(instance, run, f"The process executing this run (pid {pid} on "
-             f"{run.tags[HOST_TAG]}) is gone; marked failed by r3 materialize.", canceled=False)
+        _end(instance, run, f"The process executing this run (pid {worker.pid} on "
+             f"{worker.host}) is gone; marked failed by r3 materialize.", canceled=False)
         reaped.append(run.run_id)
     free_slots_of_finished_runs(instance)
     return reaped
