@@ -196,9 +196,10 @@ def test_empty_road_counts_every_track_row_as_a_false_positive():
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_simulated_partition_scores_every_scenario_empty_roads_included(tmp_path, seed):
-    """The tiny preset's ``abnormal_scenario_001`` (seed 2: an empty road with false detections)
-    through ingest, detection and tracking; every scenario gets both quality rows, and on a road
-    without vehicles every detection and track row within range is a false positive."""
+    """The tiny preset's ``abnormal_scenario_001`` for three seeds (seed 0 draws an empty road
+    with false detections today; seed 2 did when the failure was reported) through ingest,
+    detection and tracking; every scenario gets both quality rows, and on a road without
+    vehicles every detection and track row within range is a false positive."""
     from r3_ops.perception import detect, detection_quality
     from r3_ops.sim.simulate import simulate
     from r3_ops.sources.ingest import read_log
@@ -226,5 +227,4 @@ def test_simulated_partition_scores_every_scenario_empty_roads_included(tmp_path
         assert counts["fp"].sum() > 0
     else:  # vehicles (perhaps none within 30 m): every evaluated truth object matched or missed
         assert detected["num_matches"] + detected["num_misses"] == detected["num_objects"]
-    # (seed 2 was the reported empty road before the simulator's nuisance-parity change; the
-    # hand-built empty road covers that case whatever the simulator draws)
+    # (the hand-built empty road above covers that case whatever the simulator draws)
