@@ -29,7 +29,8 @@ test: install  ## the test suite (tiny presets, real Dagster instances, the real
 bench: install  ## benchmarks, written to bench/results.md
 	$(BIN)/python bench/run.py
 
-RESULTS := metric_table_blocked.md metric_table_paper.md roc_blocked.png roc_paper.png nuisance_leakage.md
+RESULTS := metric_table_blocked.md metric_table_paper.md roc_blocked.png roc_paper.png nuisance_leakage.md \
+           metric_intervals_blocked.md metric_intervals_paper.md metric_intervals.csv
 
 results: install  ## the release's metric tables (full training) into docs/results: what is stale or missing, then a copy
 	$(BIN)/r3 materialize --select 'release/*' --stale

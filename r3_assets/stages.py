@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from r3_assets.settings import Settings
-from r3_ops.config.learning import FeatureConfig, PublishedConfig, TrainingConfig
+from r3_ops.config.learning import BootstrapConfig, FeatureConfig, PublishedConfig, TrainingConfig
 from r3_ops.config.perception import DEFAULT_DETECTION, DetectionConfig
 from r3_ops.config.perception import QualityConfig as DetectionQualityConfig
 from r3_ops.config.sources import IngestConfig, ReleaseConfig
@@ -26,6 +26,9 @@ QUICK_TRAINING = TrainingConfig(epochs=3, late_epoch=2, ensemble_size=2,
 
 QUICK_PUBLISHED = PublishedConfig(epochs=2)
 """The published variant for tests and quick looks (``R3_TRAINING=quick``)."""
+
+QUICK_INTERVALS = BootstrapConfig(resamples=200)
+"""Fewer bootstrap replicates for quick looks (``R3_TRAINING=quick``)."""
 
 
 @dataclass(frozen=True)
@@ -44,10 +47,14 @@ class Stages:
     training: TrainingConfig = TrainingConfig()
     published: PublishedConfig = PublishedConfig()
     """The authors' experiment code re-implemented (:mod:`r3_ops.learning.published`)."""
+    intervals: BootstrapConfig = BootstrapConfig()
+    """The metric tables' scenario-level bootstrap (``<source>/metric_intervals``)."""
 
 
 def stages_for(settings: Settings) -> Stages:
-    """The default stages; ``settings.training == "quick"`` trains :data:`QUICK_TRAINING`."""
+    """The default stages; ``settings.training == "quick"`` trains :data:`QUICK_TRAINING`
+    (and the quick published variant and bootstrap)."""
     if settings.training == "quick":
-        return Stages(training=QUICK_TRAINING, published=QUICK_PUBLISHED)
+        return Stages(training=QUICK_TRAINING, published=QUICK_PUBLISHED,
+                      intervals=QUICK_INTERVALS)
     return Stages()

@@ -40,6 +40,32 @@ def test_weighted_auroc_and_aupr_equal_scikit_learn_with_sample_weights() -> Non
             average_precision_score(positive, values, sample_weight=weights[b]), abs=1e-12)
 
 
+def test_scenario_curves_equal_scikit_learn_on_the_frame_weights_of_scenario_counts() -> None:
+    """The per-scenario shortcut (pair wins, frames above each threshold) gives, for random
+    scenario counts, scikit-learn's AUROC and average precision with each frame weighted by its
+    scenario's count (ties and zero counts included)."""
+    rng = np.random.default_rng(7)
+    n_pos_scen, n_neg_scen = 6, 4
+    positive = rng.random(400) < 0.4
+    scenario = np.where(positive, rng.integers(0, n_pos_scen, 400), rng.integers(0, n_neg_scen, 400))
+    values = np.round(rng.normal(size=400) + positive * scenario * 0.2, 1)  # ties
+    curves = bootstrap.ScenarioCurves(values, positive, scenario[positive], n_pos_scen,
+                                      scenario[~positive], n_neg_scen)
+    counts_pos = rng.integers(0, 3, (5, n_pos_scen))
+    counts_neg = rng.integers(0, 3, (5, n_neg_scen))
+    counts_pos[:, 0] = np.maximum(counts_pos[:, 0], 1)
+    counts_neg[:, 0] = np.maximum(counts_neg[:, 0], 1)
+    auroc, aupr = curves.auroc_aupr(counts_pos, counts_neg)
+    for b in range(5):
+        weights = np.empty(400)
+        weights[positive] = counts_pos[b][scenario[positive]]
+        weights[~positive] = counts_neg[b][scenario[~positive]]
+        assert auroc[b] == pytest.approx(roc_auc_score(positive, values, sample_weight=weights),
+                                         abs=1e-12)
+        assert aupr[b] == pytest.approx(
+            average_precision_score(positive, values, sample_weight=weights), abs=1e-12)
+
+
 def test_bootstrap_is_seeded_and_brackets_the_point_estimate() -> None:
     table = scores_table()
     config = bootstrap.BootstrapConfig(resamples=200, seed=5)
@@ -85,3 +111,32 @@ def test_inverted_scores_are_flagged() -> None:
     assert chosen.select("score_column", "inverted").rows() == [("score_1f", False),
                                                                 ("flipped_1f", True)]
     assert "*" in bootstrap.format_cells(cells)
+
+
+def test_location_matched_negatives_are_the_expert_frames_of_the_positives_location() -> None:
+    """Expert drives in two locations, abnormal ones on FMTC only: the matched view keeps the
+    FMTC expert frames as negatives; its AUROC is scikit-learn's on exactly those frames."""
+    table = scores_table()
+    rng = np.random.default_rng(3)
+    urban = pl.DataFrame([{"scenario": f"u{index}", "frame": frame + 1, "is_expert": True,
+                           **category_membership("urban/any/expert"),
+                           "score_1f": round(rng.normal(-1.0, 0.5), 1)}
+                          for index in range(3) for frame in range(40)])
+    table = pl.concat([table.with_columns(partition_key=pl.lit("fmtc/any/expert")),
+                       urban.with_columns(partition_key=pl.lit("urban/any/expert"))],
+                      how="diagonal_relaxed")
+    config = bootstrap.BootstrapConfig(resamples=100)
+    every = bootstrap.bootstrap_cells(table, ["score_1f"], config, negatives="all")
+    matched = bootstrap.bootstrap_cells(table, ["score_1f"], config, negatives="same_location")
+    category = "straight_near_collision"
+    cell_all = every.filter(pl.col("category") == category).row(0, named=True)
+    cell = matched.filter(pl.col("category") == category).row(0, named=True)
+    assert (cell_all["n_negative"], cell["n_negative"]) == (9 * 40, 6 * 40)
+    assert (cell_all["n_negative_scenarios"], cell["n_negative_scenarios"]) == (9, 6)
+    chosen = table.filter(pl.col(category) | (pl.col("is_expert")
+                                              & pl.col("scenario").str.starts_with("s")))
+    assert cell["auroc"] == pytest.approx(roc_auc_score(
+        chosen[category].to_numpy(), chosen["score_1f"].to_numpy()), abs=1e-12)
+    assert cell["auroc"] < cell_all["auroc"]  # the far-away urban negatives were easy
+    with pytest.raises(ValueError, match="negatives 'nearby'"):
+        bootstrap.bootstrap_cells(table, ["score_1f"], config, negatives="nearby")

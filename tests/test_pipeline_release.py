@@ -51,3 +51,17 @@ def test_release_chain_materializes_to_a_metric_table(tmp_path, release_archive,
                           & (pl.col("frames") == 5))
     assert abs(stored[f"{category}_auroc"][0] - expected) < 1e-12
     assert all(f"{c}_auroc" in table.columns for c in CATEGORY_NAMES)
+
+    # the intervals' point estimates are the metric table's; the subset's only expert drive is
+    # of unknown location, so the location-matched view has no negatives for the FMTC positives
+    intervals = pl.read_parquet(tmp_path / "data/release/metric_intervals.parquet")
+    cells = intervals.filter((pl.col("protocol") == "blocked") & (pl.col("category") == category)
+                             & (pl.col("score_column") == column))
+    every = cells.filter(pl.col("negatives") == "all").row(0, named=True)
+    assert abs(every["auroc"] - expected) < 1e-12
+    assert every["auroc_low"] <= every["auroc"] <= every["auroc_high"]
+    assert every["aupr_base_rate"] == rows[category].mean()
+    matched = cells.filter(pl.col("negatives") == "same_location").row(0, named=True)
+    assert matched["n_negative"] == 0 and matched["auroc"] is None
+    assert "held-out expert frames of the positives' location only" in \
+        (tmp_path / "data/release/metric_intervals_blocked.md").read_text()

@@ -16,6 +16,7 @@ from r3_assets.resources import Dataset
 from r3_assets.stages import Stages
 from r3_assets.versions import code_version, parameters
 from r3_ops.config.learning import FeatureConfig
+from r3_ops.config.learning import BootstrapConfig
 from r3_ops.learning import features
 from r3_ops.learning import metrics
 from r3_ops.learning import nuisance
@@ -131,7 +132,48 @@ def build_learning_assets(source: str, stages: Stages) -> list:
         return dg.Output(combined, metadata=meta)
 
     return [features_asset, models_asset, scores_asset, metric_table_asset,
-            nuisance_leakage_asset(source)]
+            metric_intervals_asset(source, stages.intervals), nuisance_leakage_asset(source)]
+
+
+NEGATIVE_VIEWS = {"all": "every held-out expert frame",
+                  "same_location": "held-out expert frames of the positives' location only"}
+
+
+def metric_intervals_asset(source: str, config: BootstrapConfig) -> dg.AssetsDefinition:
+    """``<source>/metric_intervals``: every metric-table cell with its scenario-level bootstrap
+    interval, the AUPR base rate and the inverted flag, per protocol, with all expert negatives
+    and with the location-matched ones."""
+
+    @dg.asset(key=[source, "metric_intervals"], group_name=source, kinds={"parquet"},
+              code_version=code_version(config, extra="views:" + ",".join(NEGATIVE_VIEWS)),
+              ins={"scores": dg.AssetIn([source, "scores"])},
+              description="The metric table's cells with 95 % scenario-level bootstrap "
+                          "intervals, AUPR base rates and inverted scores, per protocol; with "
+                          "all expert negatives and location-matched ones (issue 14, part 2).")
+    def metric_intervals(scores: pl.LazyFrame, dataset: Dataset) -> dg.Output:
+        from r3_ops.learning import bootstrap
+
+        table = scores.collect()
+        cells, meta = [], {}
+        for protocol in PROTOCOLS:
+            chosen = table.filter(pl.col("protocol") == protocol).drop("protocol")
+            text = [f"# Metric table with intervals: {source}, {protocol} protocol", ""]
+            for view, words in NEGATIVE_VIEWS.items():
+                result = bootstrap.bootstrap_cells(chosen, metrics.score_column_names(chosen),
+                                                   config, negatives=view)
+                cells.append(result.with_columns(protocol=pl.lit(protocol),
+                                                 negatives=pl.lit(view)))
+                text += [f"## Negatives: {words}", "", bootstrap.format_cells(result)]
+            markdown = "\n".join(text)
+            dataset.write_result(source, f"metric_intervals_{protocol}.md", markdown)
+            meta[f"metric_intervals_{protocol}"] = dg.MetadataValue.md(markdown)
+        combined = pl.concat(cells)
+        meta["inverted_cells"] = dg.MetadataValue.int(int(combined["inverted"].sum()))
+        meta["csv"] = dg.MetadataValue.path(
+            dataset.write_result(source, "metric_intervals.csv", combined.write_csv()))
+        return dg.Output(combined, metadata=meta)
+
+    return metric_intervals
 
 
 def nuisance_leakage_asset(source: str) -> dg.AssetsDefinition:

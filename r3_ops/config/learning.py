@@ -195,3 +195,26 @@ class PublishedConfig:
     def vae_size(self, n_frames: int) -> tuple[int, int]:
         """(hidden width, latent size) of the VAE for ``n_frames`` input."""
         return {f: (h, z) for f, h, z in self.vae_layers}[n_frames]
+
+
+@dataclass(frozen=True)
+class BootstrapConfig:
+    """How the metric tables' scenario-level bootstrap intervals are drawn
+    (:mod:`r3_ops.learning.bootstrap`)."""
+
+    version: str = "1"
+    resamples: int = 1000
+    """Bootstrap replicates per cell (1000: the percentile interval's 2.5 % tails hold 25
+    replicates each)."""
+    confidence: float = 0.95
+    """Coverage of the percentile interval."""
+    seed: int = 0
+    chunk: int = 100
+    """Replicates evaluated together (memory: chunk x frames float64)."""
+
+    def __post_init__(self) -> None:
+        if self.resamples < 1 or self.chunk < 1:
+            raise ValueError(f"BootstrapConfig: resamples ({self.resamples}) and chunk "
+                             f"({self.chunk}) must be at least 1")
+        if not 0.0 < self.confidence < 1.0:
+            raise ValueError(f"BootstrapConfig: confidence {self.confidence} must lie in (0, 1)")

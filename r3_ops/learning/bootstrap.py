@@ -17,29 +17,16 @@ counts, and whether the AUROC is below 0.5 (the score ranks expert frames as mor
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import polars as pl
+from numba import njit
+from threadpoolctl import threadpool_limits
 
+from r3_ops.config.learning import BootstrapConfig
 from r3_ops.core.categories import CATEGORY_NAMES
 
-__all__ = ["BootstrapConfig", "weighted_auroc_aupr", "bootstrap_cells", "format_cells"]
-
-
-@dataclass(frozen=True)
-class BootstrapConfig:
-    """How the intervals are drawn."""
-
-    version: str = "1"
-    resamples: int = 1000
-    """Bootstrap replicates per cell (1000: the percentile interval's 2.5 % tails hold 25
-    replicates each)."""
-    confidence: float = 0.95
-    """Coverage of the percentile interval."""
-    seed: int = 0
-    chunk: int = 100
-    """Replicates evaluated together (memory: chunk x frames float64)."""
+__all__ = ["BootstrapConfig", "NEGATIVES", "ScenarioCurves", "weighted_auroc_aupr",
+           "negative_frames", "bootstrap_cells", "format_cells"]
 
 
 def weighted_auroc_aupr(scores: np.ndarray, positive: np.ndarray, weights: np.ndarray
@@ -70,65 +57,181 @@ def weighted_auroc_aupr(scores: np.ndarray, positive: np.ndarray, weights: np.nd
     return auroc, aupr
 
 
+class ScenarioCurves:
+    """AUROC and AUPR of one cell for many scenario weightings at once.
+
+    A bootstrap replicate weights every frame by how often its scenario was drawn, so both
+    metrics depend on the frames only through per-scenario sums, computed once here:
+
+    - AUROC is the weighted share of (positive, negative) frame pairs ranked right (ties half):
+      ``c' A d / ((c' n_pos)(d' n_neg))``, with ``A[i, j]`` the pairs positive scenario ``i``
+      wins against negative scenario ``j`` and ``c``, ``d`` the scenario counts;
+    - AUPR (average precision) sums precision times the recall step over the distinct positive
+      scores ``t`` (descending): true and false positives at ``t`` are ``c' P[:, t]`` and
+      ``d' N[:, t]``, with ``P``/``N`` the frames of each scenario scoring at least ``t``.
+
+    Equal to :func:`weighted_auroc_aupr` on the frame weights (to float rounding), at the cost
+    of matrix products over scenarios instead of a sort and cumulative sums over frames per
+    replicate.
+    """
+
+    def __init__(self, values: np.ndarray, positive: np.ndarray, positive_scenario: np.ndarray,
+                 n_positive_scenarios: int, negative_scenario: np.ndarray,
+                 n_negative_scenarios: int) -> None:
+        values = np.asarray(values, dtype=np.float64)
+        positive = np.asarray(positive, dtype=bool)
+        pos_values, neg_values = values[positive], values[~positive]
+        self.thresholds = np.unique(pos_values)[::-1]
+        self.wins = np.zeros((n_positive_scenarios, n_negative_scenarios))
+        self.at_least_neg = np.zeros((n_negative_scenarios, self.thresholds.size))
+        for j in range(n_negative_scenarios):
+            ranked = np.sort(neg_values[negative_scenario == j])
+            below = np.searchsorted(ranked, pos_values, side="left")
+            tied = np.searchsorted(ranked, pos_values, side="right") - below
+            self.wins[:, j] = np.bincount(positive_scenario, below + 0.5 * tied,
+                                          minlength=n_positive_scenarios)
+            self.at_least_neg[j] = ranked.size - np.searchsorted(ranked, self.thresholds, "left")
+        self.at_least_pos = np.zeros((n_positive_scenarios, self.thresholds.size))
+        for i in range(n_positive_scenarios):
+            ranked = np.sort(pos_values[positive_scenario == i])
+            self.at_least_pos[i] = ranked.size - np.searchsorted(ranked, self.thresholds, "left")
+        self.at_least_pos = self.at_least_pos.astype(np.float32)
+        self.at_least_neg = self.at_least_neg.astype(np.float32)
+        self.n_pos = np.bincount(positive_scenario, minlength=n_positive_scenarios).astype(float)
+        self.n_neg = np.bincount(negative_scenario, minlength=n_negative_scenarios).astype(float)
+
+    def auroc_aupr(self, counts_pos: np.ndarray, counts_neg: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """AUROC and AUPR per row of the scenario counts ``counts_pos`` (B, positive
+        scenarios) and ``counts_neg`` (B, negative scenarios); NaN where a class weighs 0."""
+        c = np.asarray(counts_pos, dtype=np.float64)
+        d = np.asarray(counts_neg, dtype=np.float64)
+        total_pos, total_neg = c @ self.n_pos, d @ self.n_neg
+        # integer counts below 2**24: float32 products are exact, and twice as fast
+        true_positive = c.astype(np.float32) @ self.at_least_pos
+        false_positive = d.astype(np.float32) @ self.at_least_neg
+        with np.errstate(divide="ignore", invalid="ignore"):
+            auroc = np.einsum("bi,ij,bj->b", c, self.wins, d) / (total_pos * total_neg)
+            aupr = _precision_sums(true_positive, false_positive) / total_pos
+        bad = (total_pos <= 0) | (total_neg <= 0)
+        auroc[bad] = np.nan
+        aupr[bad] = np.nan
+        return auroc, aupr
+
+
+@njit(cache=True)
+def _precision_sums(true_positive: np.ndarray, false_positive: np.ndarray) -> np.ndarray:
+    """Per row: the sum over thresholds of (recall step in positives) x precision, for the
+    cumulative true and false positive weights (B, thresholds) at descending thresholds."""
+    out = np.zeros(true_positive.shape[0])
+    for b in range(true_positive.shape[0]):
+        previous = 0.0
+        for k in range(true_positive.shape[1]):
+            tp = np.float64(true_positive[b, k])  # float32 in: exact integers, summed in float64
+            if tp > previous:
+                out[b] += (tp - previous) * tp / (tp + np.float64(false_positive[b, k]))
+            previous = tp
+    return out
+
+
+NEGATIVES = ("all", "same_location")
+"""Which expert frames are a cell's negatives: all of them, or only those recorded at the
+locations of the category's positive frames (the location-matched view: in the release every
+abnormal scenario is on the FMTC track, so mixed-location negatives also measure how far the
+other locations lie from it)."""
+
+
+def negative_frames(scores: pl.DataFrame, member: np.ndarray, negatives: str) -> np.ndarray:
+    """The expert frames that are negatives of a cell whose positives are ``member``; the
+    location is the first level of ``partition_key`` (``fmtc/straight/expert`` -> ``fmtc``)."""
+    expert = scores["is_expert"].to_numpy()
+    if negatives == "all":
+        return expert
+    if negatives != "same_location":
+        raise ValueError(f"negatives {negatives!r}: expected one of {NEGATIVES}")
+    location = scores["partition_key"].str.split("/").list.first().to_numpy()
+    return expert & np.isin(location, np.unique(location[member]))
+
+
 def bootstrap_cells(scores: pl.DataFrame, score_columns: list[str],
-                    config: BootstrapConfig = BootstrapConfig()) -> pl.DataFrame:
+                    config: BootstrapConfig = BootstrapConfig(),
+                    negatives: str = "all") -> pl.DataFrame:
     """One row per (score column, category): point AUROC / AUPR, their intervals, base rate,
     counts and ``inverted``. ``scores``: a scores table (``scenario``, ``is_expert``, the category
-    columns, the score columns; rows with a null score are left out of that column)."""
-    expert_all = scores["is_expert"].to_numpy()
-    scenario_all = scores["scenario"].to_numpy()
-    alpha = (1.0 - config.confidence) / 2
-    rows = []
-    for column_index, category in enumerate(CATEGORY_NAMES):
-        member = scores[category].to_numpy() & ~expert_all
-        for column in score_columns:
-            values_all = scores[column].to_numpy().astype(np.float64)
-            keep = (member | expert_all) & np.isfinite(values_all)
-            positive, values = member[keep], values_all[keep]
-            row = {"score_column": column, "category": category,
-                   "n_positive": int(positive.sum()), "n_negative": int((~positive).sum())}
-            if not positive.any() or positive.all():
-                rows.append(row)
-                continue
-            names = scenario_all[keep]
-            codes_pos = np.unique(names[positive], return_inverse=True)
-            codes_neg = np.unique(names[~positive], return_inverse=True)
-            n_pos, n_neg = len(codes_pos[0]), len(codes_neg[0])
-            frame_pos = np.zeros(len(values), dtype=np.int64)
-            frame_neg = np.zeros(len(values), dtype=np.int64)
-            frame_pos[positive] = codes_pos[1]
-            frame_neg[~positive] = codes_neg[1]
-            rng = np.random.default_rng([config.seed, column_index])
-            aurocs, auprs = [], []
-            for start in range(0, config.resamples, config.chunk):
-                b = min(config.chunk, config.resamples - start)
-                counts_pos = np.stack([np.bincount(rng.integers(0, n_pos, n_pos), minlength=n_pos)
-                                       for _ in range(b)])
-                counts_neg = np.stack([np.bincount(rng.integers(0, n_neg, n_neg), minlength=n_neg)
-                                       for _ in range(b)])
-                weights = np.where(positive, counts_pos[:, frame_pos], counts_neg[:, frame_neg])
-                auroc, aupr = weighted_auroc_aupr(values, positive, weights)
-                aurocs.append(auroc)
-                auprs.append(aupr)
-            auroc_b, aupr_b = np.concatenate(aurocs), np.concatenate(auprs)
-            point_auroc, point_aupr = weighted_auroc_aupr(values, positive, np.ones(len(values)))
-            row.update({
-                "n_positive_scenarios": n_pos, "n_negative_scenarios": n_neg,
-                "auroc": float(point_auroc[0]),
-                "auroc_low": float(np.nanquantile(auroc_b, alpha)),
-                "auroc_high": float(np.nanquantile(auroc_b, 1 - alpha)),
-                "aupr": float(point_aupr[0]),
-                "aupr_low": float(np.nanquantile(aupr_b, alpha)),
-                "aupr_high": float(np.nanquantile(aupr_b, 1 - alpha)),
-                "aupr_base_rate": float(positive.mean()),
-                "inverted": bool(point_auroc[0] < 0.5)})
-            rows.append(row)
+    columns, the score columns, and ``partition_key`` for ``negatives="same_location"``; rows
+    with a null score are left out of that column); ``negatives``: see :data:`NEGATIVES`."""
+    with threadpool_limits(limits=1):  # BLAS threads spin and oversubscribe a shared machine
+        rows = [row for column_index, category in enumerate(CATEGORY_NAMES)
+                for row in _category_cells(scores, score_columns, config, negatives,
+                                           column_index, category)]
     schema = {"score_column": pl.String, "category": pl.String, "n_positive": pl.Int64,
               "n_negative": pl.Int64, "n_positive_scenarios": pl.Int64,
               "n_negative_scenarios": pl.Int64, "auroc": pl.Float64, "auroc_low": pl.Float64,
               "auroc_high": pl.Float64, "aupr": pl.Float64, "aupr_low": pl.Float64,
               "aupr_high": pl.Float64, "aupr_base_rate": pl.Float64, "inverted": pl.Boolean}
     return pl.DataFrame(rows, schema=schema)
+
+
+def _category_cells(scores: pl.DataFrame, score_columns: list[str], config: BootstrapConfig,
+                    negatives: str, column_index: int, category: str) -> list[dict]:
+    """The rows of :func:`bootstrap_cells` for one category column."""
+    expert_all = scores["is_expert"].to_numpy()
+    scenario_all = scores["scenario"].to_numpy()
+    alpha = (1.0 - config.confidence) / 2
+    rows, draws = [], {}
+    member = scores[category].to_numpy() & ~expert_all
+    negative = negative_frames(scores, member, negatives)
+    for column in score_columns:
+        values_all = scores[column].to_numpy().astype(np.float64)
+        keep = (member | negative) & np.isfinite(values_all)
+        positive, values = member[keep], values_all[keep]
+        row = {"score_column": column, "category": category,
+               "n_positive": int(positive.sum()), "n_negative": int((~positive).sum())}
+        if not positive.any() or positive.all():
+            rows.append(row)
+            continue
+        names = scenario_all[keep]
+        codes_pos = np.unique(names[positive], return_inverse=True)
+        codes_neg = np.unique(names[~positive], return_inverse=True)
+        n_pos, n_neg = len(codes_pos[0]), len(codes_neg[0])
+        curves = ScenarioCurves(values, positive, codes_pos[1], n_pos, codes_neg[1], n_neg)
+        if (n_pos, n_neg) not in draws:  # the same replicates for every score of the column
+            draws[n_pos, n_neg] = _scenario_counts(config, column_index, n_pos, n_neg)
+        aurocs, auprs = [], []
+        for counts_pos, counts_neg in draws[n_pos, n_neg]:
+            auroc, aupr = curves.auroc_aupr(counts_pos, counts_neg)
+            aurocs.append(auroc)
+            auprs.append(aupr)
+        auroc_b, aupr_b = np.concatenate(aurocs), np.concatenate(auprs)
+        point_auroc, point_aupr = curves.auroc_aupr(np.ones((1, n_pos)), np.ones((1, n_neg)))
+        row.update({
+            "n_positive_scenarios": n_pos, "n_negative_scenarios": n_neg,
+            "auroc": float(point_auroc[0]),
+            "auroc_low": float(np.nanquantile(auroc_b, alpha)),
+            "auroc_high": float(np.nanquantile(auroc_b, 1 - alpha)),
+            "aupr": float(point_aupr[0]),
+            "aupr_low": float(np.nanquantile(aupr_b, alpha)),
+            "aupr_high": float(np.nanquantile(aupr_b, 1 - alpha)),
+            "aupr_base_rate": float(positive.mean()),
+            "inverted": bool(point_auroc[0] < 0.5)})
+        rows.append(row)
+    return rows
+
+
+def _scenario_counts(config: BootstrapConfig, column_index: int, n_pos: int, n_neg: int
+                     ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The replicates of one category column in chunks: how often each positive and each
+    negative scenario is drawn, with replacement, from ``default_rng([seed, column_index])``."""
+    rng = np.random.default_rng([config.seed, column_index])
+    chunks = []
+    for start in range(0, config.resamples, config.chunk):
+        b = min(config.chunk, config.resamples - start)
+        counts_pos = np.stack([np.bincount(rng.integers(0, n_pos, n_pos), minlength=n_pos)
+                               for _ in range(b)])
+        counts_neg = np.stack([np.bincount(rng.integers(0, n_neg, n_neg), minlength=n_neg)
+                               for _ in range(b)])
+        chunks.append((counts_pos, counts_neg))
+    return chunks
 
 
 def format_cells(cells: pl.DataFrame) -> str:
