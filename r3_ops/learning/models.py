@@ -62,7 +62,6 @@ import zipfile
 from concurrent.futures import ProcessPoolExecutor
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 import polars as pl
@@ -86,14 +85,6 @@ _SEED_OFFSETS: dict[str, int] = {"mdn": 11, "vae": 23, "ensemble": 37, "classica
 """Per-model seed offsets, so each network's seed is distinct but fixed by ``TrainingConfig.seed``."""
 
 _FORMAT = "r3-modelset-1"
-
-
-class SampleArrays(Protocol):
-    """What ``features.sample_arrays`` returns (``features.Samples``)."""
-
-    inputs: np.ndarray
-    targets: np.ndarray
-    index: pl.DataFrame
 
 
 @dataclass(frozen=True)

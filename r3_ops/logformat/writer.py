@@ -279,11 +279,11 @@ class LogWriter:
         transforms = []
         for sensor, matrix in extrinsics.items():
             if sensor not in SENSOR_FRAMES:
-                raise ValueError(f"{self.path}: topic '/tf_static': unknown sensor {sensor!r}; "
+                raise ValueError(f"{self.path}: topic '{TF_TOPIC}': unknown sensor {sensor!r}; "
                                  f"expected one of {sorted(SENSOR_FRAMES)}")
             m = np.asarray(matrix, dtype=np.float64)
             if m.shape != (4, 4) or not np.allclose(m[3], [0, 0, 0, 1]):
-                raise ValueError(f"{self.path}: topic '/tf_static': extrinsics of {sensor!r} must "
+                raise ValueError(f"{self.path}: topic '{TF_TOPIC}': extrinsics of {sensor!r} must "
                                  f"be a 4x4 homogeneous transform, got {m.tolist()}")
             qx, qy, qz, qw = matrix_to_quaternion(m[:3, :3])
             transforms.append({
@@ -305,7 +305,7 @@ class LogWriter:
             raise ValueError(f"{self.path}: unknown sensor {sensor!r}; expected one of "
                              f"{sorted(SENSOR_FRAMES)}")
         if points.dtype != POINT_DTYPE:
-            raise ValueError(f"{self.path}: topic '/lidar/{sensor}/points': points have dtype "
+            raise ValueError(f"{self.path}: topic '{LIDAR_TOPICS[sensor]}': points have dtype "
                              f"{points.dtype}, expected POINT_DTYPE {POINT_DTYPE}")
         self.write_ros2(LIDAR_TOPICS[sensor], TOPICS[LIDAR_TOPICS[sensor]],
                         point_cloud2(points, stamp_ns, SENSOR_FRAMES[sensor]), stamp_ns)
@@ -358,7 +358,7 @@ class LogWriter:
         (``Z = c3 X^3 + c2 X^2 + c1 X + c0``, m)."""
         c = np.asarray(coefficients, dtype=np.float64)
         if c.shape != (4, 4):
-            raise ValueError(f"{self.path}: topic '/mobileye/lanes': coefficients must have shape "
+            raise ValueError(f"{self.path}: topic '{LANES_TOPIC}': coefficients must have shape "
                              f"(4, 4), got {c.shape}")
         self.write_ros2(LANES_TOPIC, TOPICS[LANES_TOPIC], {
             "header": header(stamp_ns, BASE_FRAME),
@@ -376,11 +376,11 @@ class LogWriter:
         vehicle_class, parked, x, y, z, theta, v, ax, omega, l, w, h; base_link, m, rad, m/s)."""
         missing = [f for f in GROUND_TRUTH_FIELDS if f not in objects]
         if missing:
-            raise ValueError(f"{self.path}: topic '/ground_truth/objects': missing columns "
+            raise ValueError(f"{self.path}: topic '{GROUND_TRUTH_TOPIC}': missing columns "
                              f"{missing}")
         lengths = {len(objects[f]) for f in GROUND_TRUTH_FIELDS}
         if len(lengths) != 1:
-            raise ValueError(f"{self.path}: topic '/ground_truth/objects': columns have different "
+            raise ValueError(f"{self.path}: topic '{GROUND_TRUTH_TOPIC}': columns have different "
                              f"lengths {sorted(lengths)}")
         columns = {f: np.asarray(objects[f]).tolist() for f in GROUND_TRUTH_FIELDS}
         rows = [

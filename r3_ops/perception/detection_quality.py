@@ -299,13 +299,20 @@ def bev_png(points, objects, ground_truth, extent_m: float = 50.0) -> bytes:
     if det.height:
         polys = box_polygons(det["cx"], det["cy"], det["yaw"], det["length"], det["width"])
         outline(polys, "tab:red", ["-"] * det.height)
+    return bev_figure_png(fig, ax, extent_m, f"{det.height} detections (red), {gt.height} "
+                                             f"ground-truth vehicles (green)")
+
+
+def bev_figure_png(fig, ax, extent_m: float, title: str) -> bytes:
+    """Finish a bird's-eye-view figure as PNG bytes: the sensor at the origin (black
+    triangle), a square view of half width ``extent_m`` (m), axis labels and ``title``."""
     ax.plot([0], [0], marker="^", color="k")
     ax.set_xlim(-extent_m, extent_m)
     ax.set_ylim(-extent_m, extent_m)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m, forward)")
     ax.set_ylabel("y (m, left)")
-    ax.set_title(f"{det.height} detections (red), {gt.height} ground-truth vehicles (green)")
+    ax.set_title(title)
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png")
     return buffer.getvalue()

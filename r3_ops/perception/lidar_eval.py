@@ -26,7 +26,6 @@ vegetation, unlabelled parked cars).
 
 from __future__ import annotations
 
-import io
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,9 +35,9 @@ import numpy as np
 import polars as pl
 
 from r3_ops.perception.detect import DEFAULT, DetectionConfig, detect_frame, rig_config
-from r3_ops.perception.detection_quality import (COUNT_COLUMNS, MATCHINGS, QualityConfig, bev_iou,
-                                                 box_polygons, count_frame, range_bin,
-                                                 summarize_quality)
+from r3_ops.perception.detection_quality import (COUNT_COLUMNS, MATCHINGS, QualityConfig,
+                                                 bev_figure_png, bev_iou, box_polygons,
+                                                 count_frame, range_bin, summarize_quality)
 from r3_ops.perception.rigs import Rig, rig_for_source
 
 LABEL_COLUMNS = ("category", "cx", "cy", "cz", "length", "width", "height", "yaw")
@@ -355,17 +354,8 @@ def bev_png(sweep: Sweep, objects: dict[str, np.ndarray], vehicle_categories: tu
     for radius in (15.0, 30.0):
         t = np.linspace(0, 2 * np.pi, 200)
         ax.plot(radius * np.cos(t), radius * np.sin(t), color="0.8", linewidth=0.6, linestyle=":")
-    ax.plot([0], [0], marker="^", color="k")
-    ax.set_xlim(-extent_m, extent_m)
-    ax.set_ylim(-extent_m, extent_m)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m, forward)")
-    ax.set_ylabel("y (m, left)")
-    ax.set_title(title or f"{sweep.source}/{sweep.frame}: {len(det)} detections (red), labels: "
-                 "vehicles green, others blue")
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png")
-    return buffer.getvalue()
+    return bev_figure_png(fig, ax, extent_m, title or f"{sweep.source}/{sweep.frame}: {len(det)} "
+                          "detections (red), labels: vehicles green, others blue")
 
 
 def evaluate(folder: str | Path, out: str | Path | None = None, rig: Rig | None = None,
