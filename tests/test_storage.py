@@ -19,20 +19,14 @@ import pytest
 from storage import parquet
 from storage.layout import DataRoot, UnsafePathError
 from storage.log_folder import partition_folder, replace_partition_logs, sweep_staging
+from tests.support.tables import KEY, SCHEMA, small_table
 
 REPO = Path(__file__).resolve().parents[1]
-KEY = "fmtc/straight/expert"
 OTHER = "fmtc/straight/near_collision"
-SCHEMA = pa.schema([("scenario", pa.string()), ("frame", pa.int32()), ("x", pa.float32())])
 TRAVERSALS = ["../../../../../../outside/x", "a/../../b", "..", ".", "a/b", "a\\b", "a\x00b",
               ".hidden", "",
               # another partition's folder, relative to a scenario folder of this one
               "../../hazards=near_collision/scenario=victim"]
-
-
-def _table(scenario: str, rows: int, value: float = 0.0) -> pa.Table:
-    return pa.table({"scenario": [scenario] * rows, "frame": list(range(1, rows + 1)),
-                     "x": [value + i for i in range(rows)]}, schema=SCHEMA)
 
 
 def _files_under(folder: Path) -> dict[str, bytes]:
@@ -47,10 +41,10 @@ def root(tmp_path) -> DataRoot:
 
 @pytest.mark.parametrize("name", TRAVERSALS)
 def test_unsafe_scenario_names_are_refused_and_nothing_is_written(root, tmp_path, name):
-    parquet.write_partition(root, "logs", "point_clouds", OTHER, _table("victim", 5), SCHEMA)
+    parquet.write_partition(root, "logs", "point_clouds", OTHER, small_table("victim", 5), SCHEMA)
     before = _files_under(tmp_path)
     with pytest.raises(UnsafePathError, match="scenario"):
-        parquet.write_partition(root, "logs", "point_clouds", KEY, _table(name, 3), SCHEMA)
+        parquet.write_partition(root, "logs", "point_clouds", KEY, small_table(name, 3), SCHEMA)
     assert _files_under(tmp_path) == before  # nothing outside, nothing in the other partition
     assert not (tmp_path / "outside").exists()
     assert parquet.committed_partition(root, "logs", "point_clouds", KEY) is None
@@ -61,12 +55,12 @@ def test_unsafe_scenario_names_are_refused_and_nothing_is_written(root, tmp_path
 @pytest.mark.parametrize("name", TRAVERSALS)
 def test_unsafe_partition_keys_tables_and_groups_are_refused(root, tmp_path, name):
     with pytest.raises(ValueError):
-        parquet.write_partition(root, "logs", "t", f"fmtc/straight/{name}", _table("a", 1),
+        parquet.write_partition(root, "logs", "t", f"fmtc/straight/{name}", small_table("a", 1),
                                 SCHEMA)
     with pytest.raises(UnsafePathError):
-        parquet.write_partition(root, "logs", name, KEY, _table("a", 1), SCHEMA)
+        parquet.write_partition(root, "logs", name, KEY, small_table("a", 1), SCHEMA)
     with pytest.raises(UnsafePathError):
-        parquet.commit_partition(root, "logs", KEY, {"t": (_table("a", 1), SCHEMA)}, group=name)
+        parquet.commit_partition(root, "logs", KEY, {"t": (small_table("a", 1), SCHEMA)}, group=name)
     assert _files_under(tmp_path) == {}
     with pytest.raises(ValueError):
         replace_partition_logs(tmp_path / "raw", f"fmtc/{name}/expert", lambda staging: None)
@@ -77,25 +71,25 @@ def test_a_symlink_out_of_a_local_root_is_refused(root, tmp_path):
     (tmp_path / "elsewhere").mkdir()
     (Path(root.base) / "logs").symlink_to(tmp_path / "elsewhere")
     with pytest.raises(UnsafePathError, match="outside the data root"):
-        parquet.write_partition(root, "logs", "t", KEY, _table("a", 2), SCHEMA)
+        parquet.write_partition(root, "logs", "t", KEY, small_table("a", 2), SCHEMA)
     assert list((tmp_path / "elsewhere").iterdir()) == []
 
 
 def _rewrite(root_uri: str, value: float, times: int) -> None:
     root = DataRoot(root_uri)
     for _ in range(times):
-        parquet.write_partition(root, "logs", "t", KEY, _table("a", 50, value), SCHEMA)
+        parquet.write_partition(root, "logs", "t", KEY, small_table("a", 50, value), SCHEMA)
 
 
 def test_a_reader_never_misses_a_partition_being_rewritten(root):
-    parquet.write_partition(root, "logs", "t", KEY, _table("a", 50, 0.0), SCHEMA)
+    parquet.write_partition(root, "logs", "t", KEY, small_table("a", 50, 0.0), SCHEMA)
     stop = threading.Event()
     writes = []
 
     def writer():
         while not stop.is_set():
             value = 1000.0 * (len(writes) % 2)
-            parquet.write_partition(root, "logs", "t", KEY, _table("a", 50, value), SCHEMA)
+            parquet.write_partition(root, "logs", "t", KEY, small_table("a", 50, value), SCHEMA)
             writes.append(value)
             time.sleep(0.005)  # let the reader's scans interleave with the commits
 
@@ -125,8 +119,8 @@ def test_two_concurrent_writers_both_succeed_and_one_wins(root):
         process.join(timeout=120)
     assert [p.exitcode for p in writers] == [0, 0]
     frame = parquet.scan_partitions(root, "logs", "t", [KEY], SCHEMA).collect()
-    assert frame.equals(pl.from_arrow(_table("a", 50, 1.0))) or \
-        frame.equals(pl.from_arrow(_table("a", 50, 2.0)))
+    assert frame.equals(pl.from_arrow(small_table("a", 50, 1.0))) or \
+        frame.equals(pl.from_arrow(small_table("a", 50, 2.0)))
 
 
 KILLED_WRITER = """
@@ -135,7 +129,7 @@ from pathlib import Path
 import pyarrow as pa
 from storage import parquet
 from storage.layout import DataRoot
-from tests.test_storage import KEY, SCHEMA, _table
+from tests.support.tables import KEY, SCHEMA, small_table
 
 root, sentinel, stage = DataRoot(sys.argv[1]), Path(sys.argv[2]), sys.argv[3]
 
@@ -144,7 +138,7 @@ def hang():
     time.sleep(600)
 
 def points():
-    yield _table("a", 40, 7.0)  # one frame written into the new version ...
+    yield small_table("a", 40, 7.0)  # one frame written into the new version ...
     if stage == "stream":
         hang()  # ... and killed while streaming
 
@@ -153,7 +147,7 @@ if stage == "manifest":  # killed after the table pointers, before the group man
     parquet._write_json = lambda r, path, payload: hang() if "/.groups/" in path \\
         else write(r, path, payload)
 parquet.commit_partition(root, "logs", KEY, {"point_clouds": (points(), SCHEMA),
-                                            "ego_states": (_table("a", 40, 7.0), SCHEMA)},
+                                            "ego_states": (small_table("a", 40, 7.0), SCHEMA)},
                          group="ingest")
 """
 
@@ -162,7 +156,7 @@ parquet.commit_partition(root, "logs", KEY, {"point_clouds": (points(), SCHEMA),
                                                   ("manifest", False), ("manifest", True)])
 def test_a_writer_killed_mid_commit_leaves_every_table_at_the_old_version(root, tmp_path, stage,
                                                                          grouped_before):
-    old = {"point_clouds": _table("a", 30, 1.0), "ego_states": _table("a", 20, 1.0)}
+    old = {"point_clouds": small_table("a", 30, 1.0), "ego_states": small_table("a", 20, 1.0)}
     if grouped_before:
         parquet.commit_partition(root, "logs", KEY, {t: (d, SCHEMA) for t, d in old.items()},
                                  group="ingest")
@@ -184,7 +178,7 @@ def test_a_writer_killed_mid_commit_leaves_every_table_at_the_old_version(root, 
         assert parquet.scan_partitions(root, "logs", table, [KEY], SCHEMA).collect().equals(
             pl.from_arrow(data)), table
     # a rerun commits both
-    parquet.commit_partition(root, "logs", KEY, {t: (_table("a", 40, 9.0), SCHEMA) for t in old},
+    parquet.commit_partition(root, "logs", KEY, {t: (small_table("a", 40, 9.0), SCHEMA) for t in old},
                              group="ingest")
     for table in old:
         assert parquet.scan_partitions(root, "logs", table, [KEY], SCHEMA).collect()[
@@ -192,20 +186,20 @@ def test_a_writer_killed_mid_commit_leaves_every_table_at_the_old_version(root, 
 
 
 def test_a_shrinking_write_is_refused_unless_allowed(root):
-    parquet.write_partition(root, "logs", "t", KEY, _table("a", 100), SCHEMA)
+    parquet.write_partition(root, "logs", "t", KEY, small_table("a", 100), SCHEMA)
     committed = parquet.committed_partition(root, "logs", "t", KEY)
     for rows in (0, 49):
         with pytest.raises(parquet.ShrinkRefused,
                            match=rf"logs/t partition '{KEY}'.*\(100 rows\).*\({rows} rows\)"
                                  r".*--allow-shrink"):
-            parquet.write_partition(root, "logs", "t", KEY, _table("a", rows), SCHEMA,
+            parquet.write_partition(root, "logs", "t", KEY, small_table("a", rows), SCHEMA,
                                     scenarios=["a"])
         with pytest.raises(parquet.ShrinkRefused, match="logs/t partition"):
-            parquet.commit_partition(root, "logs", KEY, {"t": (_table("a", rows), SCHEMA)},
+            parquet.commit_partition(root, "logs", KEY, {"t": (small_table("a", rows), SCHEMA)},
                                      group="g")
         assert parquet.committed_partition(root, "logs", "t", KEY) == committed
-    parquet.write_partition(root, "logs", "t", KEY, _table("a", 50), SCHEMA)  # half: fine
-    written = parquet.write_partition(root, "logs", "t", KEY, _table("a", 0), SCHEMA,
+    parquet.write_partition(root, "logs", "t", KEY, small_table("a", 50), SCHEMA)  # half: fine
+    written = parquet.write_partition(root, "logs", "t", KEY, small_table("a", 0), SCHEMA,
                                       scenarios=["a"], allow_shrink=True)
     assert written.rows == 0 and written.scenarios == ("a",)
     assert parquet.scan_partitions(root, "logs", "t", [KEY], SCHEMA).collect().height == 0
@@ -234,7 +228,7 @@ def _age(folder: Path, seconds: float) -> None:
 
 
 def test_superseded_versions_wait_a_grace_period_and_orphans_are_swept(root):
-    parquet.write_partition(root, "logs", "t", KEY, _table("a", 10, 1.0), SCHEMA)
+    parquet.write_partition(root, "logs", "t", KEY, small_table("a", 10, 1.0), SCHEMA)
     first, _ = parquet.committed_partition(root, "logs", "t", KEY)
     versions = Path(first).parent
     old_token, new_token = int(time.time() - 3 * parquet.ORPHAN_S), int(time.time())
@@ -243,7 +237,7 @@ def test_superseded_versions_wait_a_grace_period_and_orphans_are_swept(root):
         (orphan / "scenario=a").mkdir(parents=True)
         (orphan / "scenario=a/part-0.parquet").write_bytes(b"partial")
     _age(killed, 3 * parquet.ORPHAN_S)
-    parquet.write_partition(root, "logs", "t", KEY, _table("a", 10, 2.0), SCHEMA)
+    parquet.write_partition(root, "logs", "t", KEY, small_table("a", 10, 2.0), SCHEMA)
     second, _ = parquet.committed_partition(root, "logs", "t", KEY)
     assert not killed.exists() and live.exists()  # a live writer's version is not touched
     assert Path(first).exists()  # a reader that resolved the first version can finish
@@ -260,9 +254,9 @@ def test_sweeping_the_root_clears_partitions_that_are_never_written_again(root):
     next r3 materialize (sweep_root), not only at that partition's next commit."""
     other = "urban/any/expert"
     for key in (KEY, other):
-        parquet.write_partition(root, "logs", "t", key, _table("a", 10, 1.0), SCHEMA)
+        parquet.write_partition(root, "logs", "t", key, small_table("a", 10, 1.0), SCHEMA)
     first, _ = parquet.committed_partition(root, "logs", "t", KEY)
-    parquet.write_partition(root, "logs", "t", KEY, _table("a", 10, 2.0), SCHEMA)
+    parquet.write_partition(root, "logs", "t", KEY, small_table("a", 10, 2.0), SCHEMA)
     second, _ = parquet.committed_partition(root, "logs", "t", KEY)
     kept, _ = parquet.committed_partition(root, "logs", "t", other)
     killed = Path(kept).parent / f"{int(time.time() - 3 * parquet.ORPHAN_S)}-deadbeef0000"
@@ -279,8 +273,8 @@ def test_sweeping_the_root_clears_partitions_that_are_never_written_again(root):
 
 def test_group_commits_retire_the_tables_previous_versions(root):
     for value in (1.0, 2.0, 3.0):
-        parquet.commit_partition(root, "logs", KEY, {"p": (_table("a", 10, value), SCHEMA),
-                                                     "e": (_table("a", 5, value), SCHEMA)},
+        parquet.commit_partition(root, "logs", KEY, {"p": (small_table("a", 10, value), SCHEMA),
+                                                     "e": (small_table("a", 5, value), SCHEMA)},
                                  group="ingest")
     parquet.sweep_partition(root, "logs", "p", KEY, now=time.time() + parquet.GRACE_S + 1)
     parquet.sweep_partition(root, "logs", "e", KEY, now=time.time() + parquet.GRACE_S + 1)
@@ -292,7 +286,7 @@ def test_group_commits_retire_the_tables_previous_versions(root):
 
 
 def test_content_is_bit_identical_across_versions_and_legacy_folders_stay_readable(root):
-    data = pa.concat_tables([_table("a", 30, 1.0), _table("b", 20, 2.0)])
+    data = pa.concat_tables([small_table("a", 30, 1.0), small_table("b", 20, 2.0)])
     parquet.write_partition(root, "logs", "t", OTHER, data, SCHEMA)
     first = parquet.committed_partition(root, "logs", "t", OTHER)
     parquet.write_partition(root, "logs", "t", OTHER, data, SCHEMA)
@@ -310,7 +304,7 @@ def test_content_is_bit_identical_across_versions_and_legacy_folders_stay_readab
     table = parquet.scan_table(root, "logs", "t").collect()
     assert table.group_by("hazards").len().sort("hazards").rows() == [("expert", 50),
                                                                        ("near_collision", 50)]
-    parquet.write_partition(root, "logs", "t", KEY, _table("a", 40), SCHEMA)
+    parquet.write_partition(root, "logs", "t", KEY, small_table("a", 40), SCHEMA)
     parquet.sweep_partition(root, "logs", "t", KEY, now=time.time() + parquet.GRACE_S + 1)
     assert [p.name for p in legacy.iterdir()] == [parquet.MANIFEST]
 
