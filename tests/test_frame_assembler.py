@@ -5,7 +5,6 @@ same assembler through MCAP files.)"""
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 
