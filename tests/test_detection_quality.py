@@ -1,0 +1,82 @@
+"""Detection quality's parts against hand-worked cases (r3_ops.perception.detection_quality):
+box corners, bird's-eye IoU, returns inside a box, and one frame's counts and errors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import polars as pl
+import pytest
+import shapely
+
+from r3_ops.config.perception import QualityConfig
+from r3_ops.perception.detection_quality import (COUNT_COLUMNS, MATCHINGS, bev_iou, box_polygons,
+                                                 count_frame, range_bin, returns_in_boxes)
+
+
+def test_box_corners_of_a_rotated_box():
+    [poly] = box_polygons([1.0], [2.0], [math.pi / 2], [4.0], [2.0])  # 4 m long, pointing +y
+    corners = sorted((round(x, 9), round(y, 9)) for x, y in poly.exterior.coords[:-1])
+    assert corners == [(0.0, 0.0), (0.0, 4.0), (2.0, 0.0), (2.0, 4.0)]
+
+
+def test_bev_iou_of_hand_worked_pairs():
+    a = box_polygons([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, math.pi / 4],
+                     [2.0, 2.0, 2.0], [2.0, 2.0, 2.0])
+    b = box_polygons([1.0, 5.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
+                     [2.0, 2.0, 2.0], [2.0, 2.0, 2.0])
+    iou = bev_iou(a, b)
+    assert iou[0, 0] == pytest.approx(2.0 / 6.0)   # half overlap: 2 m^2 of 4 + 4 - 2
+    assert iou[1, 1] == 0.0                          # 5 m apart
+    # a square turned 45 degrees on an equal square: the octagon of side 2 (sqrt 2 - 1)
+    octagon = 8 * (math.sqrt(2) - 1)
+    assert iou[2, 2] == pytest.approx(octagon / (8 - octagon))
+    assert bev_iou(a[:0], b).shape == (0, 3)
+
+
+def test_returns_in_a_box_count_points_inside_grown_by_the_margin_above_the_clearance():
+    truth = pl.DataFrame({"scenario": ["s"], "frame": [1], "x": [10.0], "y": [0.0], "z": [0.75],
+                          "theta": [math.pi / 2], "l": [4.0], "w": [2.0], "h": [1.5]})
+    points = pl.DataFrame({  # box along y: |x - 10| <= 1.1, |y| <= 2.1 (margin 0.1)
+        "scenario": ["s"] * 7 + ["t"], "frame": [1] * 7 + [1],
+        "x": [10.0, 11.05, 11.2, 10.0, 10.0, 10.0, 10.0, 10.0],
+        "y": [0.0, 0.0, 0.0, 2.05, 2.2, 0.0, 0.0, 0.0],
+        "z": [0.75, 0.75, 0.75, 0.75, 0.75, 0.1, 1.55, 0.75],  # road (0.1) below the clearance
+    })
+    assert returns_in_boxes(truth, points, margin_m=0.1, clearance_m=0.2).tolist() == [4]
+
+
+def test_one_frame_counts_a_match_a_false_positive_and_a_miss_with_their_errors():
+    config = QualityConfig(min_returns=1)
+    edges = np.asarray(config.range_bins_m)
+    tables = {m: np.zeros((edges.size - 1, len(COUNT_COLUMNS))) for m in MATCHINGS}
+    # detections: one 0.3 m beside the truth at 10 m (heading off by 0.1 rad, 0.5 m longer),
+    # one at 40 m on nothing; truths: the one at 10 m and one at 20 m nobody found
+    det = [np.array([10.0, 40.0]), np.array([0.3, 0.0]), np.array([0.1, 0.0]),
+           np.array([5.0, 4.0]), np.array([1.8, 1.8])]
+    gt = [np.array([10.0, 20.0]), np.array([0.0, 0.0]), np.array([0.0, 0.0]),
+          np.array([4.5, 4.5]), np.array([1.8, 1.8])]
+    unmatched = count_frame(tables, det, gt, np.array([True, True]), edges, config)
+    for matching in MATCHINGS:
+        table = tables[matching]
+        assert table[:, :3].tolist() == [[1, 0, 0], [0, 0, 1], [0, 1, 0]]  # tp fp fn per bin
+        assert table[0, 3:].tolist() == pytest.approx([0.1, 0.5, 0.0, 0.3])
+        assert unmatched[matching].tolist() == [1]
+    # the same truth not evaluated (too few returns): its match counts neither way
+    tables = {m: np.zeros((edges.size - 1, len(COUNT_COLUMNS))) for m in MATCHINGS}
+    count_frame(tables, det, gt, np.array([False, True]), edges, config)
+    assert tables["centre"][:, :3].tolist() == [[0, 0, 0], [0, 0, 1], [0, 1, 0]]
+    assert range_bin(np.array([0.0, 14.99, 15.0, 49.9, 50.0, -1.0]), edges).tolist() == [
+        0, 0, 1, 2, -1, -1]
+
+
+def test_iou_matches_shapely_on_random_boxes():
+    rng = np.random.default_rng(4)
+    a = box_polygons(rng.uniform(-3, 3, 20), rng.uniform(-3, 3, 20), rng.uniform(-3, 3, 20),
+                     rng.uniform(2, 6, 20), rng.uniform(1, 2.5, 20))
+    b = box_polygons(rng.uniform(-3, 3, 15), rng.uniform(-3, 3, 15), rng.uniform(-3, 3, 15),
+                     rng.uniform(2, 6, 15), rng.uniform(1, 2.5, 15))
+    expected = [[p.intersection(q).area / p.union(q).area for q in b] for p in a]
+    np.testing.assert_allclose(bev_iou(a, b), expected, atol=1e-12)
+    assert all(isinstance(p, shapely.Polygon) for p in a)
