@@ -120,6 +120,15 @@ def test_a_changed_release_makes_the_release_chain_stale(tmp_path, dagster_insta
     assert _planned(defs, dagster_instance, "release/*") == set(PARTITION_KEYS) | {None}
     _touch(release / "dataset/abnormal/scenario_009/data/000001.json")
     assert _planned(defs, dagster_instance, selection) == set(PARTITION_KEYS)
+    _materialize(defs, dagster_instance, selection, key)
+    assert key not in _planned(defs, dagster_instance, selection)
+    # R3_RELEASE pointed at another release (here: a smaller extract elsewhere)
+    other = tmp_path / "other_release"
+    other.mkdir()
+    subprocess.run(["tar", "-xzf", str(release_archive), "-C", str(other),
+                    "dataset/abnormal/scenario_001"], check=True)
+    moved = build_definitions(_settings(tmp_path, release=other))
+    assert _planned(moved, dagster_instance, selection) == set(PARTITION_KEYS)
 
 
 def test_nightly_automation_requests_the_missing_and_the_changed_partitions_at_the_cron_tick(
