@@ -116,9 +116,12 @@ def sweep_staging(staging: Path, now: float | None = None) -> list[Path]:
 def _newest(folder: Path, started: float) -> float:
     """The latest modification time of anything in ``folder`` (at least ``started``)."""
     newest = started
-    for path in folder.rglob("*"):
-        try:
-            newest = max(newest, path.stat().st_mtime)
-        except FileNotFoundError:  # deleted while we walk
-            pass
+    try:
+        for path in folder.rglob("*"):
+            try:
+                newest = max(newest, path.stat().st_mtime)
+            except FileNotFoundError:  # deleted while we walk
+                pass
+    except FileNotFoundError:  # a folder moved away while we walk: a live writer's
+        return time.time()
     return newest

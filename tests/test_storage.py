@@ -345,6 +345,32 @@ def test_raw_partition_logs_are_swapped_without_a_gap(tmp_path):
     assert len(sweep_staging(staging, now=time.time() + parquet.GRACE_S + 1)) == len(retired)
 
 
+def test_concurrent_raw_writers_of_one_partition_both_succeed_and_one_wins(tmp_path):
+    """Two writers replacing one partition's logs at once (threads: the swap is a rename, the
+    same in one process or two) never fail on each other's folders; the partition ends as
+    one writer's complete set."""
+    raw = tmp_path / "data" / "raw"
+    replace_partition_logs(raw, KEY, _write_logs(KEY, "v0"))
+    errors: list[BaseException] = []
+
+    def writer(tag: str) -> None:
+        try:
+            for _ in range(30):
+                replace_partition_logs(raw, KEY, _write_logs(KEY, tag))
+        except BaseException as error:  # noqa: BLE001 - reported below
+            errors.append(error)
+
+    threads = [threading.Thread(target=writer, args=(tag,)) for tag in ("a", "b")]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert errors == []
+    contents = {p.read_text() for p in partition_folder(raw, KEY).iterdir()}
+    assert contents in ({"a"}, {"b"})
+    assert len(list(partition_folder(raw, KEY).iterdir())) == 3
+
+
 def test_staging_of_killed_raw_writers_is_swept(tmp_path):
     staging = tmp_path / ".staging"
     killed = staging / f"raw-{int(time.time() - 3 * parquet.ORPHAN_S)}-0123456789ab"
