@@ -22,6 +22,7 @@ from r3_assets.assets.raw_logs import build_raw_logs
 from r3_assets.resources import Dataset, RawLogs, ReleaseSource, TableIOManager
 from r3_assets.settings import Settings, load_settings
 from r3_assets.stages import Stages, stages_for
+from r3_ops.config.perception import PROJECT_RIG_FILE
 from storage.io_managers import ArtefactIOManager
 from storage.layout import DataRoot
 
@@ -32,7 +33,7 @@ def build_assets(settings: Settings, stages: Stages) -> list:
     observe = observe_condition(settings.nightly_cron)
     nightly = nightly_condition(settings.nightly_cron)
     assets = [build_raw_logs(settings, observe if not settings.simulate else None),
-              *build_logs_assets(stages), *build_learning_assets("logs", stages),
+              *build_logs_assets(stages, recording_rig(settings)), *build_learning_assets("logs", stages),
               build_release_source(observe), build_release_import(stages),
               *build_learning_assets("release", stages),
               *build_published_assets("release", stages.published, settings.paper_table_path)]
@@ -48,6 +49,11 @@ def build_checks(stages: Stages) -> list:
             *learning_checks("release", features_config("release", stages).warmup_frames)]
 
 
+def recording_rig(settings: Settings) -> str:
+    """The rig file of the car that recorded the raw logs: ``R3_RIG``, else the project's car."""
+    return settings.rig_file or str(PROJECT_RIG_FILE)
+
+
 def build_resources(settings: Settings) -> dict:
     root = settings.data_root
     raw_folder = settings.raw_folder or str(Path(DataRoot(root).raw_dir()))
@@ -55,7 +61,7 @@ def build_resources(settings: Settings) -> dict:
         "io_manager": TableIOManager(root=root, allow_shrink=settings.allow_shrink),
         "artefact_io_manager": ArtefactIOManager(root=root),
         "raw": RawLogs(folder=raw_folder, simulate=settings.simulate, preset=settings.preset,
-                       seed=settings.seed),
+                       seed=settings.seed, rig_file=recording_rig(settings)),
         "release_source": ReleaseSource(path=settings.release_path),
         "dataset": Dataset(root=root, allow_shrink=settings.allow_shrink),
     }

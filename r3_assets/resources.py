@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 import dagster as dg
 import pyarrow as pa
 
+from r3_ops.config.perception import PROJECT_RIG_FILE
 from r3_ops.core.schemas import TABLE_SCHEMAS
 from storage.io_managers import ParquetIOManager
 from storage.layout import DataRoot
@@ -36,6 +37,9 @@ class RawLogs(dg.ConfigurableResource):
     simulate: bool = True
     preset: str = "small"
     seed: int = 0
+    rig_file: str = str(PROJECT_RIG_FILE)
+    """The car that recorded the logs: sensor model per ``/tf_static`` frame and body box
+    (``R3_RIG``; default the project's car, which the simulator drives)."""
 
     def scan(self) -> LogScan:
         """The folder's good, quarantined and still-being-written logs. A simulated folder may

@@ -13,6 +13,7 @@
 | ``R3_BROKER`` | Celery broker and result backend URL for ``cluster`` | ``redis://127.0.0.1:56379/0`` |
 | ``R3_ALLOW_SHRINK`` | ``1``: a write may replace a partition by an empty or much smaller one (refused otherwise, :mod:`storage.parquet`) | unset |
 | ``R3_NIGHTLY_CRON`` | when the ``nightly_reprocessing`` automation runs (cron, UTC) | ``0 2 * * *`` |
+| ``R3_RIG`` | the car that recorded the logs: a rig file naming each ``/tf_static`` LiDAR frame's sensor model and the body box (``r3_ops/perception/rigs/*.toml``; positions come from the logs) | the project's car, ``r3_sim_ioniq.toml`` |
 
 Stage parameters are not settings: they are code (:mod:`r3_assets.stages`).
 """
@@ -40,6 +41,8 @@ class Settings:
     broker: str = DEFAULT_BROKER
     nightly_cron: str = DEFAULT_CRON
     allow_shrink: bool = False
+    rig_file: str | None = None
+    """The recording car's rig file (``R3_RIG``); None: the project's car."""
     paper_table_path: str = str(REPO.parent / "shared" / "data" / "paper_table3.json")
 
     @property
@@ -59,6 +62,10 @@ def load_settings() -> Settings:
     deployment = os.environ.get("R3_DEPLOYMENT", "local")
     if deployment not in ("local", "cluster"):
         raise ValueError(f"R3_DEPLOYMENT={deployment!r}: expected local or cluster")
+    rig_file = os.environ.get("R3_RIG") or None
+    if rig_file is not None and not Path(rig_file).is_file():
+        raise ValueError(f"R3_RIG={rig_file!r}: no such rig file (a TOML file like "
+                         f"r3_ops/perception/rigs/r3_sim_ioniq.toml)")
     seed = os.environ.get("R3_SEED", "0")
     try:
         seed_value = int(seed)
@@ -76,6 +83,7 @@ def load_settings() -> Settings:
         broker=os.environ.get("R3_BROKER", DEFAULT_BROKER),
         nightly_cron=os.environ.get("R3_NIGHTLY_CRON", DEFAULT_CRON),
         allow_shrink=os.environ.get("R3_ALLOW_SHRINK", "") == "1",
+        rig_file=rig_file,
         paper_table_path=os.environ.get("R3_PAPER_TABLE",
                                         str(REPO.parent / "shared" / "data" / "paper_table3.json")),
     )

@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import replace
 from types import MappingProxyType
 
+import dagster as dg
 import numpy as np
 import polars as pl
 import pytest
@@ -96,3 +97,67 @@ def test_a_scenario_without_its_raw_log_is_named(logs, tmp_path):
         log_detection_config(
             {log.scenario: log for log in RawLogs(folder=str(tmp_path), simulate=False)
              .logs_for(KEY)}, scenario, detect.DEFAULT, "logs/object_lists")
+
+
+OTHER_CAR = """
+# a van with three HDL-32E (written by its owner: models and body; the poses come from the logs)
+name = "test_van_hdl32e"
+frame = "base_link"
+ground_z_m = 0.0
+sources = []
+vehicle_categories = ["car", "suv", "truck"]
+body_m = [-1.0, 4.2, -1.0, 1.0, -0.2, 2.1]
+
+[[sensor]]
+name = "front_left"
+model = "HDL-32E"
+position_m = [0.0, 0.0, 0.0]
+
+[[sensor]]
+name = "front_right"
+model = "HDL-32E"
+position_m = [0.0, 0.0, 0.0]
+
+[[sensor]]
+name = "rear"
+model = "HDL-32E"
+position_m = [0.0, 0.0, 0.0]
+"""
+
+
+def test_another_cars_rig_file_gives_the_detector_its_sensor_models_and_body(logs, tmp_path,
+                                                                             monkeypatch):
+    """``R3_RIG`` names the recording car: the detector takes its sensors' beam layout and its
+    body from that file, the poses still from each log's ``/tf_static``, and detection's code
+    version changes with the file (its partitions rerun)."""
+    from r3_assets.definitions import build_definitions
+    from r3_assets.settings import load_settings
+
+    scenario, paths = logs
+    rig_file = tmp_path / "van.toml"
+    rig_file.write_text(OTHER_CAR)
+    raw = RawLogs(folder=str(paths["roof"].parents[3]), simulate=False, rig_file=str(rig_file))
+    found = {log.scenario: log for log in raw.logs_for(KEY)}
+    config, described = log_detection_config(found, scenario, detect.DEFAULT, "test",
+                                              raw.rig_file)
+    standard, _ = log_detection_config(found, scenario, detect.DEFAULT, "test")
+    assert described["rig"] == "test_van_hdl32e"
+    assert described["models"] == dict.fromkeys(("front_left", "front_right", "rear"), "HDL-32E")
+    assert described["sensor_height_m"] == pytest.approx(ROOF_M, abs=1e-3)  # from /tf_static
+    assert config.elevations_deg != standard.elevations_deg
+    assert min(config.elevations_deg) == pytest.approx(-30.67)
+    assert config.ego_body == (-1.0, 4.2, -1.0, 1.0, -0.2, 2.1)
+
+    def object_lists_version(**env: str) -> str:
+        for name in ("R3_RIG",):
+            monkeypatch.delenv(name, raising=False)
+        for name, value in env.items():
+            monkeypatch.setenv(name, value)
+        defs = build_definitions(load_settings())
+        return defs.resolve_assets_def(["logs", "object_lists"]).code_versions_by_key[
+            dg.AssetKey(["logs", "object_lists"])]
+
+    assert object_lists_version(R3_RIG=str(rig_file)) != object_lists_version()
+    monkeypatch.setenv("R3_RIG", str(tmp_path / "missing.toml"))
+    with pytest.raises(ValueError, match="R3_RIG=.*missing.toml.*no such rig file"):
+        load_settings()

@@ -5,7 +5,9 @@ The stages (numba, mcap, shapely, motmetrics) are imported in the asset bodies, 
 definitions does not (docs/ARCHITECTURE.md, Start-up).
 """
 
+import hashlib
 from collections.abc import Iterator, Mapping
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import dagster as dg
@@ -17,7 +19,7 @@ from r3_assets.partitions import categories
 from r3_assets.resources import Dataset, RawLogs
 from r3_assets.stages import Stages
 from r3_assets.versions import code_version, parameters
-from r3_ops.config.perception import DetectionConfig
+from r3_ops.config.perception import PROJECT_RIG_FILE, DetectionConfig
 from r3_ops.core.schemas import EGO_STATES, GROUND_TRUTH
 from storage.parquet import TableStream
 
@@ -110,27 +112,35 @@ def ingest_asset(stages: Stages) -> dg.AssetsDefinition:
 
 
 def log_detection_config(logs: Mapping[str, "LogFile"], scenario: str, base: DetectionConfig,
-                         where: str) -> tuple[DetectionConfig, dict]:
+                         where: str, rig_file: str | Path = PROJECT_RIG_FILE
+                         ) -> tuple[DetectionConfig, dict]:
     """``base`` for the rig of ``scenario``'s raw log in ``logs`` (scenario -> log, as
     :meth:`RawLogs.logs_for` lists a partition's; sensor poses from its ``/tf_static``, models
-    and body from the project's rig file: :func:`r3_ops.perception.rigs.log_rig`), and the rig's
-    figures for the metadata. Raises ``ValueError`` naming ``where`` and the scenario when its
-    raw log is missing."""
+    and body from ``rig_file``, the recording car's: :func:`r3_ops.perception.rigs.log_rig`),
+    and the rig's figures for the metadata. Raises ``ValueError`` naming ``where`` and the
+    scenario when its raw log is missing."""
     from r3_ops.perception import detect, rigs
     from r3_ops.sources import ingest
 
     if scenario not in logs:
         raise ValueError(f"{where}: scenario {scenario!r} has no raw log (the detector takes "
                          f"its rig, the sensor poses, from the log's /tf_static)")
-    rig = rigs.log_rig(ingest.read_extrinsics(logs[scenario].path))
+    rig = rigs.log_rig(ingest.read_extrinsics(logs[scenario].path), rig_file)
     return detect.rig_config(rig, base), {
-        "log": str(logs[scenario].path), "sensor_height_m": round(rig.sensor_height_m, 3),
-        "sensors": {m.name: [round(v, 3) for v in m.position_m] for m in rig.sensors}}
+        "log": str(logs[scenario].path), "rig": rig.name,
+        "sensor_height_m": round(rig.sensor_height_m, 3),
+        "sensors": {m.name: [round(v, 3) for v in m.position_m] for m in rig.sensors},
+        "models": {m.name: m.model.name for m in rig.sensors}}
 
 
-def object_lists_asset(stages: Stages) -> dg.AssetsDefinition:
+def object_lists_asset(stages: Stages, rig_file: str | Path) -> dg.AssetsDefinition:
+    """``logs/object_lists``; its code version covers the detection stage and the content of
+    the recording car's rig file (another car or an edited one reruns detection)."""
+    rig_digest = hashlib.sha256(Path(rig_file).read_bytes()).hexdigest()[:12]
+
     @dg.asset(key=["logs", "object_lists"], partitions_def=categories, group_name="logs",
-              code_version=code_version(stages.detection), kinds={"parquet"}, pool="heavy",
+              code_version=code_version(stages.detection, extra=f"rig:{rig_digest}"),
+              kinds={"parquet"}, pool="heavy",
               ins={"point_clouds": dg.AssetIn(["logs", "point_clouds"]),
                    "ego_states": dg.AssetIn(["logs", "ego_states"])},
               description="Detected vehicles per frame: ground removal, voxel Euclidean "
@@ -149,7 +159,7 @@ def object_lists_asset(stages: Stages) -> dg.AssetsDefinition:
         def chunks() -> Iterator[pa.Table]:
             for scenario in scenarios:
                 config, used_rigs[scenario] = log_detection_config(
-                    logs, scenario, stages.detection, where)
+                    logs, scenario, stages.detection, where, raw.rig_file)
                 for points in _point_chunks(point_clouds, [scenario]):
                     objects = detect.detect(points, config)
                     counts["frames"] += points["frame"].n_unique()
@@ -282,7 +292,9 @@ def logs_perception_quality(detection_quality_rows: pl.LazyFrame,
     })
 
 
-def build_logs_assets(stages: Stages) -> list[dg.AssetsDefinition]:
-    """The logs chain's assets from raw logs to perception quality."""
-    return [ingest_asset(stages), object_lists_asset(stages), detection_quality_asset(stages),
+def build_logs_assets(stages: Stages, rig_file: str | Path) -> list[dg.AssetsDefinition]:
+    """The logs chain's assets from raw logs to perception quality; ``rig_file``: the recording
+    car's rig (sensor models and body; ``RawLogs.rig_file``)."""
+    return [ingest_asset(stages), object_lists_asset(stages, rig_file),
+            detection_quality_asset(stages),
             tracks_asset(stages), tracking_quality_asset(stages), logs_perception_quality]

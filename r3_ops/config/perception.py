@@ -7,8 +7,17 @@ module re-exports its own (``detect.DEFAULT`` is :data:`DEFAULT_DETECTION`)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+
+RIG_DIR = Path(__file__).resolve().parents[1] / "perception" / "rigs"
+"""The rig files shipped with the project (public datasets' sensors and the simulator's rig,
+read by :mod:`r3_ops.perception.rigs`)."""
+
+PROJECT_RIG_FILE = RIG_DIR / "r3_sim_ioniq.toml"
+"""The project's car: which LiDAR model each sensor of a log is and the ego body box; a log's
+``/tf_static`` says where the sensors sit (:func:`r3_ops.perception.rigs.log_rig`)."""
 
 
 @dataclass(frozen=True)

@@ -28,8 +28,10 @@ from typing import Mapping
 
 import numpy as np
 
-RIG_DIR = Path(__file__).with_name("rigs")
-"""The rig files shipped with the project (public datasets' sensors and the simulator's rig)."""
+from r3_ops.config.perception import PROJECT_RIG_FILE, RIG_DIR
+
+__all__ = ["RIG_DIR", "PROJECT_RIG_FILE", "SensorModel", "sensor_model", "MountedSensor", "Rig",
+           "load_rig", "shipped_rigs", "rig_for_source", "log_rig", "rig_from_extrinsics"]
 
 
 @dataclass(frozen=True)
@@ -189,11 +191,6 @@ def rig_for_source(folder: str | Path) -> Rig:
         if any(fnmatch.fnmatch(name, pattern) for pattern in rig.sources):
             return rig
     raise ValueError(f"{folder}: no rig in {RIG_DIR} describes source {name!r} (give one with --rig)")
-
-
-PROJECT_RIG_FILE = RIG_DIR / "r3_sim_ioniq.toml"
-"""The project's car: which LiDAR model each sensor of a log is and the ego body box; a log's
-``/tf_static`` says where the sensors sit (:func:`log_rig`)."""
 
 
 def log_rig(extrinsics: Mapping[str, np.ndarray], models: str | Path = PROJECT_RIG_FILE) -> Rig:
