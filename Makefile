@@ -30,7 +30,8 @@ bench: install  ## benchmarks, written to bench/results.md
 	$(BIN)/python bench/run.py
 
 RESULTS := metric_table_blocked.md metric_table_paper.md roc_blocked.png roc_paper.png nuisance_leakage.md \
-           metric_intervals_blocked.md metric_intervals_paper.md metric_intervals.csv
+           metric_intervals_blocked.md metric_intervals_paper.md metric_intervals.csv \
+           training_curves_blocked.png
 
 results: install  ## the release's metric tables (full training) into docs/results: what is stale or missing, then a copy
 	$(BIN)/r3 materialize --select 'release/*' --stale

@@ -135,7 +135,7 @@ def _report(n: int, source: str, points: float, non_ground: float, objects: int,
         *rows,
         "",
         f"- Ours: **{fps:.1f} frames/s** (target >= 30: {'met' if fps >= 30 else 'NOT met'}).",
-        f"- Strongest reference: {names[strongest]} (clustering {ref['DBSCAN'] / ref[strongest]:.1f}x "
+        f"- Strongest reference: {names[strongest]} (clustering {max(ref['DBSCAN'], ref['cKDTree']) / ref[strongest]:.1f}x "
         f"faster than the other) + minimum_rotated_rectangle: {n / reference:.1f} frames/s; ours is "
         f"**{ratio:.1f}x** faster (target >= 5x: {'met' if ratio >= 5 else 'NOT met'}); our "
         f"clustering step alone is {ref[strongest] / timings['cluster']:.1f}x faster than its "

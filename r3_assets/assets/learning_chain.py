@@ -74,7 +74,8 @@ def build_learning_assets(source: str, stages: Stages) -> list:
               ins={"features": dg.AssetIn([source, "features"])},
               description="MDN and VAE (1 and 5 frames), a five-MDN ensemble and classical "
                           "detectors, trained on expert training frames, per protocol.")
-    def models_asset(context: dg.AssetExecutionContext, features: pl.LazyFrame) -> dg.Output:
+    def models_asset(context: dg.AssetExecutionContext, features: pl.LazyFrame,
+                     dataset: Dataset) -> dg.Output:
         from r3_ops.learning import models, plots
 
         table = features.collect()
@@ -82,11 +83,12 @@ def build_learning_assets(source: str, stages: Stages) -> list:
         seconds = pl.DataFrame([{"protocol": p, "model": name, "seconds": round(t, 2)}
                                 for p, s in sets.items()
                                 for name, t in s.training_seconds.items()])
+        curves = plots.training_curves_png(sets["blocked"])
+        dataset.write_result(source, "training_curves_blocked.png", curves)
         return dg.Output(models.pack_model_sets(sets), metadata={
             "training_seconds": dg.MetadataValue.md(markdown_table(seconds, max_rows=100)),
             "total_training_seconds": dg.MetadataValue.float(float(seconds["seconds"].sum())),
-            "training_curves": image(plots.training_curves_png(sets["blocked"]),
-                                     "training curves (blocked protocol)"),
+            "training_curves": image(curves, "training curves (blocked protocol)"),
             "parameters": dg.MetadataValue.json(parameters(training)),
         })
 
