@@ -33,6 +33,7 @@ from r3_ops.core.schemas import TABLE_SCHEMAS
 from storage.layout import DataRoot
 from storage.parquet import (GRACE_S, committed_partition, partition_files, scan_partitions,
                              sweep_partition)
+from tests.support.net import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 CLUSTER_SH = REPO / "deploy" / "cluster" / "cluster.sh"
@@ -52,12 +53,6 @@ pytestmark = [pytest.mark.timeout(2400), pytest.mark.skipif(
         shutil.which("redis-server") is None
         or not list(Path("/usr/lib/postgresql").glob("*/bin/initdb"))),
     reason="needs the Debian packages postgresql and redis-server")]
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def _wait_for_port(port: int, timeout_s: float) -> None:
@@ -91,7 +86,7 @@ def s3_endpoint():
     (for this process and, through cluster.sh's environment, the workers)."""
     import pyarrow.fs as pafs
 
-    port = _free_port()
+    port = free_port()
     server = subprocess.Popen([str(Path(sys.executable).with_name("moto_server")), "-H",
                                "127.0.0.1", "-p", str(port)],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -121,7 +116,7 @@ def cluster(s3_endpoint):
     state = Path(tempfile.mkdtemp(prefix="r3-cluster-"))
     os.chmod(state, 0o755)
     env = {**os.environ, **s3_endpoint["env"], "R3_CLUSTER_DIR": str(state),
-           "R3_PG_PORT": str(_free_port()), "R3_REDIS_PORT": str(_free_port()),
+           "R3_PG_PORT": str(free_port()), "R3_REDIS_PORT": str(free_port()),
            "R3_WORKERS": "2", "PYTHON": sys.executable}
     up = subprocess.run([str(CLUSTER_SH), "up"], env=env, capture_output=True, text=True,
                         timeout=300)
@@ -363,7 +358,7 @@ def _cli_env(tmp_path: Path, broker: str) -> dict[str, str]:
 
 
 def test_cluster_mode_without_a_broker_is_a_clear_error(tmp_path):
-    broker = f"redis://127.0.0.1:{_free_port()}/0"  # nothing listens there
+    broker = f"redis://127.0.0.1:{free_port()}/0"  # nothing listens there
     done = _r3(["materialize", "--select", "raw_logs"], _cli_env(tmp_path, broker))
     assert done.returncode == 1
     assert broker in done.stderr and "unreachable" in done.stderr, done.stderr
@@ -371,7 +366,7 @@ def test_cluster_mode_without_a_broker_is_a_clear_error(tmp_path):
 
 
 def test_cluster_mode_without_workers_is_a_clear_error(tmp_path):
-    port = _free_port()
+    port = free_port()
     redis = subprocess.Popen(["redis-server", "--bind", "127.0.0.1", "--port", str(port),
                               "--save", "", "--appendonly", "no"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -20,6 +20,7 @@ from r3_ops.core.categories import PARTITION_KEYS
 from r3_ops.sources.catalogue import discover_logs
 from storage.layout import DataRoot
 from storage.parquet import committed_partition, scan_partitions, scan_table
+from tests.support.net import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 TINY_SELECTION = "*logs/metric_table,*logs/perception_quality,*logs/nuisance_leakage"
@@ -279,14 +280,6 @@ CHAIN_EDGES = [
 ]
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 def test_ui_draws_both_chains_and_partitions(tiny_pipeline, release_archive):
     """The Dagster webserver on loopback, against the tiny instance: GraphQL has every edge of
     both chains; headless Chromium shows the lineage and a partitioned asset's partitions."""
@@ -295,7 +288,7 @@ def test_ui_draws_both_chains_and_partitions(tiny_pipeline, release_archive):
 
     from playwright.sync_api import sync_playwright
 
-    port = _free_port()
+    port = free_port()
     home = tiny_pipeline["instance"].root_directory
     env = {**os.environ, "DAGSTER_HOME": home, "R3_DATA": str(tiny_pipeline["root"]),
            "R3_PRESET": "tiny", "R3_TRAINING": "quick", "R3_RELEASE": str(release_archive)}

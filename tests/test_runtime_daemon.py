@@ -28,6 +28,7 @@ import dagster as dg
 
 from r3_assets.runtime.runs import Worker, run_worker
 from r3_ops.core.categories import PARTITION_KEYS
+from tests.support.net import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 KEY = PARTITION_KEYS[0]
@@ -38,12 +39,6 @@ mutation($params: ExecutionParams!) { launchRun(executionParams: $params) {
   __typename ... on LaunchRunSuccess { run { runId } } ... on PythonError { message }
   ... on InvalidSubsetError { message } ... on RunConfigValidationInvalid { errors { message } }
 } }"""
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def _graphql(base: str, query: str, variables: dict | None = None) -> dict:
@@ -79,7 +74,7 @@ def _launch(base: str) -> str:
 def _dagster_dev(home: Path, env: dict[str, str]):
     """``dagster dev`` (webserver and daemon) on a free loopback port; yields (base URL,
     process). Ends it with SIGTERM unless the caller killed it."""
-    port = _free_port()
+    port = free_port()
     base = f"http://127.0.0.1:{port}"
     server = subprocess.Popen([str(Path(sys.executable).with_name("dagster")), "dev", "-h",
                                "127.0.0.1", "-p", str(port), "-w", "workspace.yaml"], cwd=REPO,

@@ -23,7 +23,7 @@ from dagster._core.launcher import DefaultRunLauncher, LaunchRunContext
 from dagster._core.launcher.base import CheckRunHealthResult, WorkerStatus
 from dagster._core.storage.dagster_run import DagsterRun
 
-from r3_assets.runtime.runs import HOST_TAG, run_worker
+from r3_assets.runtime.runs import HOST_TAG, worker_gone
 
 
 class LocalRunLauncher(DefaultRunLauncher):
@@ -41,10 +41,8 @@ class LocalRunLauncher(DefaultRunLauncher):
         """FAILED when the run's worker ran on this host and is gone; RUNNING otherwise (also
         when it cannot be told: not recorded yet, or another host's; run monitoring fails a run
         on any other answer)."""
-        worker = run_worker(self._instance, run)
-        if worker is None or worker.host != socket.gethostname():
-            return CheckRunHealthResult(WorkerStatus.RUNNING, "worker not known on this host")
-        if worker.alive():
-            return CheckRunHealthResult(WorkerStatus.RUNNING, f"pid {worker.pid} runs")
-        return CheckRunHealthResult(WorkerStatus.FAILED, f"the run worker (pid {worker.pid} on "
-                                                         f"{worker.host}) is gone")
+        gone = worker_gone(self._instance, run)
+        if gone is None:
+            return CheckRunHealthResult(WorkerStatus.RUNNING)
+        return CheckRunHealthResult(WorkerStatus.FAILED, f"the run worker (pid {gone.pid} on "
+                                                         f"{gone.host}) is gone")
