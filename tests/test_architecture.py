@@ -98,3 +98,19 @@ def test_import_map_of_the_architecture_doc_is_current():
     text = import_map.ARCHITECTURE.read_text()
     assert import_map.current_block(text) == import_map.block(), \
         "run `python docs/import_map.py --write`"
+
+
+def test_tests_import_their_helpers_as_support_not_tests_support():
+    """`make test` runs `.venv/bin/pytest`, which puts tests/ on sys.path, not the repository root.
+
+    `from tests.support ...` then fails at collection on a clean clone (it only works under
+    `python -m pytest`, which adds the working directory).
+    """
+    wrong = []
+    for path in sorted((REPO / "tests").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = [node.module or ""] if isinstance(node, ast.ImportFrom) else \
+                [alias.name for alias in node.names] if isinstance(node, ast.Import) else []
+            wrong += [f"{path.relative_to(REPO)}:{node.lineno} {name}"
+                      for name in names if name == "tests" or name.startswith("tests.")]
+    assert wrong == []

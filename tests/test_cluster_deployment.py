@@ -33,7 +33,7 @@ from r3_ops.core.schemas import TABLE_SCHEMAS
 from storage.layout import DataRoot
 from storage.parquet import (GRACE_S, committed_partition, partition_files, scan_partitions,
                              sweep_partition)
-from tests.support.net import free_port
+from support.net import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 CLUSTER_SH = REPO / "deploy" / "cluster" / "cluster.sh"

@@ -20,7 +20,7 @@ from r3_ops.core.categories import PARTITION_KEYS
 from r3_ops.sources.catalogue import discover_logs
 from storage.layout import DataRoot
 from storage.parquet import committed_partition, scan_partitions, scan_table
-from tests.support.net import free_port
+from support.net import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 TINY_SELECTION = "*logs/metric_table,*logs/perception_quality,*logs/nuisance_leakage"

@@ -28,7 +28,7 @@ import dagster as dg
 
 from r3_assets.runtime.runs import Worker, run_worker
 from r3_ops.core.categories import PARTITION_KEYS
-from tests.support.net import free_port
+from support.net import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 KEY = PARTITION_KEYS[0]

@@ -19,7 +19,7 @@ import pytest
 from storage import parquet
 from storage.layout import DataRoot, UnsafePathError
 from storage.log_folder import partition_folder, replace_partition_logs, sweep_staging
-from tests.support.tables import KEY, SCHEMA, small_table
+from support.tables import KEY, SCHEMA, small_table
 
 REPO = Path(__file__).resolve().parents[1]
 OTHER = "fmtc/straight/near_collision"
@@ -129,7 +129,7 @@ from pathlib import Path
 import pyarrow as pa
 from storage import parquet
 from storage.layout import DataRoot
-from tests.support.tables import KEY, SCHEMA, small_table
+from support.tables import KEY, SCHEMA, small_table
 
 root, sentinel, stage = DataRoot(sys.argv[1]), Path(sys.argv[2]), sys.argv[3]
 
