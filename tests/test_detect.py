@@ -18,7 +18,7 @@ from support.road import VEHICLES, road_frame, road_height
 
 from r3_ops.perception.detect import DEFAULT, OBJECT_COLUMNS, detect, detect_frame
 from r3_ops.perception.detection_quality import (QualityConfig, bev_iou, bev_png, box_polygons, detection_counts,
-                                      returns_in_boxes, summarize_quality)
+                                      quality_by, returns_in_boxes, summarize_quality)
 from r3_ops.core.schemas import GROUND_TRUTH, OBJECT_LISTS, POINT_CLOUDS
 
 CLASSES = ["car", "car", "car", "car", "truck", "car"]
@@ -98,7 +98,7 @@ def test_quality_counts_on_the_simulated_frame(frame):
     objects = pl.from_arrow(detect(points, DEFAULT))
     gt = _ground_truth()
     counts = detection_counts(objects, gt, points, QualityConfig())
-    summary = summarize_quality(counts).filter(pl.col("range_bin") == "all")
+    summary = quality_by(counts, ["matching", "range_bin"]).filter(pl.col("range_bin") == "all")
     counted = int((returns_in_boxes(gt, points) >= 20).sum())
     for row in summary.iter_rows(named=True):
         # every counted vehicle, the truck behind a car (a partial view) perhaps excepted

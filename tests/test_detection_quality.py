@@ -80,3 +80,62 @@ def test_iou_matches_shapely_on_random_boxes():
     expected = [[p.intersection(q).area / p.union(q).area for q in b] for p in a]
     np.testing.assert_allclose(bev_iou(a, b), expected, atol=1e-12)
     assert all(isinstance(p, shapely.Polygon) for p in a)
+
+
+def _truth_rows(rows: list[tuple]) -> pl.DataFrame:
+    """GROUND_TRUTH rows of one frame from (class, parked, x, y, l, w, h)."""
+    from r3_ops.core.schemas import GROUND_TRUTH
+
+    n = len(rows)
+    cls, parked, x, y, l, w, h = (list(c) for c in zip(*rows))
+    return pl.DataFrame({"scenario": ["s"] * n, "frame": [1] * n, "id": list(range(n)), "vehicle_class": cls,
+                         "parked": parked, "x": x, "y": y, "z": [hh / 2 for hh in h], "theta": [0.0] * n,
+                         "v": [0.0] * n, "ax": [0.0] * n, "omega": [0.0] * n, "l": l, "w": w, "h": h},
+                        schema=pl.Schema(GROUND_TRUTH))
+
+
+def _cloud_inside(truth: pl.DataFrame, per_box: int = 40) -> pl.DataFrame:
+    """``per_box`` points at the middle height of every truth box."""
+    from r3_ops.core.schemas import POINT_CLOUDS
+
+    rng = np.random.default_rng(0)
+    xs, ys, zs = [], [], []
+    for row in truth.iter_rows(named=True):
+        xs += list(row["x"] + rng.uniform(-0.3, 0.3, per_box) * row["l"])
+        ys += list(row["y"] + rng.uniform(-0.3, 0.3, per_box) * row["w"])
+        zs += [row["z"]] * per_box
+    n = len(xs)
+    return pl.DataFrame({"scenario": ["s"] * n, "frame": np.ones(n, np.int32), "sensor": np.zeros(n, np.uint8),
+                         "x": np.float32(xs), "y": np.float32(ys), "z": np.float32(zs),
+                         "intensity": np.zeros(n, np.float32), "ring": np.zeros(n, np.uint16)},
+                        schema=pl.Schema(POINT_CLOUDS))
+
+
+def test_counts_per_object_class_find_vehicles_by_class_and_name_what_false_positives_sit_on():
+    from r3_ops.core.schemas import OBJECT_LISTS
+    from r3_ops.perception.detection_quality import class_table, detection_counts, quality_by
+
+    truth = _truth_rows([("car", False, 10.0, 0.0, 4.6, 1.8, 1.45), ("bus", False, 20.0, 4.0, 12.1, 2.55, 3.1),
+                         ("van", True, 8.0, -5.0, 5.2, 2.0, 2.0), ("bollard", True, 6.0, 7.0, 0.2, 0.2, 0.95),
+                         ("pedestrian", False, 25.0, -6.0, 0.5, 0.5, 1.7)])
+    # found: the car and the bus; missed: the van; reported as vehicles: the bollard, the pedestrian,
+    # and one detection on bare ground
+    detections = [(10.1, 0.0, 4.5, 1.8), (20.0, 4.1, 12.0, 2.5), (6.0, 7.0, 4.0, 1.7), (25.0, -6.0, 4.0, 1.7),
+                  (40.0, 20.0, 4.0, 1.7)]
+    n = len(detections)
+    objects = pl.DataFrame({"scenario": ["s"] * n, "frame": [1] * n, "cx": [d[0] for d in detections],
+                            "cy": [d[1] for d in detections], "yaw": [0.0] * n,
+                            "length": [d[2] for d in detections], "width": [d[3] for d in detections]})
+    objects = pl.DataFrame({name: objects[name] if name in objects.columns else [None] * n
+                            for name in OBJECT_LISTS.names}).cast(
+        {name: pl.from_arrow(OBJECT_LISTS.empty_table()).schema[name] for name in OBJECT_LISTS.names})
+    counts = detection_counts(objects, truth, _cloud_inside(truth), QualityConfig())
+    table = {row["object_class"]: row for row in class_table(counts).iter_rows(named=True)}
+    assert (table["car"]["found"], table["bus"]["found"], table["van"]["found"]) == (1, 1, 0)
+    assert (table["car"]["recall"], table["van"]["recall"]) == (1.0, 0.0)
+    assert table["bollard"]["evaluated"] == 0 and table["bollard"]["reported_as_vehicle"] == 1
+    assert table["pedestrian"]["reported_as_vehicle"] == 1
+    assert table["unlabelled"]["reported_as_vehicle"] == 1
+    assert sum(row["reported_as_vehicle"] for row in table.values()) == 3
+    total = quality_by(counts, ["matching"]).filter(pl.col("matching") == "iou").row(0, named=True)
+    assert (total["tp"], total["fp"], total["fn"]) == (2, 3, 1)  # non-vehicles are never matched

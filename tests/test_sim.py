@@ -15,7 +15,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from r3_ops.core.categories import ABNORMAL_KEYS, EXPERT_KEYS, PARTITION_KEYS, partition_key
+from r3_ops.core.categories import ABNORMAL_KEYS, EXPERT_KEYS, PARTITION_KEYS, VEHICLE_CLASSES, partition_key
 from r3_ops.sim.lidar import DEFAULT_RIG
 from r3_ops.sim.presets import FMTC_HIGHWAY_FRAMES, PAPER_COUNTS, preset_scenarios
 from r3_ops.sim.simulate import SIMULATOR, run_dynamics, simulate, simulate_dynamics
@@ -166,6 +166,20 @@ def _segment_hits_box(p0, p1, box) -> bool:
     return True
 
 
+def _blocking_boxes(network) -> np.ndarray:
+    """The static boxes that block sight lines, less the parked vehicles' own parts (the parked
+    vehicles block as ground-truth boxes, like the traffic)."""
+    boxes, parked = network.boxes, network.parked
+    if not len(parked):
+        return boxes
+    dx = boxes[:, None, 0] - parked[None, :, 0]
+    dy = boxes[:, None, 1] - parked[None, :, 1]
+    c, s = np.cos(parked[None, :, 6]), np.sin(parked[None, :, 6])
+    inside = (np.abs(c * dx + s * dy) <= parked[None, :, 3] / 2 + 0.01) \
+        & (np.abs(-s * dx + c * dy) <= parked[None, :, 4] / 2 + 0.01)
+    return boxes[~inside.any(axis=1)]
+
+
 def test_ground_truth_vehicles_in_line_of_sight_have_lidar_returns(tiny):
     """Of the GT vehicles within 30 m whose centre is visible from a sensor (no other vehicle,
     parked car or static box on the sight line), >= 90 % have >= 10 returns in their box."""
@@ -177,7 +191,7 @@ def test_ground_truth_vehicles_in_line_of_sight_have_lidar_returns(tiny):
         spec = specs[_summary(p)["data_name"]]
         world, dyn_frames = run_dynamics(spec, SEED)  # the same motion as the log: for the ego poses
         poses = [fs.ego_pose for fs in dyn_frames]
-        static = world.network.boxes
+        static = _blocking_boxes(world.network)
         frames: dict[int, dict] = defaultdict(dict)
         stamps = []
         for topic, t, msg in _read(p, (*LIDAR, "/ground_truth/objects")):
@@ -203,6 +217,7 @@ def test_ground_truth_vehicles_in_line_of_sight_have_lidar_returns(tiny):
             c0, s0 = math.cos(yaw), math.sin(yaw)
             walls = [(x * c0 + y * s0, -x * s0 + y * c0, b[3], b[4], b[6] - yaw)
                      for (x, y), b in zip(local, static[near])]
+            gt = [o for o in gt if o.vehicle_class in VEHICLE_CLASSES]
             boxes = [(o.x, o.y, o.l, o.w, o.theta) for o in gt]
             sensors = [m[:2, 3] for m in mounts.values()]
             for i, o in enumerate(gt):

@@ -228,3 +228,10 @@ def test_simulated_partition_scores_every_scenario_empty_roads_included(tmp_path
     else:  # vehicles (perhaps none within 30 m): every evaluated truth object matched or missed
         assert detected["num_matches"] + detected["num_misses"] == detected["num_objects"]
     # (the hand-built empty road above covers that case whatever the simulator draws)
+
+
+def test_tracking_quality_evaluates_every_vehicle_class_and_no_other():
+    from r3_ops.config.tracking import QualityConfig as TrackingQuality
+    from r3_ops.core.categories import VEHICLE_CLASSES
+
+    assert TrackingQuality().vehicle_classes == VEHICLE_CLASSES

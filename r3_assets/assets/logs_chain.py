@@ -187,7 +187,8 @@ def detection_quality_asset(stages: Stages) -> dg.AssetsDefinition:
                    "point_clouds": dg.AssetIn(["logs", "point_clouds"]),
                    "ego_states": dg.AssetIn(["logs", "ego_states"])},
               description="Detections against ground truth: precision, recall, heading and size "
-                          "error per range bin (IoU >= 0.5 and centre distance <= 1 m matchings).")
+                          "error per range bin (IoU >= 0.5 and centre distance <= 1 m matchings); "
+                          "per object class, vehicles found and non-vehicles reported as vehicles.")
     def logs_detection_quality(context: dg.AssetExecutionContext, object_lists: pl.LazyFrame,
                                ground_truth: pl.LazyFrame, point_clouds: pl.LazyFrame,
                                ego_states: pl.LazyFrame) -> dg.Output:
@@ -199,6 +200,8 @@ def detection_quality_asset(stages: Stages) -> dg.AssetsDefinition:
             objects, truth, _point_chunks(point_clouds, scenarios), stages.detection_quality)
         summary = detection_quality.quality_by(counts, ["matching", "range_bin"])
         meta = {"quality": dg.MetadataValue.md(markdown_table(summary, max_rows=50)),
+                "quality_by_class": dg.MetadataValue.md(markdown_table(
+                    detection_quality.class_table(counts), max_rows=50)),
                 "parameters": dg.MetadataValue.json(parameters(stages.detection_quality))}
         first = next(_point_chunks(point_clouds, scenarios[:1]), None)
         if first is not None:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 class SimulatorConfig:
     """Rates, sensor timing and noise of the simulated logs."""
 
-    version: str = "3"
+    version: str = "4"
     frame_rate_hz: float = 10.0
     """Frame (front-left sweep) rate, Hz; ground truth uses it too."""
     ins_rate_hz: float = 50.0
@@ -136,8 +136,14 @@ class TrafficConfig:
     """Vehicles farther than this from the ego reappear elsewhere, m."""
     spawn_distance_m: tuple[float, float] = (130.0, 210.0)
     """Distance band from the ego where recycled vehicles reappear (out of LiDAR range), m."""
-    class_mix: tuple[float, float, float] = (0.62, 0.26, 0.12)
-    """Probabilities of car, suv, truck."""
+    class_mix: tuple[float, ...] = (0.47, 0.30, 0.05, 0.06, 0.02, 0.005, 0.06, 0.035)
+    """Probabilities of the classes of :data:`r3_ops.sim.vehicles.VEHICLE_CLASSES` (car, suv, van,
+    pickup, bus, articulated_bus, truck, semi_trailer) for new vehicles. An assumption shaped on
+    Korea's registered fleet (passenger cars about 81 %, vans and buses about 3 %, trucks about 14 %):
+    passenger cars split into cars and SUVs about 60/40 as in recent sales, heavy vehicles 12 % of
+    the traffic as the simulator had before it knew buses and combinations."""
+    urban_class_mix: tuple[float, ...] = (0.50, 0.32, 0.06, 0.07, 0.05, 0.0, 0.0, 0.0)
+    """The same on the urban grid: city buses, no trucks or articulated vehicles on its 16 m corners."""
     curve_accel_mps2: float = 2.5
     """Traffic slows for curves so that v^2 * curvature stays below this, m/s^2."""
     corridor_margin_m: float = 0.3

@@ -101,8 +101,10 @@ class QualityConfig:
     """m, largest centre distance at which a track can match a truth box (CLEAR-MOT threshold)."""
     include_parked: bool = False
     """evaluate parked cars too (otherwise they are distractors)."""
-    vehicle_classes: tuple[str, ...] = ("car", "suv", "truck")
-    """truth classes evaluated; other classes are distractors."""
+    vehicle_classes: tuple[str, ...] = ("car", "suv", "van", "pickup", "bus", "articulated_bus", "truck",
+                                        "semi_trailer")
+    """truth classes evaluated (:data:`r3_ops.core.categories.VEHICLE_CLASSES`); other classes
+    (pedestrians, street furniture) are distractors."""
 
 
 @dataclass(frozen=True)

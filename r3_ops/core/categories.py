@@ -20,6 +20,16 @@ import re
 from collections.abc import Mapping
 from typing import Any
 
+VEHICLE_CLASSES: tuple[str, ...] = ("car", "suv", "van", "pickup", "bus", "articulated_bus", "truck",
+                                    "semi_trailer")
+"""Ground-truth classes of vehicles (what the detector must report), in the simulator's integer
+class-code order."""
+
+NON_VEHICLE_CLASSES: tuple[str, ...] = ("pedestrian", "cyclist", "bollard", "bike_rack", "barrier", "sign",
+                                        "wall", "pole", "tree")
+"""Ground-truth classes of labelled objects that are not vehicles (the detector must not report
+them; false positives on them are counted by class)."""
+
 LOCATIONS: tuple[str, ...] = ("fmtc", "highway", "urban")
 """Location flags in priority order (release spelling ``FMTC`` maps to ``fmtc``)."""
 

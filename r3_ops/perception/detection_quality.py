@@ -1,7 +1,10 @@
 """Detection quality against simulator ground truth (issue 4, asset ``logs/detection_quality``).
 
-**Which ground truth counts.** Every ``GROUND_TRUTH`` row is a vehicle (car, SUV, truck).
-Parked cars count as vehicles (``count_parked``, default True): a single-frame detector sees a
+**Which ground truth counts.** ``GROUND_TRUTH`` rows of a vehicle class
+(:data:`~r3_ops.core.categories.VEHICLE_CLASSES`) are what the detector must find; rows of the
+other classes (pedestrians, cyclists, street furniture, walls, poles, trees:
+:data:`~r3_ops.core.categories.NON_VEHICLE_CLASSES`) are never matched, they only name what a
+false positive sits on. Parked cars count as vehicles (``count_parked``, default True): a single-frame detector sees a
 parked car exactly as a stopped one, and the tracker, not the detector, tells them apart; leaving
 them out would score every correct parked-car detection as a false positive. A vehicle is
 *evaluated* when at least ``min_returns`` points of the frame's cloud lie inside its box (grown by
@@ -15,6 +18,11 @@ centre distance at most ``centre_threshold_m``. True positives and false negativ
 range bin of the ground-truth centre, false positives in that of the detection's centre
 (detections outside every bin are dropped). Errors of true positives: heading modulo 180 degrees
 (a box's heading is 180-degree ambiguous), absolute length and width differences, centre distance.
+
+**Per class** (column ``object_class``): true positives and misses count under the vehicle's
+class; a false positive under the class of the ground-truth box its centre lies in (grown by
+``box_margin_m``; vehicles first), else ``unlabelled`` (ground, buildings, unlabelled clutter).
+Summing over ``object_class`` gives the totals.
 
 :func:`detection_counts` returns raw counts and error sums, so that the counts of several
 partitions can be added before :func:`summarize_quality` turns them into rates and means.
@@ -32,6 +40,7 @@ import shapely
 from numba import njit
 from scipy.optimize import linear_sum_assignment
 
+from r3_ops.core.categories import NON_VEHICLE_CLASSES, VEHICLE_CLASSES
 from r3_ops.core.tables import sum_by
 from r3_ops.config.perception import QualityConfig
 
@@ -40,6 +49,9 @@ COUNT_COLUMNS: tuple[str, ...] = ("tp", "fp", "fn", "heading_error_sum_rad", "le
 """Additive columns of :func:`detection_counts`."""
 
 MATCHINGS: tuple[str, ...] = ("iou", "centre")
+
+OBJECT_CLASSES: tuple[str, ...] = (*VEHICLE_CLASSES, *NON_VEHICLE_CLASSES, "unlabelled")
+"""Values of the ``object_class`` column of :func:`detection_counts`."""
 
 DETECTION_BOX: tuple[str, ...] = ("cx", "cy", "yaw", "length", "width")
 """OBJECT_LISTS columns of a box, in the order :func:`count_frame` takes them."""
@@ -142,18 +154,23 @@ def _match(score: np.ndarray, ok: np.ndarray, maximise: bool) -> tuple[np.ndarra
 
 
 def count_frame(tables: dict[str, np.ndarray], det: Sequence[np.ndarray], gt: Sequence[np.ndarray],
-                evaluated: np.ndarray, edges: np.ndarray, config: QualityConfig
+                evaluated: np.ndarray, edges: np.ndarray, config: QualityConfig,
+                gt_class: np.ndarray | None = None, det_class: np.ndarray | None = None
                 ) -> dict[str, np.ndarray]:
     """Add one frame's counts and error sums to ``tables`` (matching -> (bins, COUNT_COLUMNS)).
 
     ``det`` and ``gt`` are the boxes as ``(x, y, yaw, length, width)`` arrays (m, rad) in the
     sensor frame; ``evaluated`` marks the ground-truth boxes that count (see the module
-    docstring). Returns, per matching, the indices of the unmatched detections inside a range
-    bin: the false positives just counted.
+    docstring). With ``gt_class`` and ``det_class`` (per box, a row index: the class a truth box's
+    true positive or miss, and a detection's false positive, counts under) the tables are
+    (classes, bins, COUNT_COLUMNS). Returns, per matching, the indices of the unmatched detections
+    inside a range bin: the false positives just counted.
     """
     dx, dy, dyaw, dlength, dwidth = (np.asarray(a, dtype=np.float64) for a in det)
     gx, gy, gyaw, glength, gwidth = (np.asarray(a, dtype=np.float64) for a in gt)
     d_bin, g_bin = range_bin(np.hypot(dx, dy), edges), range_bin(np.hypot(gx, gy), edges)
+    g_row = np.zeros(gx.size, np.int64) if gt_class is None else np.asarray(gt_class, np.int64)
+    d_row = np.zeros(dx.size, np.int64) if det_class is None else np.asarray(det_class, np.int64)
     if dx.size and gx.size:
         iou = bev_iou(box_polygons(dx, dy, dyaw, dlength, dwidth),
                       box_polygons(gx, gy, gyaw, glength, gwidth))
@@ -166,26 +183,46 @@ def count_frame(tables: dict[str, np.ndarray], det: Sequence[np.ndarray], gt: Se
             rows, cols = _match(iou, iou >= config.iou_threshold, maximise=True)
         else:
             rows, cols = _match(dist, dist <= config.centre_threshold_m, maximise=False)
-        table = tables[matching]
+        table = tables[matching] if gt_class is not None else tables[matching][None]
         det_matched = np.zeros(dx.size, bool)
         det_matched[rows] = True
         gt_matched = np.zeros(gx.size, bool)
         gt_matched[cols] = True
         tp = evaluated[cols]
         for r, c in zip(rows[tp], cols[tp]):
-            b = g_bin[c]
-            table[b, 0] += 1
-            table[b, 3] += abs((dyaw[r] - gyaw[c] + np.pi / 2) % np.pi - np.pi / 2)
-            table[b, 4] += abs(dlength[r] - glength[c])
-            table[b, 5] += abs(dwidth[r] - gwidth[c])
-            table[b, 6] += dist[r, c]
+            cell = table[g_row[c], g_bin[c]]
+            cell[0] += 1
+            cell[3] += abs((dyaw[r] - gyaw[c] + np.pi / 2) % np.pi - np.pi / 2)
+            cell[4] += abs(dlength[r] - glength[c])
+            cell[5] += abs(dwidth[r] - gwidth[c])
+            cell[6] += dist[r, c]
         unmatched = np.flatnonzero(~det_matched & (d_bin >= 0))
         for r in unmatched:
-            table[d_bin[r], 1] += 1
+            table[d_row[r], d_bin[r], 1] += 1
         for c in np.flatnonzero(~gt_matched & evaluated):
-            table[g_bin[c], 2] += 1
+            table[g_row[c], g_bin[c], 2] += 1
         false_positives[matching] = unmatched
     return false_positives
+
+
+def _sits_on(det: Sequence[np.ndarray], truth: pl.DataFrame | None, margin_m: float) -> np.ndarray:
+    """Per detection, the :data:`OBJECT_CLASSES` row of the truth box (grown by ``margin_m``) its
+    centre lies in, vehicles before non-vehicles, else ``unlabelled``."""
+    dx, dy = (np.asarray(a, dtype=np.float64) for a in det[:2])
+    out = np.full(dx.size, OBJECT_CLASSES.index("unlabelled"), np.int64)
+    if truth is None or not truth.height or not dx.size:
+        return out
+    order = truth.with_columns(vehicle=pl.col("vehicle_class").is_in(list(VEHICLE_CLASSES))) \
+        .sort("vehicle", descending=True, maintain_order=True)
+    gx, gy, gyaw, gl, gw = (order[c].to_numpy().astype(np.float64) for c in TRUTH_BOX)
+    ex, ey = dx[:, None] - gx[None, :], dy[:, None] - gy[None, :]
+    c, s = np.cos(gyaw)[None, :], np.sin(gyaw)[None, :]
+    inside = (np.abs(c * ex + s * ey) <= gl / 2 + margin_m) & (np.abs(-s * ex + c * ey) <= gw / 2 + margin_m)
+    rows = np.array([OBJECT_CLASSES.index(k) if k in OBJECT_CLASSES else OBJECT_CLASSES.index("unlabelled")
+                     for k in order["vehicle_class"].to_list()], np.int64)
+    hit = inside.any(axis=1)
+    out[hit] = rows[np.argmax(inside[hit], axis=1)]
+    return out
 
 
 def detection_counts(object_lists, ground_truth, point_clouds,
@@ -193,42 +230,67 @@ def detection_counts(object_lists, ground_truth, point_clouds,
     """Raw TP/FP/FN counts and error sums per matching (``iou``, ``centre``) and range bin.
 
     ``object_lists``: OBJECT_LISTS rows; ``ground_truth``: GROUND_TRUTH rows; ``point_clouds``:
-    the frames' points (POINT_CLOUDS, for the returns-per-box filter). One row per matching and
-    bin (bins named like ``0-15``), columns :data:`COUNT_COLUMNS`.
+    the frames' points (POINT_CLOUDS, for the returns-per-box filter). One row per matching,
+    bin (bins named like ``0-15``) and :data:`OBJECT_CLASSES` entry, columns :data:`COUNT_COLUMNS`.
     """
     det = _frame(object_lists)
-    gt = _frame(ground_truth)
+    everything = _frame(ground_truth)
+    is_vehicle = pl.col("vehicle_class").is_in(list(VEHICLE_CLASSES))
+    gt = everything.filter(is_vehicle) if everything.height else everything
+    others = everything.filter(~is_vehicle) if everything.height else everything
     edges = np.asarray(config.range_bins_m, dtype=np.float64)
     n_bins = edges.size - 1
-    sums = {m: np.zeros((n_bins, len(COUNT_COLUMNS))) for m in MATCHINGS}
+    sums = {m: np.zeros((len(OBJECT_CLASSES), n_bins, len(COUNT_COLUMNS))) for m in MATCHINGS}
     returns = returns_in_boxes(gt, point_clouds, config.box_margin_m, config.clearance_m)
     gt = gt.with_columns(pl.Series("returns", returns, dtype=pl.Int64))
-    det_groups = {key: part for key, part in det.group_by(["scenario", "frame"])} if det.height else {}
-    gt_groups = {key: part for key, part in gt.group_by(["scenario", "frame"])} if gt.height else {}
+    groups = {name: {key: part for key, part in table.group_by(["scenario", "frame"])} if table.height else {}
+              for name, table in (("det", det), ("gt", gt), ("all", pl.concat([gt.drop("returns"), others])
+                                                                  if everything.height else everything))}
     none = np.empty(0)
-    for key in sorted(set(det_groups) | set(gt_groups)):  # fixed order: same float sums
-        d = det_groups.get(key)
-        g = gt_groups.get(key)
+    for key in sorted(set(groups["det"]) | set(groups["gt"])):  # fixed order: same float sums
+        d = groups["det"].get(key)
+        g = groups["gt"].get(key)
         boxes = [d[c].to_numpy() if d is not None else none for c in DETECTION_BOX]
         truth = [g[c].to_numpy() if g is not None else none for c in TRUTH_BOX]
         evaluated = np.empty(0, bool)
+        classes = np.empty(0, np.int64)
         if g is not None:
             in_bins = range_bin(np.hypot(truth[0], truth[1]), edges) >= 0
             evaluated = (g["returns"].to_numpy() >= config.min_returns) & in_bins
             if not config.count_parked:
                 evaluated &= ~g["parked"].to_numpy()
-        count_frame(sums, boxes, truth, evaluated, edges, config)
+            classes = np.array([OBJECT_CLASSES.index(k) for k in g["vehicle_class"].to_list()], np.int64)
+        count_frame(sums, boxes, truth, evaluated, edges, config, classes,
+                    _sits_on(boxes, groups["all"].get(key), config.box_margin_m))
     labels = [f"{edges[i]:g}-{edges[i + 1]:g}" for i in range(n_bins)]
     rows_out = []
     for matching in MATCHINGS:
-        for b, label in enumerate(labels):
-            row = {"matching": matching, "range_bin": label}
-            for j, name in enumerate(COUNT_COLUMNS):
-                row[name] = int(sums[matching][b, j]) if j < 3 else float(sums[matching][b, j])
-            rows_out.append(row)
+        for k, object_class in enumerate(OBJECT_CLASSES):
+            for b, label in enumerate(labels):
+                cell = sums[matching][k, b]
+                row = {"matching": matching, "range_bin": label, "object_class": object_class}
+                for j, name in enumerate(COUNT_COLUMNS):
+                    row[name] = int(cell[j]) if j < 3 else float(cell[j])
+                rows_out.append(row)
     return pl.DataFrame(rows_out, schema={"matching": pl.String, "range_bin": pl.String,
-                                          "tp": pl.Int64, "fp": pl.Int64, "fn": pl.Int64,
-                                          **{c: pl.Float64 for c in COUNT_COLUMNS[3:]}})
+                                          "object_class": pl.String, "tp": pl.Int64, "fp": pl.Int64,
+                                          "fn": pl.Int64, **{c: pl.Float64 for c in COUNT_COLUMNS[3:]}})
+
+
+def class_table(counts: pl.DataFrame, matching: str = "iou") -> pl.DataFrame:
+    """Per object class of ``counts`` (one matching): vehicles evaluated, found and recall for the
+    vehicle classes; detections reported as vehicles on it (false positives) for every class."""
+    rows = sum_by(counts.filter(pl.col("matching") == matching), ["object_class"], COUNT_COLUMNS)
+    order = {name: i for i, name in enumerate(OBJECT_CLASSES)}
+    return rows.with_columns(
+        vehicle=pl.col("object_class").is_in(list(VEHICLE_CLASSES)),
+        evaluated=pl.col("tp") + pl.col("fn"),
+        order=pl.col("object_class").replace_strict(order, default=len(order)),
+    ).sort("order").select(
+        "object_class", "vehicle", "evaluated", pl.col("tp").alias("found"),
+        pl.when(pl.col("tp") + pl.col("fn") > 0).then(pl.col("tp") / (pl.col("tp") + pl.col("fn")))
+        .otherwise(None).alias("recall"),
+        pl.col("fp").alias("reported_as_vehicle"))
 
 
 def summarize_quality(counts: pl.DataFrame) -> pl.DataFrame:
@@ -337,7 +399,7 @@ def scenario_counts(object_lists: pl.DataFrame, ground_truth: pl.DataFrame,
                                       points, config).with_columns(scenario=pl.lit(scenario)))
     if not parts:
         raise ValueError("detection quality: no frame has points")
-    keys = ["scenario", "matching", "range_bin"]
+    keys = ["scenario", "matching", "range_bin", "object_class"]
     return sum_by(pl.concat(parts), keys, COUNT_COLUMNS).sort(keys)
 
 

@@ -204,7 +204,7 @@ class Expert(Behaviour):
                      "highway": {"east": 9.0, "west": 9.0}}[self.kind]
         speeds = (22.0, 29.0) if self.kind == "highway" else (9.0, 13.9)
         if self.kind == "urban":  # no trucks on the tight urban corners
-            world.traffic.class_mix = np.array([0.7, 0.3, 0.0])
+            world.traffic.class_mix = np.asarray(world.traffic.config.urban_class_mix, dtype=np.float64)
         self._background(world, densities, speeds, 30.0)
         if self.kind == "fmtc" and self.rng.random() < encounter_share():
             self._encounter(world)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 
+from r3_ops.core.categories import VEHICLE_CLASSES
 from r3_ops.learning import nuisance
 from r3_ops.sim.behaviours import NUISANCE
 from r3_ops.sim.presets import preset_scenarios
@@ -51,7 +52,8 @@ def simulated_nuisance(preset: str, seed: int, range_m: float, location: str = "
         n = len(dynamics.ego["time_s"])
         egos.append(pl.DataFrame({"scenario": [spec.name] * n, "frame": np.arange(1, n + 1, dtype=np.int32),
                                   "speed_mps": dynamics.ego["speed_mps"]}))
-        truth = {k: v for k, v in dynamics.ground_truth.items() if k != "vehicle_class"}
+        vehicle = np.isin(dynamics.ground_truth["vehicle_class"].astype(str), VEHICLE_CLASSES)
+        truth = {k: v[vehicle] for k, v in dynamics.ground_truth.items() if k != "vehicle_class"}
         truths.append(pl.DataFrame(truth).with_columns(scenario=pl.lit(spec.name)))
         is_expert[spec.name] = spec.data_type == "expert"
     return nuisance.nuisance_features(pl.concat(egos), pl.concat(truths, how="diagonal_relaxed"),

@@ -11,7 +11,8 @@ Model (REFERENCE §4):
   solved exactly per cell after a coarse-tile / block / cell max-height traversal, so curbs' steep
   steps show), oriented boxes (slab test), vertical cylinders (side and caps). ``occluders`` block
   rays and return nothing (the ego body). A hit closer than ``min_range_m`` or farther than ``max_range_m`` gives no return.
-- Range noise (Gaussian, ``range_noise_m``), quantisation (``range_quantum_m``), random dropout.
+- Range noise (Gaussian, ``range_noise_m``), quantisation (``range_quantum_m``), random dropout, and
+  surfaces that return only some rays (glass: ``scene.RETURN_PROBABILITY``).
 - Intensity (0..255): ``255 * reflectivity(material) * (ambient + (1 - ambient) * cos(incidence))``.
 - :func:`cast_sweep` uses one pose (no motion distortion within the sweep); :func:`cast_moving_sweep`
   casts the revolution in azimuth slices, each at its firing time's sensor pose and scene (issue 12:
@@ -32,7 +33,7 @@ import numpy as np
 from numba import njit
 
 from r3_ops.logformat.contract import POINT_DTYPE
-from r3_ops.sim.scene import REFLECTIVITY, Scene
+from r3_ops.sim.scene import REFLECTIVITY, RETURN_PROBABILITY, Scene
 from r3_ops.config.sim import VLP16_HIRES, LidarConfig
 
 
@@ -423,8 +424,8 @@ def _ground_span(ox, oy, oz, dx, dy, dz, rdx, rdy, t_max, x0, y0, inv_res, nx, n
 @njit(cache=True, error_model="numpy")
 def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_material, cylinders,
           cylinder_material, per_bin, items, x0, y0, resolution, height, ground_material, block_max,
-          block, coarse_max, coarse, g_min, g_max, reflectivity, min_range, max_range, quantum, dropout,
-          ambient,
+          block, coarse_max, coarse, g_min, g_max, reflectivity, return_probability, min_range, max_range,
+          quantum, dropout, ambient,
           out_x, out_y, out_z, out_intensity, keep):
     n = directions.shape[0]
     n_box = boxes.shape[0]
@@ -525,7 +526,7 @@ def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_materi
             material = ground_material[min(j + int(fv + 0.5), ny - 1), min(i + int(fu + 0.5), nx - 1)]
         if material < 0 or material == OCCLUDER_MATERIAL or t_best < min_range or t_best > max_range:
             continue
-        if uniform[r] < dropout:
+        if uniform[r] < 1.0 - (1.0 - dropout) * return_probability[material]:
             continue
         rng_m = t_best + noise[r]
         rng_m = np.floor(rng_m / quantum + 0.5) * quantum
@@ -589,6 +590,7 @@ def _cast_rays(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
     count = _cast(directions, bins, noise[rays], uniform[rays], pose, boxes, box_material, cylinders,
                   cylinder_material, per_bin, items, float(ground.x0), float(ground.y0), float(ground.resolution_m),
                   height, ground_material, block_max, block, coarse_max, _COARSE, g_min, g_max, REFLECTIVITY,
+                  RETURN_PROBABILITY,
                   config.min_range_m, config.max_range_m, config.range_quantum_m, config.dropout,
                   config.intensity_ambient,
                   points["x"], points["y"], points["z"], points["intensity"], keep)

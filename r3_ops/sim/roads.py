@@ -26,6 +26,10 @@ from scipy.optimize import brentq
 from scipy.spatial import cKDTree
 
 from r3_ops.sim.scene import Heightmap, Material
+from r3_ops.sim.street import (Walkers, add_barriers, add_bike_racks, add_bollards, add_garden_wall, add_signs,
+                               add_walkers)
+from r3_ops.core.categories import VEHICLE_CLASSES
+from r3_ops.sim.vehicles import draw_size, vehicle_parts
 from r3_ops.config.sim import ROADS, RoadConfig
 
 GREEN, AMBER, RED = 0, 1, 2
@@ -225,8 +229,16 @@ class RoadNetwork:
         self._cyl_parts: list[np.ndarray] = []
         self._cyl_mat: list[np.ndarray] = []
         self.parked = np.zeros((0, 7))
-        """(P, 7) parked cars: cx, cy, z_bottom, length, width, height, yaw."""
+        """(P, 7) parked vehicles' envelopes: cx, cy, z_bottom, length, width, height, yaw (their parts
+        join the static boxes in :meth:`finish`)."""
         self.parked_class: list[str] = []
+        self.props = np.zeros((0, 7))
+        """(Q, 7) envelopes of labelled static non-vehicles (street furniture, walls, poles, trees)."""
+        self.props_class: list[str] = []
+        """Ground-truth class of each prop (:data:`r3_ops.core.categories.NON_VEHICLE_CLASSES`)."""
+        self.walkers = Walkers()
+        """Pedestrians and cyclists."""
+        self._parked_placed = self._props_placed = 0
         self.boxes = np.zeros((0, 7))
         self.box_material = np.zeros(0, np.uint8)
         self.cylinders = np.zeros((0, 5))
@@ -351,20 +363,24 @@ class RoadNetwork:
 
     # ---- clutter ------------------------------------------------------------------------
     def add_boxes(self, boxes: np.ndarray, material: int) -> None:
-        """Static boxes (cx, cy, z_bottom relative to the ground, l, w, h, yaw); placed on the ground."""
-        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7).copy()
-        if len(boxes):
-            boxes[:, 2] += self.surface(boxes[:, 0], boxes[:, 1])[0]
-        self._box_parts.append(boxes)
-        self._box_mat.append(np.full(len(boxes), material, np.uint8))
+        """Static boxes (cx, cy, z_bottom relative to the ground, l, w, h, yaw); placed on the ground
+        by :meth:`finish`."""
+        self._box_parts.append(np.asarray(boxes, dtype=np.float64).reshape(-1, 7).copy())
+        self._box_mat.append(np.full(len(self._box_parts[-1]), material, np.uint8))
 
     def add_cylinders(self, cylinders: np.ndarray, material: int) -> None:
-        """Static vertical cylinders (cx, cy, z_bottom relative to the ground, radius, height)."""
-        cylinders = np.asarray(cylinders, dtype=np.float64).reshape(-1, 5).copy()
-        if len(cylinders):
-            cylinders[:, 2] += self.surface(cylinders[:, 0], cylinders[:, 1])[0]
-        self._cyl_parts.append(cylinders)
-        self._cyl_mat.append(np.full(len(cylinders), material, np.uint8))
+        """Static vertical cylinders (cx, cy, z_bottom relative to the ground, radius, height); placed
+        on the ground by :meth:`finish`."""
+        self._cyl_parts.append(np.asarray(cylinders, dtype=np.float64).reshape(-1, 5).copy())
+        self._cyl_mat.append(np.full(len(self._cyl_parts[-1]), material, np.uint8))
+
+    def add_props(self, name: str, envelopes: np.ndarray) -> None:
+        """Label static non-vehicles for ground truth: (Q, 7) envelopes (cx, cy, z_bottom relative to
+        the ground, l, w, h, yaw) of class ``name``; their geometry is added separately. Placed on the
+        ground by :meth:`finish`."""
+        envelopes = np.asarray(envelopes, dtype=np.float64).reshape(-1, 7)
+        self.props = np.vstack([self.props, envelopes])
+        self.props_class.extend([name] * len(envelopes))
 
     def add_carriageway(self, cw: Carriageway) -> None:
         """Add a paved surface (invalidates the cached ground)."""
@@ -375,13 +391,32 @@ class RoadNetwork:
                                                        xy[:, 1].min(), xy[:, 1].max()]])
 
     def finish(self) -> None:
-        """Freeze clutter arrays and compute stop lines of every route."""
-        if self._box_parts:
-            self.boxes = np.vstack(self._box_parts)
-            self.box_material = np.concatenate(self._box_mat)
+        """Place the clutter added since the last call on the ground and freeze it (parked vehicles'
+        parts included); compute stop lines of every route. May be called again after more clutter
+        is added (a behaviour's own obstacles)."""
+        if len(self.parked) > self._parked_placed:
+            new = slice(self._parked_placed, None)
+            parts, materials = vehicle_parts(self.parked[new], np.array([VEHICLE_CLASSES.index(c)
+                                                                         for c in self.parked_class[new]]))
+            self._parked_placed = len(self.parked)
+        else:
+            parts, materials = np.zeros((0, 7)), np.zeros(0, np.uint8)
+        if self._box_parts or len(parts):
+            placed = np.vstack([np.zeros((0, 7)), *self._box_parts])
+            placed[:, 2] += self.surface(placed[:, 0], placed[:, 1])[0] if len(placed) else 0.0
+            self.boxes = np.vstack([self.boxes, placed, parts])
+            self.box_material = np.concatenate([self.box_material, *self._box_mat, materials])
         if self._cyl_parts:
-            self.cylinders = np.vstack(self._cyl_parts)
-            self.cylinder_material = np.concatenate(self._cyl_mat)
+            placed = np.vstack(self._cyl_parts)
+            placed[:, 2] += self.surface(placed[:, 0], placed[:, 1])[0]
+            self.cylinders = np.vstack([self.cylinders, placed])
+            self.cylinder_material = np.concatenate([self.cylinder_material, *self._cyl_mat])
+        if len(self.props) > self._props_placed:
+            props = self.props.copy()
+            new = props[self._props_placed:]
+            new[:, 2] += self.surface(new[:, 0], new[:, 1])[0]
+            self.props, self._props_placed = props, len(props)
+        self._box_parts.clear(), self._box_mat.clear(), self._cyl_parts.clear(), self._cyl_mat.clear()
         for route in self.routes.values():
             route.stop_lines = self._stop_lines(route)
 
@@ -433,12 +468,8 @@ class RoadNetwork:
 
 # ---- builders ---------------------------------------------------------------------------
 
-VEHICLE_SIZES: dict[str, tuple[float, float, float]] = {
-    "car": (4.6, 1.85, 1.48),
-    "suv": (4.9, 1.95, 1.78),
-    "truck": (9.5, 2.5, 3.4),
-}
-"""Nominal length, width, height (m) per vehicle class; instances vary by a few percent."""
+PARKED_MIX: dict[str, float] = {"car": 0.55, "suv": 0.30, "van": 0.08, "pickup": 0.07}
+"""Classes of parked vehicles (passenger cars as in the traffic's mix, light commercial vehicles)."""
 
 
 def _straight(x0, y0, x1, y1, step=ROADS.step_m) -> Path:
@@ -470,8 +501,8 @@ def _parked_cars(net: RoadNetwork, path: Path, d: float, s_from: float, s_to: fl
     s = s_from + rng.uniform(2.0, 6.0)
     boxes, classes = [], []
     while s < s_to - 5:
-        cls = "suv" if rng.random() < 0.3 else "car"
-        l, w, h = np.array(VEHICLE_SIZES[cls]) * rng.uniform(0.96, 1.04, 3)
+        cls = str(rng.choice(list(PARKED_MIX), p=list(PARKED_MIX.values())))
+        l, w, h = draw_size(cls, rng)
         if rng.random() < density:
             x, y = path.point(s + l / 2, d)
             if not len(avoid) or np.min(np.hypot(avoid[:, 0] - x, avoid[:, 1] - y)) > 30.0:
@@ -488,14 +519,21 @@ def _parked_cars(net: RoadNetwork, path: Path, d: float, s_from: float, s_to: fl
 
 def _trees_and_poles(net: RoadNetwork, path: Path, d_poles: Sequence[float], pole_every: float,
                      tree_band: tuple[float, float], tree_every: float, rng: np.random.Generator,
-                     s_from: float = 0.0, s_to: float | None = None) -> None:
+                     s_from: float = 0.0, s_to: float | None = None,
+                     crown_radius_m: tuple[float, float] = (1.2, 2.5)) -> None:
+    """Street lights every ``pole_every`` m at offsets ``d_poles``; trees both sides in ``tree_band``
+    (|d|, m) about every ``tree_every`` m, crowns of radius ``crown_radius_m`` on 2-3 m trunks; both
+    labelled as props (a tree's envelope is its crown's bounding box down to the ground)."""
     s_to = path.length if s_to is None else s_to
     poles = []
     for d in d_poles:
         s = np.arange(s_from + pole_every / 2, s_to, pole_every)
         x, y = path.point(s, d)
         poles.append(np.column_stack([x, y, np.zeros_like(s), np.full_like(s, 0.12), np.full_like(s, 8.0)]))
-    net.add_cylinders(np.vstack(poles), int(Material.METAL))
+    poles = np.vstack(poles)
+    net.add_cylinders(poles, int(Material.METAL))
+    net.add_props("pole", np.column_stack([poles[:, 0], poles[:, 1], poles[:, 2], 2 * poles[:, 3], 2 * poles[:, 3],
+                                           poles[:, 4], np.zeros(len(poles))]))
     trunks, crowns = [], []
     for side in (-1, 1):
         s = np.arange(s_from, s_to, tree_every) + rng.uniform(0, tree_every, int(np.ceil((s_to - s_from) / tree_every)))[: len(np.arange(s_from, s_to, tree_every))]
@@ -504,9 +542,13 @@ def _trees_and_poles(net: RoadNetwork, path: Path, d_poles: Sequence[float], pol
         r = rng.uniform(0.15, 0.3, len(s))
         trunk_h = rng.uniform(2.0, 3.0, len(s))
         trunks.append(np.column_stack([x, y, np.zeros_like(s), r, trunk_h]))
-        crowns.append(np.column_stack([x, y, trunk_h, rng.uniform(1.2, 2.5, len(s)), rng.uniform(2.0, 4.0, len(s))]))
+        crowns.append(np.column_stack([x, y, trunk_h, rng.uniform(*crown_radius_m, len(s)),
+                                       rng.uniform(2.0, 4.0, len(s))]))
     net.add_cylinders(np.vstack(trunks), int(Material.WOOD))
-    net.add_cylinders(np.vstack(crowns), int(Material.FOLIAGE))
+    crowns = np.vstack(crowns)
+    net.add_cylinders(crowns, int(Material.FOLIAGE))
+    net.add_props("tree", np.column_stack([crowns[:, 0], crowns[:, 1], np.zeros(len(crowns)), 2 * crowns[:, 3],
+                                           2 * crowns[:, 3], crowns[:, 2] + crowns[:, 4], np.zeros(len(crowns))]))
 
 
 def _racket(config: RoadConfig, r1: float, r2: float, shift: float) -> tuple[float, list[tuple[float, float]]]:
@@ -587,6 +629,16 @@ def build_fmtc(rng: np.random.Generator, config: RoadConfig = ROADS) -> RoadNetw
     lot = _straight(25.0, 19.0, 110.0, 19.0)
     _parked_cars(net, lot, 0.0, 0.0, lot.length, rng, np.zeros((0, 2)), 0.7)
     net.add_boxes(_chain_boxes(main, -(edge + 1.5), 6.0, 0.1, 0.35, 0.45, 220.0, 700.0), int(Material.METAL))
+    # street furniture: signs along the main road, bollards and a bike rack by the parking lot,
+    # a line of barriers and a gated wall east of the crossroad; a few people on the sidewalks
+    for side in (-1, 1):
+        add_signs(net, main, np.arange(60.0, main.length - 40.0, 80.0), side * (edge - 0.5))
+    add_bollards(net, lot, np.array([6.0, 40.0, 78.0]), -3.5)
+    add_bike_racks(net, lot, np.array([60.0]), -3.0, stands=5)
+    add_barriers(net, main, np.array([main.length / 2 + 30.0]), edge - 1.0, count=5)
+    add_garden_wall(net, main, edge + 2.5, main.length / 2 + 60.0, main.length / 2 + 160.0, rng)
+    add_walkers(net, main, (2 * w + 1.0, edge - 0.5), 6.0, 1.5, rng)
+    add_walkers(net, cross, (2 * w + 1.0, edge - 0.5), 6.0, 1.5, rng)
     net.finish()
     return net
 
@@ -648,10 +700,35 @@ def build_urban(rng: np.random.Generator, config: RoadConfig = ROADS) -> RoadNet
                         _, _, yaw = path.pose(s + length / 2)
                         buildings.append([float(x), float(y), 0.0, length, depth, rng.uniform(6, 20), float(yaw)])
                         s += length + rng.uniform(2, 10)
-            _trees_and_poles(net, path, (-(half + 0.6), half + 0.6), 32.0, (half + 1.5, half + 2.5), 18.0, rng)
+            # street trees at the kerb whose crowns overhang the parked cars
+            _trees_and_poles(net, path, (-(half + 0.6), half + 0.6), 32.0, (half + 0.8, half + 1.4), 16.0, rng,
+                             crown_radius_m=(2.0, 3.5))
+            _urban_furniture(net, path, ks, lo, B, half, setback, rng)
     net.add_boxes(np.array(buildings), int(Material.CONCRETE))
     net.finish()
     return net
+
+
+def _urban_furniture(net: RoadNetwork, path: Path, ks: Sequence[int], lo: float, block_m: float, half: float,
+                     setback: float, rng: np.random.Generator) -> None:
+    """Per block side of one street: bollards at the corners, a sign, sometimes a bike rack, a line of
+    barriers or a garden wall before the buildings; pedestrians and cyclists on both sidewalks."""
+    sidewalk = net.config.sidewalk_m
+    for j in ks[:-1]:
+        s_start = (j * block_m - lo) + half + 3.0
+        s_end = ((j + 1) * block_m - lo) - half - 3.0
+        for side in (-1, 1):
+            for s_corner in (s_start, s_end):
+                if rng.random() < 0.5:
+                    add_bollards(net, path, np.array([s_corner]), side * (half + 0.4))
+            add_signs(net, path, np.array([s_start + 4.0]), side * (half + 0.5))
+            if rng.random() < 0.3:
+                add_bike_racks(net, path, np.array([rng.uniform(s_start + 10, s_end - 10)]), side * (half + 2.0))
+            if rng.random() < 0.15:
+                add_barriers(net, path, np.array([rng.uniform(s_start + 10, s_end - 20)]), side * (half + 1.0))
+            if rng.random() < 0.4:
+                add_garden_wall(net, path, side * (setback - 0.6), s_start + 3.0, s_end - 3.0, rng)
+    add_walkers(net, path, (half + 0.7, half + sidewalk - 0.5), 40.0, 4.0, rng)
 
 
 def build_highway(rng: np.random.Generator, length_m: float, config: RoadConfig = ROADS) -> RoadNetwork:
@@ -688,6 +765,8 @@ def build_highway(rng: np.random.Generator, length_m: float, config: RoadConfig 
         net.add_cylinders(np.column_stack([x, y, np.zeros_like(s), np.full_like(s, 0.06), np.full_like(s, 0.75)]),
                           int(Material.METAL))
     _trees_and_poles(net, ref, (0.0,), 60.0, (half + 12, half + 35), 25.0, rng)
+    for side in (-1, 1):
+        add_signs(net, ref, np.arange(250.0, ref.length - 100.0, 500.0), side * (half + 1.5))
     net.finish()
     return net
 

@@ -26,16 +26,32 @@ class Material(IntEnum):
     METAL = 5
     WOOD = 6
     FOLIAGE = 7
+    GLASS = 8
+    CLOTH = 9
+    SIGN = 10
+    PLASTIC = 11
 
 
 MATERIAL: dict[str, int] = {m.name.lower(): int(m) for m in Material}
 """Name -> code, e.g. ``MATERIAL["lane_paint"] == 1``."""
 
 REFLECTIVITY: np.ndarray = np.array(
-    [0.10, 0.75, 0.30, 0.20, 0.45, 0.60, 0.25, 0.15], dtype=np.float32
+    [0.10, 0.75, 0.30, 0.20, 0.45, 0.60, 0.25, 0.15, 0.05, 0.30, 0.90, 0.50], dtype=np.float32
 )
 """Diffuse reflectivity (0..1) per :class:`Material` code: asphalt dark, lane paint retroreflective
-bright, vehicle paint / metal in between, vegetation dark. Index with the uint8 material code."""
+bright, vehicle paint / metal in between, vegetation dark, glass nearly black for what it returns,
+clothing like concrete, retroreflective sign sheeting brightest, plastic barriers in between.
+Index with the uint8 material code."""
+
+RETURN_PROBABILITY: np.ndarray = np.array(
+    [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.15, 1.0, 1.0, 1.0], dtype=np.float32
+)
+"""Probability (0..1) that a ray reaching a surface of this :class:`Material` gives a return (before
+the sensor's own random dropout). Opaque surfaces: 1. Glass: automotive glazing transmits most of a
+905 nm beam (laminated windscreens and tempered side windows, about 70-90 % at near infrared) and
+reflects the rest specularly, away from the sensor unless hit head-on; so windows give few returns.
+0.15 is this simulator's assumption for that rest (rays that pass are treated as lost, not as
+hitting the cabin)."""
 
 
 @dataclass(frozen=True)

@@ -24,19 +24,25 @@ from pathlib import Path
 
 import numpy as np
 
-from r3_ops.core.categories import key_parts
+from r3_ops.core.categories import VEHICLE_CLASSES, key_parts
 from r3_ops.logformat.contract import SENSORS
 from r3_ops.logformat.writer import LogWriter
 from r3_ops.sim.behaviours import Behaviour, make_behaviour
 from r3_ops.sim.lidar import DEFAULT_RIG, VLP16_HIRES, LidarConfig, SensorRig, cast_moving_sweep, ego_body_box
 from r3_ops.sim.presets import ScenarioSpec, preset_scenarios
 from r3_ops.sim.roads import RoadNetwork, Route, build_network
-from r3_ops.sim.scene import Material, Scene
-from r3_ops.sim.traffic import VEHICLE_CLASSES
+from r3_ops.sim.scene import Scene
+from r3_ops.sim.street import walker_scene
+from r3_ops.sim.vehicles import vehicle_parts
 from r3_ops.sim.world import EgoConfig, EgoState, World
 from r3_ops.config.sim import SIMULATOR, SimulatorConfig
 
 EARTH_RADIUS_M = 6_378_137.0
+
+NON_VEHICLE_TRUTH_RANGE_M = 50.0
+"""Non-vehicles (street furniture, walls, poles, trees, people) enter the ground truth only within
+this distance of the ego, the outer edge of the detection-quality range bins (0-15-30-50 m); the
+many static props farther out would dominate the truth messages and are never evaluated."""
 
 
 def scenario_seed(seed: int, name: str) -> np.random.SeedSequence:
@@ -189,20 +195,31 @@ def _traffic_at(boxes: np.ndarray, traffic: dict[str, np.ndarray], sel: np.ndarr
 
 
 def _ground_truth(network: RoadNetwork, snapshot: dict[str, np.ndarray], pose: np.ndarray,
-                  ego: EgoState, range_m: float) -> dict[str, np.ndarray]:
+                  ego: EgoState, range_m: float, time_s: float) -> dict[str, np.ndarray]:
+    """Truth objects within ``range_m`` of the ego at scenario time ``time_s``: traffic, parked
+    vehicles, then labelled non-vehicles (props, pedestrians and cyclists), in base_link."""
     boxes = snapshot["boxes"]
-    parked = network.parked
-    allb = np.vstack([boxes, parked]) if len(parked) else boxes
-    n_t = len(boxes)
-    ids = np.concatenate([snapshot["ids"], 1_000_000 + np.arange(len(parked))])
-    classes = [VEHICLE_CLASSES[c] for c in snapshot["vehicle_class"]] + list(network.parked_class)
-    is_parked = np.concatenate([np.zeros(n_t, bool), np.ones(len(parked), bool)])
-    v = np.concatenate([snapshot["v"], np.zeros(len(parked))])
-    a = np.concatenate([snapshot["a"], np.zeros(len(parked))])
-    om = np.concatenate([snapshot["yaw_rate"], np.zeros(len(parked))])
+    walkers = network.walkers
+    wb = walkers.boxes_at(time_s)
+    walking = np.nonzero(np.hypot(wb[:, 0] - pose[0, 3], wb[:, 1] - pose[1, 3]) <= NON_VEHICLE_TRUTH_RANGE_M + 5)[0]
+    wb = wb[walking]
+    wb[:, 2] = network.ground_height(wb[:, 0], wb[:, 1])
+    parts = [boxes, network.parked, network.props, wb]
+    allb = np.vstack(parts)
+    n_t, n_p, n_q, n_w = (len(b) for b in parts)
+    ids = np.concatenate([snapshot["ids"], 1_000_000 + np.arange(n_p), 2_000_000 + np.arange(n_q),
+                          3_000_000 + walking])
+    classes = [VEHICLE_CLASSES[c] for c in snapshot["vehicle_class"]] + list(network.parked_class) \
+        + list(network.props_class) + ["cyclist" if c else "pedestrian" for c in walkers.cyclist[walking]]
+    is_parked = np.concatenate([np.zeros(n_t, bool), np.ones(n_p + n_q, bool), np.zeros(n_w, bool)])
+    zeros = np.zeros(n_p + n_q)
+    v = np.concatenate([snapshot["v"], zeros, np.abs(walkers.speed[walking])])
+    a = np.concatenate([snapshot["a"], zeros, np.zeros(n_w)])
+    om = np.concatenate([snapshot["yaw_rate"], zeros, np.zeros(n_w)])
     centre = np.column_stack([allb[:, 0], allb[:, 1], allb[:, 2] + 0.5 * allb[:, 5], np.ones(len(allb))])
     base = centre @ np.linalg.inv(pose).T
-    near = np.hypot(base[:, 0], base[:, 1]) <= range_m
+    near = np.hypot(base[:, 0], base[:, 1]) <= np.where(np.arange(len(allb)) < n_t + n_p, range_m,
+                                                         min(range_m, NON_VEHICLE_TRUTH_RANGE_M))
     theta = np.angle(np.exp(1j * (allb[:, 6] - ego.yaw)))
     sel = np.nonzero(near)[0]
     return {"id": ids[sel].astype(np.int64), "vehicle_class": np.array([classes[i] for i in sel], dtype=object),
@@ -222,7 +239,7 @@ def simulate_dynamics(spec: ScenarioSpec, seed: int, config: SimulatorConfig = S
         ego_rows.append((fs.time_s, e.x, e.y, e.yaw, e.v, e.a, e.v * e.yaw_rate, e.yaw_rate,
                          0.5 * (lane[0, 0] + lane[1, 0]), e.decision,
                          max((abs(s.a) for s in fs.ego), default=0.0)))
-        gt = _ground_truth(world.network, fs.traffic, fs.ego_pose, e, config.ground_truth_range_m)
+        gt = _ground_truth(world.network, fs.traffic, fs.ego_pose, e, config.ground_truth_range_m, fs.time_s)
         gt["frame"] = np.full(len(gt["id"]), fs.frame + 1, np.int32)
         gt_parts.append(gt)
     names = ("time_s", "x", "y", "yaw_rad", "speed_mps", "accel_lon_mps2", "accel_lat_mps2", "yaw_rate_rps",
@@ -331,20 +348,23 @@ class _FrameWriter:
             self.window_centre = (cx, cy)
         sb, sbm, sc, scm = net.clutter_near(e0.x, e0.y, config.scene_range_m)
         boxes = fs.traffic["boxes"]
-        parked = net.parked
-        pm = np.hypot(parked[:, 0] - e0.x, parked[:, 1] - e0.y) < config.scene_range_m if len(parked) else \
-            np.zeros(0, bool)
-        vm = np.hypot(boxes[:, 0] - e0.x, boxes[:, 1] - e0.y) < config.scene_range_m
+        vsel = np.nonzero(np.hypot(boxes[:, 0] - e0.x, boxes[:, 1] - e0.y) < config.scene_range_m)[0]
+        classes = fs.traffic["vehicle_class"][vsel]
+        walkers = net.walkers
+        wsel = np.nonzero(np.hypot(*(walkers.boxes_at(fs.time_s)[:, :2] - [e0.x, e0.y]).T)
+                          < config.scene_range_m)[0]
         times.scene += time.perf_counter() - t1
-        vsel = np.nonzero(vm)[0]
-        materials = np.concatenate([sbm, np.full(len(vsel) + int(pm.sum()), int(Material.VEHICLE), np.uint8)])
         for si, sensor in enumerate(SENSORS):
             offset = self.phase_steps[si] * self.dt_ins
 
             def at(t: float, sensor: str = sensor, offset: float = offset):
                 """Scene, world <- sensor and the ego body at ``offset + t`` after the frame time."""
-                vb = _traffic_at(boxes[vsel], fs.traffic, vsel, offset + t)
-                scene = Scene(self.window, np.vstack([sb, vb, parked[pm]]), materials, sc, scm)
+                vb, vm = vehicle_parts(_traffic_at(boxes[vsel], fs.traffic, vsel, offset + t), classes)
+                wb = walkers.boxes_at(fs.time_s + offset + t, wsel)
+                wb[:, 2] = net.ground_height(wb[:, 0], wb[:, 1])
+                pb, pbm, pc, pcm = walker_scene(wb, walkers.cyclist[wsel])
+                scene = Scene(self.window, np.vstack([sb, vb, pb]), np.concatenate([sbm, vm, pbm]),
+                              np.vstack([sc, pc]), np.concatenate([scm, pcm]))
                 pose = self._ego_pose_at(fs, offset + t)
                 return scene, pose @ self.rig.mounts[sensor], ego_body_box(pose, self.rig)
 
@@ -391,7 +411,8 @@ class _FrameWriter:
             c[:, 0] = np.round((c[:, 0] + noise.normal(0, config.lane_noise_m, 4)) / config.lane_quantum_m) \
                 * config.lane_quantum_m
             log.lanes(ns(tl), c)
-        gt = _ground_truth(self.network, fs.traffic, fs.ego_pose, fs.ego[0], config.ground_truth_range_m)
+        gt = _ground_truth(self.network, fs.traffic, fs.ego_pose, fs.ego[0], config.ground_truth_range_m,
+                           fs.time_s)
         log.ground_truth(ns(fs.time_s), gt)
 
 

@@ -19,10 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from r3_ops.sim.roads import VEHICLE_SIZES, RoadNetwork, Route
+from r3_ops.sim.roads import RoadNetwork, Route
+from r3_ops.core.categories import VEHICLE_CLASSES
+from r3_ops.sim.vehicles import HEAVY_CLASSES, draw_size
 from r3_ops.config.sim import TRAFFIC, TrafficConfig
-
-VEHICLE_CLASSES: tuple[str, ...] = ("car", "suv", "truck")
 
 
 def quintic(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -95,7 +95,10 @@ class Traffic:
         self.d = np.zeros(n)
         self.spawn_routes: dict[str, float] = {}
         self.class_mix = np.asarray(config.class_mix, dtype=np.float64)
-        """Probabilities of car, suv, truck for new vehicles (a behaviour may change them)."""
+        """Probabilities of the VEHICLE_CLASSES for new vehicles (a behaviour may change them)."""
+        if self.class_mix.shape != (len(VEHICLE_CLASSES),) or not np.isclose(self.class_mix.sum(), 1.0):
+            raise ValueError(f"TrafficConfig.class_mix: {len(VEHICLE_CLASSES)} probabilities summing to 1 "
+                             f"({', '.join(VEHICLE_CLASSES)}), got {config.class_mix}")
         self._next_id = 1
         self.time_s = 0.0
 
@@ -108,11 +111,11 @@ class Traffic:
         r = self.routes[ri]
         rng = rng if rng is not None else np.random.default_rng(0)
         if vehicle_class is None:
-            vehicle_class = VEHICLE_CLASSES[int(rng.choice(3, p=self.class_mix))]
+            vehicle_class = self._draw_class(rng)
         lane = int(rng.integers(len(r.lane_centres))) if lane is None else lane
         dd = float(r.lane_centres[lane]) if d is None else d
-        l, w, h = np.array(VEHICLE_SIZES[vehicle_class]) * rng.uniform(0.95, 1.05, 3)
-        if vehicle_class == "truck":
+        l, w, h = draw_size(vehicle_class, rng)
+        if vehicle_class in HEAVY_CLASSES:
             v_desired = min(v_desired, 24.0)
         vals = dict(route=ri, s=s, d_from=dd, d_to=dd, lc_start=-1e9, lc_duration=1.0, lane=lane, v=v, a=0.0,
                     v_desired=v_desired, length=l, width=w, height=h,
@@ -126,6 +129,9 @@ class Traffic:
         self._update_poses(0.0)
         self.yaw_rate[-1] = 0.0
         return len(self.s) - 1
+
+    def _draw_class(self, rng: np.random.Generator) -> str:
+        return VEHICLE_CLASSES[int(rng.choice(len(VEHICLE_CLASSES), p=self.class_mix))]
 
     def populate(self, densities: dict[str, float], ego: Actor, rng: np.random.Generator,
                  speed_range_mps: tuple[float, float], exclude_m: float = 25.0) -> None:
@@ -397,14 +403,14 @@ class Traffic:
             px, py = r.path.point(s, r.lane_centres[lane])
             if math.hypot(px - ego.x, py - ego.y) < cfg.spawn_distance_m[0] * 0.9 or not self._free(name, s, lane, 25.0):
                 continue
-            cls = VEHICLE_CLASSES[int(rng.choice(3, p=self.class_mix))]
-            l, w, hh = np.array(VEHICLE_SIZES[cls]) * rng.uniform(0.95, 1.05, 3)
+            cls = self._draw_class(rng)
+            l, w, hh = draw_size(cls, rng)
             self.route[i] = self.route_names.index(name)
             self.s[i] = s
             self.lane[i] = lane
             self.d_from[i] = self.d_to[i] = r.lane_centres[lane]
             self.lc_start[i] = -1e9
-            self.v_desired[i] = min(vd, 24.0) if cls == "truck" else vd
+            self.v_desired[i] = min(vd, 24.0) if cls in HEAVY_CLASSES else vd
             self.v[i] = self.v_desired[i] * 0.9
             self.a[i] = 0.0
             self.length[i], self.width[i], self.height[i] = l, w, hh

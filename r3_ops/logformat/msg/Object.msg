@@ -1,8 +1,10 @@
-# One true vehicle box and its motion (simulator ground truth), in base_link
+# One true object box and its motion (simulator ground truth), in base_link
 # (x forward, y left, z up, origin on the ground under the rear axle centre).
-int64 id                # stable vehicle identifier within the scenario
-string vehicle_class    # car, suv or truck
-bool parked             # static parked car (clutter, not moving traffic)
+int64 id                # stable object identifier within the scenario
+string vehicle_class    # a vehicle: car, suv, van, pickup, bus, articulated_bus, truck, semi_trailer
+# (vehicle_class, continued: or a labelled non-vehicle: pedestrian, cyclist, bollard, bike_rack,
+#  barrier, sign, wall, pole, tree)
+bool parked             # static: a parked vehicle or street furniture (not moving)
 float64 x               # m, box centre
 float64 y               # m, box centre
 float64 z               # m, box centre height

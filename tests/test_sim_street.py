@@ -1,0 +1,158 @@
+"""The richer street (issue 13): vehicles of real sizes cast as parts (wheels, an underbody gap,
+windows that return few rays), street furniture, pedestrians and cyclists, all labelled in the
+ground truth."""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from r3_ops.core.categories import NON_VEHICLE_CLASSES, VEHICLE_CLASSES
+from r3_ops.sim.lidar import VLP16_HIRES, cast_sweep
+from r3_ops.sim.presets import preset_scenarios
+from r3_ops.sim.roads import build_network
+from r3_ops.sim.scene import Material, Scene, empty_cylinders, heightmap_from_function
+from r3_ops.sim.simulate import NON_VEHICLE_TRUTH_RANGE_M, simulate_dynamics
+from r3_ops.sim.traffic import Traffic
+from r3_ops.sim.vehicles import MODELS, SHAPES, draw_size, vehicle_parts
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_every_part_lies_inside_its_vehicles_envelope(seed):
+    rng = np.random.default_rng(seed)
+    n = 40
+    classes = rng.integers(len(VEHICLE_CLASSES), size=n)
+    sizes = np.array([draw_size(VEHICLE_CLASSES[c], rng) for c in classes])
+    boxes = np.column_stack([rng.uniform(-50, 50, n), rng.uniform(-50, 50, n), rng.uniform(-1, 1, n),
+                             sizes, rng.uniform(-math.pi, math.pi, n)])
+    parts, materials = vehicle_parts(boxes, classes)
+    assert len(parts) == sum(len(SHAPES[VEHICLE_CLASSES[c]].parts) for c in classes) == len(materials)
+    for part in parts:
+        # the envelope the part belongs to: the one whose footprint holds the part's centre
+        dx, dy = part[0] - boxes[:, 0], part[1] - boxes[:, 1]
+        c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
+        along, across = c * dx + s * dy, -s * dx + c * dy
+        owner = np.flatnonzero((np.abs(along) <= boxes[:, 3] / 2 + 1e-9)
+                               & (np.abs(across) <= boxes[:, 4] / 2 + 1e-9)
+                               & np.isclose(part[6], boxes[:, 6]))
+        assert len(owner) >= 1
+        b = boxes[owner[0]]
+        assert abs(along[owner[0]]) + part[3] / 2 <= b[3] / 2 + 1e-9
+        assert abs(across[owner[0]]) + part[4] / 2 <= b[4] / 2 + 1e-9
+        assert b[2] - 1e-9 <= part[2] and part[2] + part[5] <= b[2] + b[5] + 1e-9
+
+
+def test_sizes_are_drawn_from_the_real_models_of_each_class():
+    rng = np.random.default_rng(0)
+    for name in VEHICLE_CLASSES:
+        for _ in range(20):
+            size = np.array(draw_size(name, rng))
+            nearest = min(np.max(np.abs(size / np.array(m) - 1)) for m in MODELS[name])
+            assert nearest <= 0.02 + 1e-12, (name, size)
+    assert max(m[0] for m in MODELS["articulated_bus"]) == 18.75   # EU limit for articulated buses
+    assert min(m[0] for m in MODELS["bus"]) >= 12.0
+    with pytest.raises(ValueError, match="vehicle class 'tank'"):
+        draw_size("tank", rng)
+
+
+def test_the_traffic_refuses_a_class_mix_that_does_not_cover_every_class():
+    from dataclasses import replace
+
+    from r3_ops.config.sim import TRAFFIC
+
+    network = build_network("fmtc", np.random.default_rng(0))
+    with pytest.raises(ValueError, match="class_mix"):
+        Traffic(network, replace(TRAFFIC, class_mix=(0.62, 0.26, 0.12)))
+
+
+def _car_scene(solid: bool) -> tuple[Scene, np.ndarray]:
+    """A flat road and one car 8 m to the left of the sensor, broadside: as parts or as a box."""
+    ground = heightmap_from_function(-30.0, -30.0, 601, 601, 0.1, lambda x, y: np.zeros_like(x),
+                                     lambda x, y: np.zeros_like(x, dtype=np.uint8))
+    length, width, height = MODELS["car"][0]
+    envelope = np.array([[0.0, 8.0, 0.0, length, width, height, 0.0]])
+    if solid:
+        boxes, materials = envelope, np.array([Material.VEHICLE], np.uint8)
+    else:
+        boxes, materials = vehicle_parts(envelope, np.array([VEHICLE_CLASSES.index("car")]))
+    return Scene(ground, boxes, materials, empty_cylinders(), np.zeros(0, np.uint8)), envelope[0]
+
+
+def _sensor_at(height_m: float) -> np.ndarray:
+    pose = np.eye(4)
+    pose[2, 3] = height_m
+    return pose
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_rays_pass_under_a_car_between_its_wheels_and_its_windows_return_few(seed):
+    counts = {}
+    for solid in (True, False):
+        scene, (cx, cy, _, length, width, _, _) = _car_scene(solid)
+        points = cast_sweep(scene, _sensor_at(0.6), VLP16_HIRES, np.random.default_rng(seed))
+        x, y, z = points["x"], points["y"], points["z"] + 0.6
+        # under the car between the axles, behind its near side (whose face returns low points too)
+        footprint = (np.abs(x - cx) < length / 2 - 1.5) & (y > cy - width / 2 + 0.2) & (y < cy + width / 2)
+        far_side = (np.abs(x - cx) < length / 2 - 1.5) & (y > cy + width / 2) & (y < cy + 12) & (z < 0.05)
+        counts[solid] = {"under": int((footprint & (z < 0.1)).sum()), "beyond": int(far_side.sum()),
+                         "window": int(((np.abs(x - cx) < 1.0) & (z > 0.85) & (z < 1.30)
+                                        & (np.abs(y - cy) < width / 2 + 0.05)).sum()),
+                         "body": int(((np.abs(x - cx) < 1.0) & (z > 0.25) & (z < 0.75)
+                                      & (np.abs(y - cy) < width / 2 + 0.05)).sum())}
+    solid, parts = counts[True], counts[False]
+    assert solid["under"] == 0 and solid["beyond"] == 0
+    assert parts["under"] > 0 or parts["beyond"] > 0          # the road under and behind the car shows
+    assert parts["body"] >= 0.8 * solid["body"] > 0            # the body returns like a box
+    assert parts["window"] <= 0.35 * solid["window"]           # glass: 15 % of the rays
+    assert solid["window"] > 0
+
+
+@pytest.fixture(scope="module")
+def urban_truth():
+    spec = next(s for s in preset_scenarios("tiny") if s.partition_key == "urban/any/expert")
+    return simulate_dynamics(spec, 0).ground_truth
+
+
+def test_the_ground_truth_labels_vehicles_and_non_vehicles_of_an_urban_drive(urban_truth):
+    truth = urban_truth
+    classes = Counter(truth["vehicle_class"].astype(str))
+    assert set(classes) <= set(VEHICLE_CLASSES) | set(NON_VEHICLE_CLASSES)
+    for name in ("car", "suv", "pedestrian", "bollard", "sign", "tree", "pole"):
+        assert classes[name] > 0, (name, classes)
+    non_vehicle = np.isin(truth["vehicle_class"].astype(str), NON_VEHICLE_CLASSES)
+    assert np.hypot(truth["x"][non_vehicle], truth["y"][non_vehicle]).max() <= NON_VEHICLE_TRUTH_RANGE_M
+    walking = np.isin(truth["vehicle_class"].astype(str), ["pedestrian", "cyclist"])
+    assert not truth["parked"][walking].any() and truth["parked"][non_vehicle & ~walking].all()
+    assert (truth["v"][truth["vehicle_class"] == "pedestrian"] < 3.0).all()
+    for frame in np.unique(truth["frame"]):
+        ids = truth["id"][truth["frame"] == frame]
+        assert len(ids) == len(np.unique(ids))
+
+
+def test_pedestrians_walk_at_walking_speed_and_stay_in_the_truth_while_near(urban_truth):
+    truth = urban_truth
+    ped = truth["vehicle_class"] == "pedestrian"
+    ids, frames = truth["id"][ped], truth["frame"][ped]
+    assert ((truth["v"][ped] > 0.3) & (truth["v"][ped] < 2.5)).all()
+    seen = Counter(ids)
+    assert max(seen.values()) >= 5 and len(np.unique(frames)) >= 5
+
+
+@pytest.mark.parametrize("kind", ["fmtc", "urban", "highway"])
+def test_every_network_has_labelled_furniture_and_parked_vehicles_only_of_vehicle_classes(kind):
+    network = build_network(kind, np.random.default_rng(3))
+    assert len(network.props) == len(network.props_class) > 0
+    assert set(network.props_class) <= set(NON_VEHICLE_CLASSES)
+    assert set(network.parked_class) <= set(VEHICLE_CLASSES)
+    assert np.isfinite(network.props).all() and (network.props[:, 3:6] > 0).all()
+    if kind == "urban":
+        assert {"bollard", "bike_rack", "sign", "wall", "tree"} <= set(network.props_class)
+        assert len(network.walkers) > 0 and network.walkers.cyclist.any()
+        # street trees overhang the parked cars: some crown covers some parked car's roof
+        crowns = network.cylinders[network.cylinder_material == Material.FOLIAGE]
+        near = np.hypot(network.parked[:, None, 0] - crowns[None, :, 0],
+                        network.parked[:, None, 1] - crowns[None, :, 1]) < crowns[None, :, 3]
+        assert near.any(axis=1).mean() > 0.1
