@@ -6,7 +6,10 @@ ray casting and log writing.
 Each measurement runs in a fresh subprocess pinned to one thread (NUMBA_NUM_THREADS=1,
 OMP_NUM_THREADS=1) after a warm-up run that fills numba's cache, so its peak RSS is its own.
 The reference is the issue's target of 20 frames/s (the ``paper`` preset's 62,755 frames in under
-an hour); the ratio column is measured / target.
+an hour); the ratio column is measured / target. A second table runs the same scenarios with the
+simulator before the richer street (issue 13: vehicles as parts, street furniture, pedestrians and
+cyclists), checked out at :data:`BEFORE_STREET` into a temporary git worktree, and shows what the
+additions cost per part of the frame.
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+BEFORE_STREET = "c3101b1"
+"""The last commit whose simulator draws vehicles as solid boxes and has no street furniture (version 3)."""
 TARGET_FPS = 20.0
 PAPER_FRAMES = 62_755
 CASES = (
@@ -48,15 +53,46 @@ def _child(behaviour: str, key: str, n_frames: int, out_dir: str) -> dict:
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
 
-def _run(behaviour: str, key: str, n_frames: int) -> dict:
+def _run(behaviour: str, key: str, n_frames: int, checkout: Path = REPO) -> dict:
     env = dict(os.environ, NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1",
-               OPENBLAS_NUM_THREADS="1", PYTHONPATH=str(REPO))
+               OPENBLAS_NUM_THREADS="1", PYTHONPATH=str(checkout))
     with tempfile.TemporaryDirectory() as out:
         code = ("import json, sys; sys.path.insert(0, %r); import bench_sim; "
                 "print(json.dumps(bench_sim._child(%r, %r, %d, %r)))" % (str(Path(__file__).parent), behaviour,
                                                                          key, n_frames, out))
         result = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+PARTS = ("dynamics", "scene", "casting", "writing")
+
+
+def _per_frame_ms(r: dict) -> dict[str, float]:
+    """CPU ms per frame of each part (the process's CPU time split by the parts' wall shares)."""
+    scale = r["cpu_s"] / r["wall_s"]
+    return {k: 1000.0 * r[f"{k}_s"] * scale / r["frames"] for k in PARTS}
+
+
+def _before_street_rows() -> list[str]:
+    """Each case with the simulator of :data:`BEFORE_STREET` beside today's: CPU ms per frame."""
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = Path(tmp) / "before"
+        subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(tree), BEFORE_STREET],
+                       check=True, capture_output=True)
+        try:
+            _run("red_light", "fmtc/crossroad/near_collision", 5, tree)  # its own numba cache
+            rows = []
+            for label, behaviour, key, n_frames in CASES:
+                before, after = _run(behaviour, key, n_frames, tree), _run(behaviour, key, n_frames)
+                b, a = _per_frame_ms(before), _per_frame_ms(after)
+                cells = " | ".join(f"{b[k]:.1f} / {a[k]:.1f}" for k in PARTS)
+                b_ms, a_ms = 1000 * before["cpu_s"] / before["frames"], 1000 * after["cpu_s"] / after["frames"]
+                rows.append(f"| {label} | {cells} | {b_ms:.1f} / {a_ms:.1f} | {a_ms / b_ms:.2f} | "
+                            f"{before['bytes'] / before['frames'] / 1e6:.2f} / {after['bytes'] / after['frames'] / 1e6:.2f} |")
+            return rows
+        finally:
+            subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(tree)], check=False,
+                           capture_output=True)
 
 
 def main() -> str:
@@ -66,9 +102,7 @@ def main() -> str:
         r = _run(behaviour, key, n_frames)
         fps = r["frames"] / r["wall_s"]
         cpu_fps = r["frames"] / r["cpu_s"]
-        # split of the process's CPU time by the wall-clock shares of each part
-        scale = r["cpu_s"] / r["wall_s"]
-        per = {k: 1000.0 * r[f"{k}_s"] * scale / r["frames"] for k in ("dynamics", "scene", "casting", "writing")}
+        per = _per_frame_ms(r)
         total_frames += r["frames"]
         total_wall += r["wall_s"]
         total_cpu += r["cpu_s"]
@@ -81,6 +115,7 @@ def main() -> str:
     summary = (f"Overall {overall:.1f} frames/s wall, {overall_cpu:.1f} frames/s per CPU second "
                f"({overall_cpu / TARGET_FPS:.2f} x target): the `paper` preset ({PAPER_FRAMES:,} frames) needs "
                f"about {PAPER_FRAMES / overall_cpu / 3600:.2f} h of one core.")
+    before = _before_street_rows()
     lines = [
         "## Simulator (issue 2)",
         "",
@@ -96,6 +131,14 @@ def main() -> str:
         *rows,
         "",
         summary,
+        "",
+        f"What the richer street costs (issue 13): the same scenarios with the simulator of `{BEFORE_STREET}` "
+        "(vehicles as solid boxes, no street furniture, pedestrians or cyclists) / today's, CPU ms per frame, "
+        f"in the same run (load average {os.getloadavg()[0]:.1f} at the end).",
+        "",
+        "| scenario | dynamics | scene | casting | writing | total | ratio | MB/frame |",
+        "|---|---|---|---|---|---|---|---|",
+        *before,
     ]
     return "\n".join(lines)
 

@@ -156,3 +156,28 @@ def test_every_network_has_labelled_furniture_and_parked_vehicles_only_of_vehicl
         near = np.hypot(network.parked[:, None, 0] - crowns[None, :, 0],
                         network.parked[:, None, 1] - crowns[None, :, 1]) < crowns[None, :, 3]
         assert near.any(axis=1).mean() > 0.1
+
+
+def test_street_furniture_of_a_simulated_urban_drive_is_not_reported_as_vehicles(tmp_path):
+    """Issue 12: bollards, bike racks, barriers and signs are not vehicles. The production detector,
+    configured from the log's own rig, on 20 frames of the tiny urban drive."""
+    from dataclasses import replace
+
+    import polars as pl
+
+    from r3_ops.perception import detect, detection_quality, rigs
+    from r3_ops.sim.simulate import write_scenario
+    from r3_ops.sources.ingest import read_extrinsics, read_log
+
+    spec = replace(next(s for s in preset_scenarios("tiny") if s.partition_key == "urban/any/expert"),
+                   n_frames=20)
+    path = write_scenario(spec, 1, tmp_path / f"{spec.name}.mcap", "tiny")
+    points, _, truth, _ = read_log(path)
+    points, truth = pl.from_arrow(points), pl.from_arrow(truth)
+    furniture = ("bollard", "bike_rack", "barrier", "sign")
+    assert truth.filter(pl.col("vehicle_class").is_in(furniture)).height > 0
+    config = detect.rig_config(rigs.log_rig(read_extrinsics(path)), detect.DEFAULT)
+    counts = detection_quality.scenario_counts(pl.from_arrow(detect.detect(points, config)), truth, [points])
+    table = {row["object_class"]: row for row in detection_quality.class_table(counts).iter_rows(named=True)}
+    assert sum(table[name]["reported_as_vehicle"] for name in furniture) == 0, table
+    assert table["car"]["recall"] >= 0.8, table["car"]

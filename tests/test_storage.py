@@ -166,7 +166,8 @@ def test_a_writer_killed_mid_commit_leaves_every_table_at_the_old_version(root, 
     committed = {t: parquet.committed_partition(root, "logs", t, KEY) for t in old}
     sentinel = tmp_path / "sentinel"
     child = subprocess.Popen([sys.executable, "-c", KILLED_WRITER, root.uri, str(sentinel),
-                              stage], cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)})
+                              stage], cwd=REPO,
+                             env={**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests")])})
     deadline = time.time() + 60
     while not sentinel.exists() and time.time() < deadline and child.poll() is None:
         time.sleep(0.02)
