@@ -60,7 +60,10 @@ def _run(behaviour: str, key: str, n_frames: int, checkout: Path = REPO) -> dict
         code = ("import json, sys; sys.path.insert(0, %r); import bench_sim; "
                 "print(json.dumps(bench_sim._child(%r, %r, %d, %r)))" % (str(Path(__file__).parent), behaviour,
                                                                          key, n_frames, out))
-        result = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+        # cwd: the temporary folder, so that ``-c``'s sys.path[0] (the working directory) does not put
+        # this checkout before ``checkout``
+        result = subprocess.run([sys.executable, "-c", code], env=env, cwd=out, capture_output=True, text=True,
+                                check=True)
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
