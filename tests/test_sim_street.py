@@ -28,7 +28,8 @@ def test_every_part_lies_inside_its_vehicles_envelope(seed):
     sizes = np.array([draw_size(VEHICLE_CLASSES[c], rng) for c in classes])
     boxes = np.column_stack([rng.uniform(-50, 50, n), rng.uniform(-50, 50, n), rng.uniform(-1, 1, n),
                              sizes, rng.uniform(-math.pi, math.pi, n)])
-    parts, materials = vehicle_parts(boxes, classes)
+    parts, materials, owner = vehicle_parts(boxes, classes)
+    assert (np.diff(owner) != 0).sum() == n - 1  # each vehicle's parts are consecutive
     assert len(parts) == sum(len(SHAPES[VEHICLE_CLASSES[c]].parts) for c in classes) == len(materials)
     for part in parts:
         # the envelope the part belongs to: the one whose footprint holds the part's centre
@@ -77,7 +78,7 @@ def _car_scene(solid: bool) -> tuple[Scene, np.ndarray]:
     if solid:
         boxes, materials = envelope, np.array([Material.VEHICLE], np.uint8)
     else:
-        boxes, materials = vehicle_parts(envelope, np.array([VEHICLE_CLASSES.index("car")]))
+        boxes, materials, _ = vehicle_parts(envelope, np.array([VEHICLE_CLASSES.index("car")]))
     return Scene(ground, boxes, materials, empty_cylinders(), np.zeros(0, np.uint8)), envelope[0]
 
 
@@ -181,3 +182,32 @@ def test_street_furniture_of_a_simulated_urban_drive_is_not_reported_as_vehicles
     table = {row["object_class"]: row for row in detection_quality.class_table(counts).iter_rows(named=True)}
     assert sum(table[name]["reported_as_vehicle"] for name in furniture) == 0, table
     assert table["car"]["recall"] >= 0.8, table["car"]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_testing_a_vehicles_envelope_first_gives_the_same_returns(seed):
+    """The caster skips a vehicle's parts when the ray misses its envelope: same points as testing
+    every part (a busy random street, two poses)."""
+    rng = np.random.default_rng(seed)
+    ground = heightmap_from_function(-80.0, -80.0, 801, 801, 0.2, lambda x, y: 0.02 * x,
+                                     lambda x, y: np.zeros_like(x, dtype=np.uint8))
+    n = 60
+    classes = rng.integers(len(VEHICLE_CLASSES), size=n)
+    sizes = np.array([draw_size(VEHICLE_CLASSES[c], rng) for c in classes])
+    envelopes = np.column_stack([rng.uniform(-60, 60, n), rng.uniform(-60, 60, n), np.zeros(n), sizes,
+                                 rng.uniform(-math.pi, math.pi, n)])
+    envelopes[:, 2] = 0.02 * envelopes[:, 0]
+    parts, materials, owner = vehicle_parts(envelopes, classes)
+    walls = np.array([[0.0, 70.0, 0.0, 100.0, 0.3, 3.0, 0.0]])
+    boxes = np.vstack([walls, parts])
+    box_material = np.concatenate([[Material.CONCRETE], materials]).astype(np.uint8)
+    cylinders = np.array([[5.0, 5.0, 0.1, 0.2, 5.0]])
+    plain = Scene(ground, boxes, box_material, cylinders, np.array([Material.METAL], np.uint8))
+    grouped = Scene(ground, boxes, box_material, cylinders, np.array([Material.METAL], np.uint8),
+                    np.concatenate([[-1], owner]), envelopes)
+    for x in (0.0, 20.0):
+        pose = _sensor_at(0.6)
+        pose[0, 3] = x
+        a = cast_sweep(plain, pose, VLP16_HIRES, np.random.default_rng(seed))
+        b = cast_sweep(grouped, pose, VLP16_HIRES, np.random.default_rng(seed))
+        assert len(a) > 1000 and a.tobytes() == b.tobytes()

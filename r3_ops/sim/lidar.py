@@ -421,9 +421,35 @@ def _ground_span(ox, oy, oz, dx, dy, dz, rdx, rdy, t_max, x0, y0, inv_res, nx, n
     return t_lo, t_hi
 
 
+@njit(cache=True)
+def _box_entry(box, c, s, ox, oy, oz, dx, dy, dz):
+    """Ray parameter where the ray (origin o, direction d) enters ``box`` (a Scene box row with its
+    yaw's cosine ``c`` and sine ``s``): 0 when it starts inside, inf when it misses."""
+    hh = 0.5 * box[5]
+    px, py, pz = ox - box[0], oy - box[1], oz - (box[2] + hh)
+    lo = (c * px + s * py, -s * px + c * py, pz)
+    ld = (c * dx + s * dy, -s * dx + c * dy, dz)
+    half = (0.5 * box[3], 0.5 * box[4], hh)
+    t_near, t_far = 0.0, np.inf
+    for ax in range(3):
+        if abs(ld[ax]) < 1e-12:
+            if abs(lo[ax]) > half[ax]:
+                return np.inf
+        else:
+            ta = (-half[ax] - lo[ax]) / ld[ax]
+            tb = (half[ax] - lo[ax]) / ld[ax]
+            if ta > tb:
+                ta, tb = tb, ta
+            t_near = max(t_near, ta)
+            t_far = min(t_far, tb)
+            if t_near > t_far:
+                return np.inf
+    return t_near
+
+
 @njit(cache=True, error_model="numpy")
-def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_material, cylinders,
-          cylinder_material, per_bin, items, x0, y0, resolution, height, ground_material, block_max,
+def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_material, box_group, groups,
+          cylinders, cylinder_material, per_bin, items, x0, y0, resolution, height, ground_material, block_max,
           block, coarse_max, coarse, g_min, g_max, reflectivity, return_probability, min_range, max_range,
           quantum, dropout, ambient,
           out_x, out_y, out_z, out_intensity, keep):
@@ -436,6 +462,8 @@ def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_materi
     result = np.empty(5)
     box_c = np.cos(boxes[:, 6])
     box_s = np.sin(boxes[:, 6])
+    group_c = np.cos(groups[:, 6])
+    group_s = np.sin(groups[:, 6])
     count = 0
     for r in range(n):
         sx, sy, sz = directions[r, 0], directions[r, 1], directions[r, 2]
@@ -446,9 +474,18 @@ def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_materi
         nx_w, ny_w, nz_w = 0.0, 0.0, 1.0
         material = -1
         b = bins[r]
+        last_group, skip_group = -1, False
         for q in range(per_bin[b], per_bin[b + 1]):
             k = items[q]
             if k < n_box:
+                g = box_group[k]
+                if g >= 0:
+                    if g != last_group:  # a vehicle's parts are consecutive: one envelope test for them
+                        last_group = g
+                        entry = _box_entry(groups[g], group_c[g], group_s[g], ox, oy, oz, dx, dy, dz)
+                        skip_group = entry >= t_best
+                    if skip_group:
+                        continue
                 c, s = box_c[k], box_s[k]
                 hl, hw, hh = 0.5 * boxes[k, 3], 0.5 * boxes[k, 4], 0.5 * boxes[k, 5]
                 px, py, pz = ox - boxes[k, 0], oy - boxes[k, 1], oz - (boxes[k, 2] + hh)
@@ -551,12 +588,18 @@ def _checked(scene: Scene, occluders: np.ndarray | None) -> tuple:
             raise ValueError(f"cast_sweep: {name} contain non-finite values")
     boxes = np.ascontiguousarray(scene.boxes, dtype=np.float64)
     box_material = np.ascontiguousarray(scene.box_material, dtype=np.uint8)
+    if scene.box_group is None:
+        box_group, groups = np.full(len(boxes), -1, np.int64), np.zeros((0, 7))
+    else:
+        box_group = np.ascontiguousarray(scene.box_group, dtype=np.int64)
+        groups = np.ascontiguousarray(scene.groups, dtype=np.float64)
     if occluders is not None and len(occluders):
         occluders = np.asarray(occluders, dtype=np.float64)
         if occluders.ndim != 2 or occluders.shape[1] != 7:
             raise ValueError(f"cast_sweep: occluders must be (K, 7), got {occluders.shape}")
         boxes = np.ascontiguousarray(np.concatenate([boxes, occluders]))
         box_material = np.concatenate([box_material, np.full(len(occluders), OCCLUDER_MATERIAL, np.uint8)])
+        box_group = np.concatenate([box_group, np.full(len(occluders), -1, np.int64)])
     cylinders = np.ascontiguousarray(scene.cylinders, dtype=np.float64)
     cylinder_material = np.ascontiguousarray(scene.cylinder_material, dtype=np.uint8)
     for name, codes in (("box_material", scene.box_material), ("cylinder_material", cylinder_material)):
@@ -565,7 +608,7 @@ def _checked(scene: Scene, occluders: np.ndarray | None) -> tuple:
     ground_material = np.ascontiguousarray(scene.ground.material, dtype=np.uint8)
     if int(ground_material.max()) >= len(REFLECTIVITY):
         raise ValueError(f"cast_sweep: ground material has unknown code {int(ground_material.max())}")
-    return boxes, box_material, cylinders, cylinder_material, ground_material
+    return boxes, box_material, cylinders, cylinder_material, ground_material, box_group, groups
 
 
 def _cast_rays(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig, occluders: np.ndarray | None,
@@ -574,7 +617,7 @@ def _cast_rays(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
     pose = np.ascontiguousarray(world_from_sensor, dtype=np.float64)
     if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
         raise ValueError(f"cast_sweep: world_from_sensor must be a finite 4x4 matrix, got shape {pose.shape}")
-    boxes, box_material, cylinders, cylinder_material, ground_material = _checked(scene, occluders)
+    boxes, box_material, cylinders, cylinder_material, ground_material, box_group, groups = _checked(scene, occluders)
     ground = scene.ground
     height = np.ascontiguousarray(ground.height_m, dtype=np.float32)
     directions, _, ring, time, bins = _ray_table(config)
@@ -587,8 +630,8 @@ def _cast_rays(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
 
     points = np.empty(n, dtype=POINT_DTYPE)
     keep = np.empty(n, dtype=np.int64)
-    count = _cast(directions, bins, noise[rays], uniform[rays], pose, boxes, box_material, cylinders,
-                  cylinder_material, per_bin, items, float(ground.x0), float(ground.y0), float(ground.resolution_m),
+    count = _cast(directions, bins, noise[rays], uniform[rays], pose, boxes, box_material, box_group, groups,
+                  cylinders, cylinder_material, per_bin, items, float(ground.x0), float(ground.y0), float(ground.resolution_m),
                   height, ground_material, block_max, block, coarse_max, _COARSE, g_min, g_max, REFLECTIVITY,
                   RETURN_PROBABILITY,
                   config.min_range_m, config.max_range_m, config.range_quantum_m, config.dropout,

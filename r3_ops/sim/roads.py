@@ -241,6 +241,8 @@ class RoadNetwork:
         self._parked_placed = self._props_placed = 0
         self.boxes = np.zeros((0, 7))
         self.box_material = np.zeros(0, np.uint8)
+        self.box_group = np.zeros(0, np.int64)
+        """Per static box, the row of :attr:`parked` whose envelope holds it (a parked vehicle's part), or -1."""
         self.cylinders = np.zeros((0, 5))
         self.cylinder_material = np.zeros(0, np.uint8)
         self._cw_bounds = np.zeros((0, 4))
@@ -396,16 +398,18 @@ class RoadNetwork:
         is added (a behaviour's own obstacles)."""
         if len(self.parked) > self._parked_placed:
             new = slice(self._parked_placed, None)
-            parts, materials = vehicle_parts(self.parked[new], np.array([VEHICLE_CLASSES.index(c)
-                                                                         for c in self.parked_class[new]]))
+            parts, materials, owner = vehicle_parts(self.parked[new], np.array([VEHICLE_CLASSES.index(c)
+                                                                                for c in self.parked_class[new]]))
+            owner = owner + self._parked_placed
             self._parked_placed = len(self.parked)
         else:
-            parts, materials = np.zeros((0, 7)), np.zeros(0, np.uint8)
+            parts, materials, owner = np.zeros((0, 7)), np.zeros(0, np.uint8), np.zeros(0, np.int64)
         if self._box_parts or len(parts):
             placed = np.vstack([np.zeros((0, 7)), *self._box_parts])
             placed[:, 2] += self.surface(placed[:, 0], placed[:, 1])[0] if len(placed) else 0.0
             self.boxes = np.vstack([self.boxes, placed, parts])
             self.box_material = np.concatenate([self.box_material, *self._box_mat, materials])
+            self.box_group = np.concatenate([self.box_group, np.full(len(placed), -1, np.int64), owner])
         if self._cyl_parts:
             placed = np.vstack(self._cyl_parts)
             placed[:, 2] += self.surface(placed[:, 0], placed[:, 1])[0]
@@ -421,14 +425,15 @@ class RoadNetwork:
             route.stop_lines = self._stop_lines(route)
 
     def clutter_near(self, x: float, y: float, radius_m: float
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Static boxes, their materials, cylinders, their materials within ``radius_m`` of (x, y)."""
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Static boxes, their materials, cylinders, their materials within ``radius_m`` of (x, y),
+        and the boxes' :attr:`box_group` (rows of :attr:`parked`, or -1)."""
         b = self.boxes
         reach = radius_m + 0.5 * np.hypot(b[:, 3], b[:, 4])
         bm = (b[:, 0] - x) ** 2 + (b[:, 1] - y) ** 2 <= reach ** 2
         c = self.cylinders
         cm = (c[:, 0] - x) ** 2 + (c[:, 1] - y) ** 2 <= (radius_m + c[:, 3]) ** 2
-        return b[bm], self.box_material[bm], c[cm], self.cylinder_material[cm]
+        return b[bm], self.box_material[bm], c[cm], self.cylinder_material[cm], self.box_group[bm]
 
     # ---- intersections ------------------------------------------------------------------
     def _stop_lines(self, route: Route) -> list[tuple[float, int, int]]:

@@ -122,6 +122,12 @@ class Scene:
     """(M, 5) float64: cx, cy, z_bottom, radius, height (m); vertical axis."""
     cylinder_material: np.ndarray
     """(M,) uint8 :class:`Material` codes."""
+    box_group: np.ndarray | None = None
+    """(N,) int64: the index in ``groups`` of the envelope each box lies inside (a vehicle's parts),
+    or -1. The ray caster tests a group's envelope once and skips its parts when the ray misses it;
+    the returns are the same as without groups."""
+    groups: np.ndarray | None = None
+    """(G, 7) float64 envelopes, the layout of ``boxes``."""
 
     def __post_init__(self) -> None:
         if self.boxes.ndim != 2 or self.boxes.shape[1] != 7:
@@ -137,6 +143,15 @@ class Scene:
                 f"Scene: cylinder_material {self.cylinder_material.shape} does not match "
                 f"{len(self.cylinders)} cylinders"
             )
+        if (self.box_group is None) != (self.groups is None):
+            raise ValueError("Scene: box_group and groups go together")
+        if self.box_group is not None:
+            if self.box_group.shape != (self.boxes.shape[0],):
+                raise ValueError(f"Scene: box_group {self.box_group.shape} does not match {len(self.boxes)} boxes")
+            if self.groups.ndim != 2 or self.groups.shape[1] != 7:
+                raise ValueError(f"Scene: groups must be (G, 7), got {self.groups.shape}")
+            if len(self.box_group) and (self.box_group.min() < -1 or self.box_group.max() >= len(self.groups)):
+                raise ValueError("Scene: box_group indices must be -1 or index groups")
 
 
 def empty_boxes() -> np.ndarray:

@@ -33,7 +33,7 @@ from r3_ops.sim.presets import ScenarioSpec, preset_scenarios
 from r3_ops.sim.roads import RoadNetwork, Route, build_network
 from r3_ops.sim.scene import Scene
 from r3_ops.sim.street import walker_scene
-from r3_ops.sim.vehicles import vehicle_parts
+from r3_ops.sim.vehicles import part_layout, place_parts
 from r3_ops.sim.world import EgoConfig, EgoState, World
 from r3_ops.config.sim import SIMULATOR, SimulatorConfig
 
@@ -346,25 +346,32 @@ class _FrameWriter:
             cx, cy = e0.x + lead * math.cos(e0.yaw), e0.y + lead * math.sin(e0.yaw)
             self.window = net.ground_window(cx, cy)
             self.window_centre = (cx, cy)
-        sb, sbm, sc, scm = net.clutter_near(e0.x, e0.y, config.scene_range_m)
+        sb, sbm, sc, scm, sbg = net.clutter_near(e0.x, e0.y, config.scene_range_m)
         boxes = fs.traffic["boxes"]
         vsel = np.nonzero(np.hypot(boxes[:, 0] - e0.x, boxes[:, 1] - e0.y) < config.scene_range_m)[0]
-        classes = fs.traffic["vehicle_class"][vsel]
+        layout = part_layout(boxes[vsel], fs.traffic["vehicle_class"][vsel])
         walkers = net.walkers
         wsel = np.nonzero(np.hypot(*(walkers.boxes_at(fs.time_s)[:, :2] - [e0.x, e0.y]).T)
                           < config.scene_range_m)[0]
+        w0 = walkers.boxes_at(fs.time_s, wsel)  # walkers keep their heading within the sweep
+        w0[:, 2] = net.ground_height(w0[:, 0], w0[:, 1])
+        w_speed = np.abs(walkers.speed[wsel])
         times.scene += time.perf_counter() - t1
         for si, sensor in enumerate(SENSORS):
             offset = self.phase_steps[si] * self.dt_ins
 
             def at(t: float, sensor: str = sensor, offset: float = offset):
                 """Scene, world <- sensor and the ego body at ``offset + t`` after the frame time."""
-                vb, vm = vehicle_parts(_traffic_at(boxes[vsel], fs.traffic, vsel, offset + t), classes)
-                wb = walkers.boxes_at(fs.time_s + offset + t, wsel)
-                wb[:, 2] = net.ground_height(wb[:, 0], wb[:, 1])
+                envelopes = _traffic_at(boxes[vsel], fs.traffic, vsel, offset + t)
+                vb = place_parts(layout, envelopes)
+                wb = w0.copy()
+                wb[:, 0] += w_speed * (offset + t) * np.cos(w0[:, 6])
+                wb[:, 1] += w_speed * (offset + t) * np.sin(w0[:, 6])
                 pb, pbm, pc, pcm = walker_scene(wb, walkers.cyclist[wsel])
-                scene = Scene(self.window, np.vstack([sb, vb, pb]), np.concatenate([sbm, vm, pbm]),
-                              np.vstack([sc, pc]), np.concatenate([scm, pcm]))
+                groups = np.concatenate([sbg, layout.owner + len(net.parked), np.full(len(pb), -1, np.int64)])
+                scene = Scene(self.window, np.vstack([sb, vb, pb]), np.concatenate([sbm, layout.material, pbm]),
+                              np.vstack([sc, pc]), np.concatenate([scm, pcm]), groups,
+                              np.vstack([net.parked, envelopes]))
                 pose = self._ego_pose_at(fs, offset + t)
                 return scene, pose @ self.rig.mounts[sensor], ego_body_box(pose, self.rig)
 

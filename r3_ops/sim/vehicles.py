@@ -130,38 +130,67 @@ def draw_size(vehicle_class: str, rng: np.random.Generator) -> tuple[float, floa
     return float(size[0]), float(size[1]), float(size[2])
 
 
-def vehicle_parts(boxes: np.ndarray, classes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The parts the LiDARs see of vehicles with envelope ``boxes`` (N, 7: cx, cy, z_bottom, l, w, h,
-    yaw; world) and integer class codes ``classes`` (N,) (index into :data:`VEHICLE_CLASSES`).
+@dataclass(frozen=True)
+class PartLayout:
+    """Vehicles' parts relative to their envelopes: computed once, placed at any envelope pose."""
 
-    Returns (M, 7) part boxes in the same layout and their (M,) uint8 materials; every part lies
-    inside its envelope (x and z scaled by the instance's length and height over the nominal model's,
-    y by its width).
-    """
+    offset: np.ndarray
+    """(M, 3) part centre along, across (from the envelope's centre, in its frame) and bottom above
+    the envelope's bottom, m."""
+    size: np.ndarray
+    """(M, 3) part length, width, height, m."""
+    material: np.ndarray
+    """(M,) uint8 materials."""
+    owner: np.ndarray
+    """(M,) int64 rows of the envelopes each part belongs to (a vehicle's parts are consecutive)."""
+
+
+def part_layout(boxes: np.ndarray, classes: np.ndarray) -> PartLayout:
+    """The parts of vehicles with envelope ``boxes`` (N, 7: cx, cy, z_bottom, l, w, h, yaw) and
+    integer class codes ``classes`` (index into :data:`VEHICLE_CLASSES`), relative to the envelopes
+    (x and z scaled by the instance's length and height over the nominal model's, y by its width)."""
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
     classes = np.asarray(classes, dtype=np.int64).reshape(-1)
-    out, mats = [], []
+    offsets, sizes, mats, owners = [np.zeros((0, 3))], [np.zeros((0, 3))], [np.zeros(0, np.uint8)], \
+        [np.zeros(0, np.int64)]
     for code in np.unique(classes):
         name = VEHICLE_CLASSES[int(code)]
         shape, nominal = SHAPES[name], MODELS[name][0]
-        b = boxes[classes == code]
-        p = shape.parts
-        sx = (b[:, 3] / nominal[0])[:, None]
-        sy = (b[:, 4] / nominal[1])[:, None]
-        sz = (b[:, 5] / nominal[2])[:, None]
-        along = 0.5 * (p[:, 0] + p[:, 1])[None, :] * sx - 0.5 * b[:, 3:4]
-        across = 0.5 * (p[:, 2] + p[:, 3])[None, :] * sy
-        c, s = np.cos(b[:, 6:7]), np.sin(b[:, 6:7])
-        parts = np.empty((len(b), len(p), 7))
-        parts[..., 0] = b[:, 0:1] + c * along - s * across
-        parts[..., 1] = b[:, 1:2] + s * along + c * across
-        parts[..., 2] = b[:, 2:3] + p[:, 4][None, :] * sz
-        parts[..., 3] = (p[:, 1] - p[:, 0])[None, :] * sx
-        parts[..., 4] = (p[:, 3] - p[:, 2])[None, :] * sy
-        parts[..., 5] = (p[:, 5] - p[:, 4])[None, :] * sz
-        parts[..., 6] = b[:, 6:7]
-        out.append(parts.reshape(-1, 7))
+        rows = np.flatnonzero(classes == code)
+        b, p = boxes[rows], shape.parts
+        scale = b[:, 3:6] / np.array(nominal)
+        offset = np.empty((len(b), len(p), 3))
+        offset[..., 0] = 0.5 * (p[:, 0] + p[:, 1])[None, :] * scale[:, 0:1] - 0.5 * b[:, 3:4]
+        offset[..., 1] = 0.5 * (p[:, 2] + p[:, 3])[None, :] * scale[:, 1:2]
+        offset[..., 2] = p[:, 4][None, :] * scale[:, 2:3]
+        size = np.stack([(p[:, 1] - p[:, 0])[None, :] * scale[:, 0:1], (p[:, 3] - p[:, 2])[None, :] * scale[:, 1:2],
+                         (p[:, 5] - p[:, 4])[None, :] * scale[:, 2:3]], axis=-1)
+        offsets.append(offset.reshape(-1, 3))
+        sizes.append(size.reshape(-1, 3))
         mats.append(np.tile(shape.material, len(b)))
-    if not out:
-        return np.zeros((0, 7)), np.zeros(0, np.uint8)
-    return np.vstack(out), np.concatenate(mats)
+        owners.append(np.repeat(rows, len(p)))
+    owner = np.concatenate(owners).astype(np.int64)
+    order = np.argsort(owner, kind="stable")
+    return PartLayout(np.vstack(offsets)[order], np.vstack(sizes)[order], np.concatenate(mats)[order], owner[order])
+
+
+def place_parts(layout: PartLayout, boxes: np.ndarray) -> np.ndarray:
+    """(M, 7) part boxes (Scene layout) of ``layout`` on envelopes ``boxes`` (the same vehicles, at
+    any pose: e.g. moved on within a sweep)."""
+    b = np.asarray(boxes, dtype=np.float64)[layout.owner]
+    c, s = np.cos(b[:, 6]), np.sin(b[:, 6])
+    along, across = layout.offset[:, 0], layout.offset[:, 1]
+    return np.column_stack([b[:, 0] + c * along - s * across, b[:, 1] + s * along + c * across,
+                            b[:, 2] + layout.offset[:, 2], layout.size, b[:, 6]])
+
+
+def vehicle_parts(boxes: np.ndarray, classes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The parts the LiDARs see of vehicles with envelope ``boxes`` (N, 7: cx, cy, z_bottom, l, w, h,
+    yaw; world) and integer class codes ``classes`` (N,) (index into :data:`VEHICLE_CLASSES`).
+
+    Returns (M, 7) part boxes in the same layout, their (M,) uint8 materials and (M,) int64 owners
+    (the row of ``boxes`` each part belongs to; a vehicle's parts are consecutive); every part lies
+    inside its envelope.
+    """
+    layout = part_layout(boxes, classes)
+    return place_parts(layout, boxes), layout.material, layout.owner
