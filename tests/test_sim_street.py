@@ -89,7 +89,7 @@ def _sensor_at(height_m: float) -> np.ndarray:
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_rays_pass_under_a_car_between_its_wheels_and_its_windows_return_few(seed):
+def test_rays_pass_under_a_car_between_its_wheels_and_through_its_windows(seed):
     counts = {}
     for solid in (True, False):
         scene, (cx, cy, _, length, width, _, _) = _car_scene(solid)
@@ -98,17 +98,19 @@ def test_rays_pass_under_a_car_between_its_wheels_and_its_windows_return_few(see
         # under the car between the axles, behind its near side (whose face returns low points too)
         footprint = (np.abs(x - cx) < length / 2 - 1.5) & (y > cy - width / 2 + 0.2) & (y < cy + width / 2)
         far_side = (np.abs(x - cx) < length / 2 - 1.5) & (y > cy + width / 2) & (y < cy + 12) & (z < 0.05)
+        window = (np.abs(x - cx) < 1.0) & (z > 0.85) & (z < 1.30)
+        face_y = cy - width / 2 + (0.0 if solid else 0.12)  # the glass is inset 0.12 m
         counts[solid] = {"under": int((footprint & (z < 0.1)).sum()), "beyond": int(far_side.sum()),
-                         "window": int(((np.abs(x - cx) < 1.0) & (z > 0.85) & (z < 1.30)
-                                        & (np.abs(y - cy) < width / 2 + 0.05)).sum()),
+                         "window": int((window & (np.abs(y - face_y) < 0.08)).sum()),
+                         "through": int((window & (y > cy - width / 2 + 0.25)).sum()),
                          "body": int(((np.abs(x - cx) < 1.0) & (z > 0.25) & (z < 0.75)
                                       & (np.abs(y - cy) < width / 2 + 0.05)).sum())}
     solid, parts = counts[True], counts[False]
-    assert solid["under"] == 0 and solid["beyond"] == 0
+    assert solid["under"] == 0 and solid["beyond"] == 0 and solid["through"] == 0
     assert parts["under"] > 0 or parts["beyond"] > 0          # the road under and behind the car shows
     assert parts["body"] >= 0.8 * solid["body"] > 0            # the body returns like a box
-    assert parts["window"] <= 0.35 * solid["window"]           # glass: 15 % of the rays
-    assert solid["window"] > 0
+    assert 0 < parts["window"] <= 0.35 * solid["window"]       # glass reflects 15 % of the rays ...
+    assert parts["through"] >= 0.5 * solid["window"]           # ... the others reach the seats or beyond
 
 
 @pytest.fixture(scope="module")

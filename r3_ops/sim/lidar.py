@@ -12,7 +12,9 @@ Model (REFERENCE §4):
   steps show), oriented boxes (slab test), vertical cylinders (side and caps). ``occluders`` block
   rays and return nothing (the ego body). A hit closer than ``min_range_m`` or farther than ``max_range_m`` gives no return.
 - Range noise (Gaussian, ``range_noise_m``), quantisation (``range_quantum_m``), random dropout, and
-  surfaces that return only some rays (glass: ``scene.RETURN_PROBABILITY``).
+  surfaces that reflect only some rays and let the others pass on to what lies behind (glass:
+  ``scene.RETURN_PROBABILITY``; one uniform draw per ray decides, so a ray that passes one window
+  passes the car's other windows too).
 - Intensity (0..255): ``255 * reflectivity(material) * (ambient + (1 - ambient) * cos(incidence))``.
 - :func:`cast_sweep` uses one pose (no motion distortion within the sweep); :func:`cast_moving_sweep`
   casts the revolution in azimuth slices, each at its firing time's sensor pose and scene (issue 12:
@@ -511,7 +513,11 @@ def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_materi
                         if t_near > t_far:
                             hit = False
                             break
-                if hit and 0.0 < t_near < t_best:
+                # a transmissive surface (glass) reflects this ray only when its draw is in the top
+                # return_probability of [0, 1); otherwise the ray passes on to what lies behind
+                code = box_material[k]
+                reflects = code >= return_probability.shape[0] or uniform[r] >= 1.0 - return_probability[code]
+                if hit and 0.0 < t_near < t_best and reflects:
                     t_best = t_near
                     material = box_material[k]
                     if axis == 0:
@@ -563,7 +569,7 @@ def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_materi
             material = ground_material[min(j + int(fv + 0.5), ny - 1), min(i + int(fu + 0.5), nx - 1)]
         if material < 0 or material == OCCLUDER_MATERIAL or t_best < min_range or t_best > max_range:
             continue
-        if uniform[r] < 1.0 - (1.0 - dropout) * return_probability[material]:
+        if uniform[r] < dropout:
             continue
         rng_m = t_best + noise[r]
         rng_m = np.floor(rng_m / quantum + 0.5) * quantum

@@ -46,12 +46,12 @@ Index with the uint8 material code."""
 RETURN_PROBABILITY: np.ndarray = np.array(
     [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.15, 1.0, 1.0, 1.0], dtype=np.float32
 )
-"""Probability (0..1) that a ray reaching a surface of this :class:`Material` gives a return (before
-the sensor's own random dropout). Opaque surfaces: 1. Glass: automotive glazing transmits most of a
-905 nm beam (laminated windscreens and tempered side windows, about 70-90 % at near infrared) and
-reflects the rest specularly, away from the sensor unless hit head-on; so windows give few returns.
-0.15 is this simulator's assumption for that rest (rays that pass are treated as lost, not as
-hitting the cabin)."""
+"""Probability (0..1) that a ray reaching a box of this :class:`Material` is reflected by it; the
+other rays pass through to what lies behind. Opaque surfaces: 1. Glass: automotive glazing
+transmits most of a 905 nm beam (laminated windscreens and tempered side windows, about 70-90 % at
+near infrared) and reflects the rest mostly specularly, away from the sensor unless hit head-on;
+0.15 is this simulator's assumption for the share that returns. Rays through a window hit the
+cabin (seats, the far side) or go on beyond the car, as on real sweeps."""
 
 
 @dataclass(frozen=True)

@@ -2,8 +2,9 @@
 
 Every vehicle is one ground-truth box (its envelope: length x width x height, bottom on the ground),
 but the LiDARs see it as parts (:func:`vehicle_parts`): a body that starts at the ground clearance
-(rays pass under it between the wheels), four or more wheels, a glass band that returns few rays
-(``Material.GLASS``), a roof or an upper body; trucks add a narrow chassis under the cargo box and a
+(rays pass under it between the wheels), four or more wheels, a glass band that reflects few rays
+and lets the others through (``Material.GLASS``) to the seats inside (``Material.CLOTH``) or beyond
+the car, a roof or an upper body; trucks add a narrow chassis under the cargo box and a
 cab; articulated buses a bellows gap. Parts are given for a nominal model of each class in metres
 (x from the rear bumper, y from the centre line, z from the ground) and scale with the instance's
 own length, width and height.
@@ -78,29 +79,31 @@ def _shape(width: float, wheel_radius: float, axles: tuple[float, ...],
     return Shape(np.array(rows, dtype=np.float64), np.array(mats, dtype=np.uint8))
 
 
-V, G, M = Material.VEHICLE, Material.GLASS, Material.METAL
+V, G, M, C = Material.VEHICLE, Material.GLASS, Material.METAL, Material.CLOTH
 
 
 def _bus_section(x0: float, x1: float) -> list:
     """Body from the 0.30 m floor clearance to the 1.05 m window line, windows to 2.35 m, roof band."""
-    return [(x0, x1, 0.30, 1.05, 0.0, V), (x0 + 0.1, x1 - 0.1, 1.05, 2.35, 0.03, G), (x0, x1, 2.35, 3.12, 0.0, V)]
+    return [(x0, x1, 0.30, 1.05, 0.0, V), (x0 + 0.1, x1 - 0.1, 1.05, 2.35, 0.03, G), (x0, x1, 2.35, 3.12, 0.0, V),
+            (x0 + 0.6, x1 - 0.6, 1.05, 1.60, 0.35, C)]  # seat backs seen through the windows
 
 
 SHAPES: dict[str, Shape] = {
     # clearance 0.15 m, belt line 0.80 m, glasshouse 0.85-3.35 m, roof 1.36-1.42 m
     "car": _shape(1.825, 0.32, (1.005, 3.725),
                   [(0.0, 4.650, 0.15, 0.80, 0.0, V), (0.85, 3.35, 0.80, 1.36, 0.12, G),
-                   (1.20, 2.95, 1.36, 1.420, 0.15, V)]),
+                   (1.20, 2.95, 1.36, 1.420, 0.15, V), (1.30, 3.10, 0.80, 1.15, 0.35, C)]),
     "suv": _shape(1.865, 0.35, (0.945, 3.700),
                   [(0.0, 4.630, 0.18, 0.98, 0.0, V), (0.35, 3.45, 0.98, 1.60, 0.12, G),
-                   (0.45, 3.20, 1.60, 1.665, 0.12, V)]),
+                   (0.45, 3.20, 1.60, 1.665, 0.12, V), (0.60, 3.20, 0.98, 1.35, 0.35, C)]),
     "van": _shape(1.997, 0.34, (0.980, 4.253),
                   [(0.0, 5.253, 0.18, 1.05, 0.0, V), (0.30, 4.55, 1.05, 1.55, 0.08, G),
-                   (0.20, 4.45, 1.55, 1.990, 0.08, V)]),
+                   (0.20, 4.45, 1.55, 1.990, 0.08, V), (0.60, 4.30, 1.05, 1.40, 0.35, C)]),
     # bed sides to 1.30 m behind the cab
     "pickup": _shape(1.950, 0.38, (1.085, 4.185),
                      [(0.0, 5.095, 0.22, 1.10, 0.0, V), (0.0, 1.75, 1.10, 1.30, 0.0, V),
-                      (1.90, 3.90, 1.10, 1.78, 0.12, G), (2.00, 3.60, 1.78, 1.840, 0.12, V)]),
+                      (1.90, 3.90, 1.10, 1.78, 0.12, G), (2.00, 3.60, 1.78, 1.840, 0.12, V),
+                      (2.10, 3.70, 1.10, 1.45, 0.35, C)]),
     "bus": _shape(2.550, 0.50, (3.485, 9.330), _bus_section(0.0, 12.135)),
     # rear section 0-6.9 m, bellows 6.9-7.2 m (narrower), front section 7.2-18.125 m
     "articulated_bus": _shape(2.550, 0.50, (3.475, 9.475, 15.320),
@@ -110,12 +113,12 @@ SHAPES: dict[str, Shape] = {
     "truck": _shape(2.500, 0.50, (1.100, 2.400, 8.300),
                     [(0.0, 7.00, 1.05, 3.40, 0.0, M), (0.0, 7.20, 0.55, 1.05, 0.45, M),
                      (7.20, 9.50, 0.45, 1.60, 0.0, V), (7.25, 9.50, 1.60, 2.50, 0.05, G),
-                     (7.20, 9.50, 2.50, 2.95, 0.0, V)]),
+                     (7.20, 9.50, 2.50, 2.95, 0.0, V), (7.40, 9.20, 1.60, 2.00, 0.40, C)]),
     # 13.6 m box trailer from 1.20 m, tri-axle; tractor chassis, cab 2.3 m
     "semi_trailer": _shape(2.500, 0.50, (1.000, 2.310, 3.620, 12.000, 15.600),
                            [(0.0, 13.60, 1.20, 4.00, 0.0, M), (12.0, 14.20, 0.55, 1.20, 0.40, M),
                             (14.20, 16.50, 0.50, 1.70, 0.0, V), (14.25, 16.50, 1.70, 2.60, 0.05, G),
-                            (14.20, 16.50, 2.60, 3.00, 0.0, V)]),
+                            (14.20, 16.50, 2.60, 3.00, 0.0, V), (14.40, 16.20, 1.70, 2.10, 0.40, C)]),
 }
 """Parts of each class's nominal model."""
 
