@@ -111,6 +111,25 @@ def _cloud_inside(truth: pl.DataFrame, per_box: int = 40) -> pl.DataFrame:
                         schema=pl.Schema(POINT_CLOUDS))
 
 
+def test_box_containing_agrees_with_shapely_and_takes_the_first_box_in_order():
+    from r3_ops.perception.detection_quality import box_containing
+
+    rng = np.random.default_rng(3)
+    boxes = [rng.uniform(-10, 10, 12), rng.uniform(-10, 10, 12), rng.uniform(-np.pi, np.pi, 12),
+             rng.uniform(0.5, 8.0, 12), rng.uniform(0.5, 3.0, 12)]
+    x, y = rng.uniform(-14, 14, 2000), rng.uniform(-14, 14, 2000)
+    got = box_containing(x, y, *boxes)
+    polygons = box_polygons(*boxes)
+    points = shapely.points(x, y)
+    contains = np.stack([shapely.contains(p, points) for p in polygons], axis=1)
+    first = np.where(contains.any(axis=1), np.argmax(contains, axis=1), -1)
+    assert np.array_equal(got, first) and (got >= 0).sum() > 200
+    # grown by a margin: a point 0.3 m beyond the end of an axis-aligned 4 m box
+    assert box_containing([2.3], [0.0], [0.0], [0.0], [0.0], [4.0], [2.0]).tolist() == [-1]
+    assert box_containing([2.3], [0.0], [0.0], [0.0], [0.0], [4.0], [2.0], margin_m=0.5).tolist() == [0]
+    assert box_containing([], [], *boxes).size == 0
+
+
 def test_counts_per_object_class_find_vehicles_by_class_and_name_what_false_positives_sit_on():
     from r3_ops.core.schemas import OBJECT_LISTS
     from r3_ops.perception.detection_quality import class_table, detection_counts, quality_by

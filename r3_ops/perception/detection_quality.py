@@ -205,24 +205,36 @@ def count_frame(tables: dict[str, np.ndarray], det: Sequence[np.ndarray], gt: Se
     return false_positives
 
 
-def _sits_on(det: Sequence[np.ndarray], truth: pl.DataFrame | None, margin_m: float) -> np.ndarray:
-    """Per detection, the :data:`OBJECT_CLASSES` row of the truth box (grown by ``margin_m``) its
-    centre lies in, vehicles before non-vehicles, else ``unlabelled``."""
-    dx, dy = (np.asarray(a, dtype=np.float64) for a in det[:2])
-    out = np.full(dx.size, OBJECT_CLASSES.index("unlabelled"), np.int64)
-    if truth is None or not truth.height or not dx.size:
+def box_containing(x: np.ndarray, y: np.ndarray, cx, cy, yaw, length, width,
+                   margin_m: float = 0.0) -> np.ndarray:
+    """Per point ``(x, y)`` (m), the index of the first bird's-eye-view box (centre, heading in
+    rad, length and width in m, each grown by ``margin_m`` on every side) that contains it, in
+    the boxes' order; -1 where none does. (N,) int."""
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    cx, cy, yaw, length, width = (np.asarray(a, dtype=np.float64) for a in (cx, cy, yaw, length, width))
+    out = np.full(x.size, -1, np.int64)
+    if not x.size or not cx.size:
         return out
-    order = truth.with_columns(vehicle=pl.col("vehicle_class").is_in(list(VEHICLE_CLASSES))) \
-        .sort("vehicle", descending=True, maintain_order=True)
-    gx, gy, gyaw, gl, gw = (order[c].to_numpy().astype(np.float64) for c in TRUTH_BOX)
-    ex, ey = dx[:, None] - gx[None, :], dy[:, None] - gy[None, :]
-    c, s = np.cos(gyaw)[None, :], np.sin(gyaw)[None, :]
-    inside = (np.abs(c * ex + s * ey) <= gl / 2 + margin_m) & (np.abs(-s * ex + c * ey) <= gw / 2 + margin_m)
-    rows = np.array([OBJECT_CLASSES.index(k) if k in OBJECT_CLASSES else OBJECT_CLASSES.index("unlabelled")
-                     for k in order["vehicle_class"].to_list()], np.int64)
+    ex, ey = x[:, None] - cx[None, :], y[:, None] - cy[None, :]
+    c, s = np.cos(yaw)[None, :], np.sin(yaw)[None, :]
+    inside = ((np.abs(c * ex + s * ey) <= length / 2 + margin_m)
+              & (np.abs(-s * ex + c * ey) <= width / 2 + margin_m))
     hit = inside.any(axis=1)
-    out[hit] = rows[np.argmax(inside[hit], axis=1)]
+    out[hit] = np.argmax(inside[hit], axis=1)
     return out
+
+
+def _sits_on(det: Sequence[np.ndarray], truth: pl.DataFrame | None, margin_m: float) -> np.ndarray:
+    """Per detection, the :data:`OBJECT_CLASSES` row of the first truth box (grown by
+    ``margin_m``) its centre lies in, in ``truth``'s order (:func:`detection_counts` puts the
+    vehicles first), else ``unlabelled``."""
+    unlabelled = OBJECT_CLASSES.index("unlabelled")
+    if truth is None or not truth.height:
+        return np.full(np.asarray(det[0]).size, unlabelled, np.int64)
+    box = box_containing(det[0], det[1], *(truth[c].to_numpy() for c in TRUTH_BOX), margin_m=margin_m)
+    rows = np.array([OBJECT_CLASSES.index(k) if k in OBJECT_CLASSES else unlabelled
+                     for k in truth["vehicle_class"].to_list()] + [unlabelled], np.int64)
+    return rows[box]  # -1: the appended unlabelled row
 
 
 def detection_counts(object_lists, ground_truth, point_clouds,

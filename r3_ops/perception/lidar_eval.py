@@ -36,8 +36,9 @@ import polars as pl
 
 from r3_ops.perception.detect import DEFAULT, DetectionConfig, detect_frame, rig_config
 from r3_ops.perception.detection_quality import (COUNT_COLUMNS, MATCHINGS, QualityConfig,
-                                                 bev_figure_png, bev_iou, box_polygons,
-                                                 count_frame, range_bin, summarize_quality)
+                                                 bev_figure_png, bev_iou, box_containing,
+                                                 box_polygons, count_frame, range_bin,
+                                                 summarize_quality)
 from r3_ops.perception.rigs import Rig, rig_for_source
 
 LABEL_COLUMNS = ("category", "cx", "cy", "cz", "length", "width", "height", "yaw")
@@ -208,6 +209,8 @@ def _labels_under(dx: np.ndarray, dy: np.ndarray, objects: dict[str, np.ndarray]
                   labels: pl.DataFrame) -> list[str]:
     """The label category each detection sits on: centre inside a box, else the most
     overlapped box, else ``unlabelled``."""
+    under = box_containing(dx, dy, labels["cx"], labels["cy"], labels["yaw"], labels["length"],
+                           labels["width"])
     dpoly = box_polygons(dx, dy, objects["yaw"], objects["length"], objects["width"])
     all_poly = box_polygons(labels["cx"], labels["cy"], labels["yaw"], labels["length"],
                             labels["width"])
@@ -215,20 +218,13 @@ def _labels_under(dx: np.ndarray, dy: np.ndarray, objects: dict[str, np.ndarray]
     categories = labels["category"].to_list()
     sits_on = []
     for r in range(dx.size):
-        inside = [j for j, p in enumerate(all_poly) if p.contains(_point(dx[r], dy[r]))]
-        if inside:
-            sits_on.append(categories[inside[0]])
+        if under[r] >= 0:
+            sits_on.append(categories[under[r]])
         elif all_iou.shape[1] and all_iou[r].max() > 0:
             sits_on.append(categories[int(np.argmax(all_iou[r]))])
         else:
             sits_on.append("unlabelled")
     return sits_on
-
-
-def _point(x: float, y: float):
-    import shapely
-
-    return shapely.Point(float(x), float(y))
 
 
 def evaluate_source(folder: str | Path, rig: Rig | None = None,
