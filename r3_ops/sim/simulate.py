@@ -351,9 +351,9 @@ class _FrameWriter:
         vsel = np.nonzero(np.hypot(boxes[:, 0] - e0.x, boxes[:, 1] - e0.y) < config.scene_range_m)[0]
         layout = part_layout(boxes[vsel], fs.traffic["vehicle_class"][vsel])
         walkers = net.walkers
-        wsel = np.nonzero(np.hypot(*(walkers.boxes_at(fs.time_s)[:, :2] - [e0.x, e0.y]).T)
-                          < config.scene_range_m)[0]
-        w0 = walkers.boxes_at(fs.time_s, wsel)  # walkers keep their heading within the sweep
+        everyone = walkers.boxes_at(fs.time_s)
+        wsel = np.nonzero(np.hypot(*(everyone[:, :2] - [e0.x, e0.y]).T) < config.scene_range_m)[0]
+        w0 = everyone[wsel]  # walkers keep their heading within the sweep
         w0[:, 2] = net.ground_height(w0[:, 0], w0[:, 1])
         w_speed = np.abs(walkers.speed[wsel])
         times.scene += time.perf_counter() - t1
