@@ -6,6 +6,7 @@ run canceled, nothing left waiting in the pool."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -36,10 +37,13 @@ def env(tmp_path) -> dict[str, str]:
             "PYTHONPATH": str(REPO)}
 
 
-def _start(env: dict[str, str]) -> subprocess.Popen:
+def _start(env: dict[str, str], session: bool = False) -> subprocess.Popen:
+    """``r3 materialize`` of raw_logs for one partition; with ``session``, in a session of its own
+    (the CLI, the executor's fork server and the step process in one process group)."""
     return subprocess.Popen([sys.executable, "-m", "r3_assets.runtime.cli", "materialize",
                              "--select", "raw_logs", "--partition", KEY], env=env, cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=session)
 
 
 def _wait(condition, timeout_s: float, what: str, processes=()) -> None:
@@ -63,18 +67,25 @@ def _slot_holders(instance: dg.DagsterInstance) -> set[str]:
 def test_two_killed_runs_holding_the_pool_are_reaped_and_a_third_run_completes(env):
     with dg.DagsterInstance.from_config(env["DAGSTER_HOME"]) as instance:
         storage = instance.event_log_storage
-        victims = [_start(env), _start(env)]
+        # One at a time: once a victim holds a slot its whole process group is stopped (SIGSTOP:
+        # alive, so the next victim's start does not reap it; its step cannot finish and free
+        # the slot), then the next starts; both groups are killed at the end. The victims
+        # simulate the small preset, whose step holds its slot for many seconds, so a victim
+        # cannot finish between two polls (two tiny victims started together: one finished
+        # before it was seen holding a slot, on a loaded machine).
+        victims = []
         try:
-            for victim in victims:  # each killed once it holds a slot (they start together)
+            for _ in range(2):
+                victim = _start({**env, "R3_PRESET": "small"}, session=True)
+                victims.append(victim)
                 _wait(lambda: str(victim.pid) in _slot_holders(instance), 400,
                       f"r3 (pid {victim.pid}) holds a heavy slot", [victim])
-                victim.kill()
-                victim.communicate()
+                os.killpg(victim.pid, signal.SIGSTOP)
         finally:
             for victim in victims:
-                if victim.poll() is None:
-                    victim.kill()
-                    victim.communicate()
+                with contextlib.suppress(ProcessLookupError):  # the group has ended already
+                    os.killpg(victim.pid, signal.SIGKILL)
+                victim.communicate()
         killed = storage.get_concurrency_info(POOL).active_run_ids
         assert len(killed) == 2
         assert {instance.get_run_by_id(r).status for r in killed} == {dg.DagsterRunStatus.STARTED}
