@@ -9,7 +9,8 @@ The reference is the issue's target of 20 frames/s (the ``paper`` preset's 62,75
 an hour); the ratio column is measured / target. A second table runs the same scenarios with the
 simulator before the richer street (issue 13: vehicles as parts, street furniture, pedestrians and
 cyclists), checked out at :data:`BEFORE_STREET` into a temporary git worktree, and shows what the
-additions cost per part of the frame.
+additions cost per part of the frame; a third the same against :data:`SLICED` (sweeps cast in
+slices, each with its scene: that simulator counts its per-slice scene builds as casting).
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 BEFORE_STREET = "c3101b1"
 """The last commit whose simulator draws vehicles as solid boxes and has no street furniture (version 3)."""
+SLICED = "f2105e7"
+"""The last commit whose simulator casts each sweep in 10 azimuth slices, each against a scene of its
+own at its middle firing time (version 4), with continuous intensities."""
 TARGET_FPS = 20.0
 PAPER_FRAMES = 62_755
 CASES = (
@@ -76,11 +80,11 @@ def _per_frame_ms(r: dict) -> dict[str, float]:
     return {k: 1000.0 * r[f"{k}_s"] * scale / r["frames"] for k in PARTS}
 
 
-def _before_street_rows() -> list[str]:
-    """Each case with the simulator of :data:`BEFORE_STREET` beside today's: CPU ms per frame."""
+def _rows_against(commit: str) -> list[str]:
+    """Each case with the simulator of ``commit`` beside today's (run alternately): CPU ms per frame."""
     with tempfile.TemporaryDirectory() as tmp:
         tree = Path(tmp) / "before"
-        subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(tree), BEFORE_STREET],
+        subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(tree), commit],
                        check=True, capture_output=True)
         try:
             _run("red_light", "fmtc/crossroad/near_collision", 5, tree)  # its own numba cache
@@ -118,7 +122,8 @@ def main() -> str:
     summary = (f"Overall {overall:.1f} frames/s wall, {overall_cpu:.1f} frames/s per CPU second "
                f"({overall_cpu / TARGET_FPS:.2f} x target): the `paper` preset ({PAPER_FRAMES:,} frames) needs "
                f"about {PAPER_FRAMES / overall_cpu / 3600:.2f} h of one core.")
-    before = _before_street_rows()
+    sliced = _rows_against(SLICED)
+    before = _rows_against(BEFORE_STREET)
     lines = [
         "## Simulator (issue 2)",
         "",
@@ -142,6 +147,15 @@ def main() -> str:
         "| scenario | dynamics | scene | casting | writing | total | ratio | MB/frame |",
         "|---|---|---|---|---|---|---|---|",
         *before,
+        "",
+        f"What casting every ray at its own firing time costs (issue 12) against the simulator of `{SLICED}`, "
+        "which cast each sweep in 10 azimuth slices, each against a scene of its own (10 scene builds, culls and "
+        "kernel calls per sweep instead of one), with continuous intensities (today's are integers, as the "
+        "VLP-16 reports them, which zstd packs tighter): CPU ms per frame, then / now, in the same run.",
+        "",
+        "| scenario | dynamics | scene | casting | writing | total | ratio | MB/frame |",
+        "|---|---|---|---|---|---|---|---|",
+        *sliced,
     ]
     return "\n".join(lines)
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from r3_ops.sim.lidar import (
-    DEFAULT_RIG, POINT_DTYPE, LidarConfig, VLP16_HIRES, cast_sweep, ego_body_box,
+    DEFAULT_RIG, POINT_DTYPE, LidarConfig, SweepMotion, VLP16_HIRES, cast_sweep, ego_body_box,
 )
 from r3_ops.sim.scene import (
     MATERIAL, REFLECTIVITY, Scene, empty_boxes, empty_cylinders, heightmap_from_function,
@@ -233,7 +233,10 @@ def test_intensity_depends_on_material_and_incidence():
             selected = (points["ring"] == ring) & side
             expected = 255.0 * REFLECTIVITY[material] * (ambient + (1 - ambient) * sin_e)
             assert selected.sum() > 500
-            np.testing.assert_allclose(points["intensity"][selected], expected, rtol=1e-4)
+            # 8-bit calibrated reflectivity, as the VLP-16 reports it: the nearest integer
+            np.testing.assert_allclose(points["intensity"][selected], expected, atol=0.5 + 1e-3)
+    assert np.array_equal(points["intensity"], np.round(points["intensity"]))
+    assert points["intensity"].min() >= 0 and points["intensity"].max() <= 255
     steep, grazing = points["ring"] == 0, points["ring"] == 14
     for side in (world_x > 0.5, world_x < -0.5):
         assert points["intensity"][steep & side].min() > points["intensity"][grazing & side].max()
@@ -270,6 +273,60 @@ def test_caster_agrees_with_pure_numpy_reference_on_a_cluttered_scene():
     both = np.isfinite(ours) & np.isfinite(reference)
     assert both.sum() > 0.4 * config.rays_per_sweep
     assert np.mean(np.abs(ours[both] - reference[both]) < 0.01) > 0.999
+
+
+def _moving_street(speed_mps: float) -> Scene:
+    """A street at rest but for two cars driving past at ``speed_mps`` (opposite ways) and a walker."""
+    boxes = np.array([(15.0, 4.0, 0.0, 4.5, 1.8, 1.5, 0.0), (-10.0, -4.0, 0.0, 4.5, 1.8, 1.5, np.pi),
+                      (0.0, 12.0, 0.0, 60.0, 0.5, 3.0, 0.0), (30.0, -8.0, 0.0, 2.0, 2.0, 2.0, 0.3)])
+    base = _scene(boxes=boxes, cylinders=[(5.0, -6.0, 0.0, 0.25, 1.75), (-20.0, 6.0, 0.0, 0.15, 3.0)])
+    return Scene(base.ground, base.boxes, base.box_material, base.cylinders, base.cylinder_material,
+                 box_velocity=np.array([(speed_mps, 0.0), (-speed_mps, 0.0), (0.0, 0.0), (0.0, 0.0)]),
+                 cylinder_velocity=np.array([(0.0, 1.4), (0.0, 0.0)]))
+
+
+def _world_at_firing(points: np.ndarray, pose: np.ndarray, motion: SweepMotion) -> np.ndarray:
+    """Sensor-frame points moved into the world with the sensor pose at each point's firing time."""
+    tau = points["time"].astype(np.float64) - motion.reference_s
+    local = np.column_stack([points["x"], points["y"], points["z"]]).astype(np.float64) @ pose[:3, :3].T
+    c, s = np.cos(motion.yaw_rate_rps * tau), np.sin(motion.yaw_rate_rps * tau)
+    world = np.column_stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1], local[:, 2]])
+    return world + pose[:3, 3] + np.outer(tau, motion.velocity_mps)
+
+
+@pytest.mark.parametrize("speed_mps", [0.0, 25.0])
+def test_returns_of_moving_boxes_lie_on_them_where_they_were_at_each_firing_time(speed_mps):
+    scene = _moving_street(speed_mps)
+    motion = SweepMotion((25.0, 0.0, 0.0), 0.4, 0.05)  # the sensor at 90 km/h, turning
+    pose = _pose()
+    points = cast_sweep(scene, pose, NOISE_FREE, np.random.default_rng(3), motion=motion)
+    world = _world_at_firing(points, pose, motion)
+    tau = points["time"].astype(np.float64) - motion.reference_s
+    for k in (0, 1):  # the cars: each return on the box moved to its firing time
+        box = scene.boxes[k]
+        cx = box[0] + scene.box_velocity[k, 0] * tau
+        local_x = (world[:, 0] - cx) * np.cos(box[6]) + (world[:, 1] - box[1]) * np.sin(box[6])
+        local_y = -(world[:, 0] - cx) * np.sin(box[6]) + (world[:, 1] - box[1]) * np.cos(box[6])
+        near = (np.abs(local_x) < box[3] / 2 + 0.3) & (np.abs(local_y) < box[4] / 2 + 0.3) & (world[:, 2] > 0.1)
+        assert near.sum() > 100
+        outside = np.maximum(np.abs(local_x[near]) - box[3] / 2, np.abs(local_y[near]) - box[4] / 2)
+        assert np.all(outside < 0.01), outside.max()  # on the surface (top or sides), not smeared
+    # the wall at rest: returns at y = 11.75 m (its face) within the range quantum
+    wall = (np.abs(world[:, 1] - 11.75) < 0.3) & (world[:, 2] > 0.1) & (np.abs(world[:, 0]) < 25)
+    assert wall.sum() > 200
+    assert np.all(np.abs(world[wall, 1] - 11.75) < 0.01)
+
+
+def test_culling_is_conservative_for_moving_sensor_and_objects():
+    """With motion the cull's widened intervals lose nothing: the sweep equals the one cast with a
+    single culling bin (every object tested by every ray)."""
+    scene = _moving_street(30.0)
+    for motion in (SweepMotion((30.0, -5.0, 0.2), -0.6, 0.0), SweepMotion((-20.0, 3.0, 0.0), 0.5, 0.1)):
+        fine = cast_sweep(scene, _pose(yaw=0.7), NOISE_FREE, np.random.default_rng(4), motion=motion)
+        one_bin = LidarConfig(range_noise_m=0.0, range_quantum_m=1e-6, dropout=0.0, azimuth_bins=1)
+        everything = cast_sweep(scene, _pose(yaw=0.7), one_bin, np.random.default_rng(4), motion=motion)
+        assert len(fine) > 10_000
+        np.testing.assert_array_equal(fine, everything)
 
 
 def test_ego_body_box_encloses_the_pitched_body_and_keeps_sensors_outside():

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 class SimulatorConfig:
     """Rates, sensor timing and noise of the simulated logs."""
 
-    version: str = "4"
+    version: str = "5"
     frame_rate_hz: float = 10.0
     """Frame (front-left sweep) rate, Hz; ground truth uses it too."""
     ins_rate_hz: float = 50.0
@@ -28,10 +28,6 @@ class SimulatorConfig:
     lidar_phase_s: tuple[float, float, float] = (0.0, 0.02, 0.04)
     """Sweep start offsets of front_left, front_right, rear after the frame time, s (multiples of
     the INS period)."""
-    sweep_slices: int = 10
-    """Each sweep is cast in this many azimuth slices, each at its middle firing time's ego pose
-    and traffic positions (10 ms slices: at most 12.5 cm of ego motion frozen at 25 m/s, half a
-    slice; every slice costs a scene build, so 20 slices cast about 3x slower than one)."""
     ground_truth_range_m: float = 100.0
     """Vehicles within this distance of base_link are reported, m."""
     scene_range_m: float = 110.0
@@ -276,7 +272,7 @@ class LidarConfig:
     """Culling bins per revolution (performance only; results do not depend on it)."""
     ground_block_cells: int = 8
     """Cells per side of a ground max-height block (performance only)."""
-    version: str = "1"
+    version: str = "2"
 
     def __post_init__(self) -> None:
         if len(self.elevations_deg) < 1 or self.azimuth_steps < 1 or self.rate_hz <= 0:

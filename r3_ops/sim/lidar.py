@@ -15,18 +15,27 @@ Model (REFERENCE §4):
   surfaces that reflect only some rays and let the others pass on to what lies behind (glass:
   ``scene.RETURN_PROBABILITY``; one uniform draw per ray decides, so a ray that passes one window
   passes the car's other windows too).
-- Intensity (0..255): ``255 * reflectivity(material) * (ambient + (1 - ambient) * cos(incidence))``.
-- :func:`cast_sweep` uses one pose (no motion distortion within the sweep); :func:`cast_moving_sweep`
-  casts the revolution in azimuth slices, each at its firing time's sensor pose and scene (issue 12:
-  the ego and the traffic move during the 100 ms of a sweep).
+- Intensity: ``255 * reflectivity(material) * (ambient + (1 - ambient) * cos(incidence))`` rounded
+  to an integer 0..255, as the VLP-16 reports calibrated reflectivity in 8 bits (user manual,
+  "Calibrated Reflectivity"); integers also compress (zstd) to about 0.8 of the bytes of
+  continuous values.
+- Motion within the sweep (issue 12: the ego and the traffic move during the 100 ms of a turn):
+  :func:`cast_sweep` takes the sensor pose and the scene at ``motion.reference_s`` after the sweep
+  start, the sensor's velocity and yaw rate, and every object's velocity (``Scene`` velocities);
+  each ray is cast from the sensor pose at its own firing time against the objects where they are
+  then (constant velocities over the sweep: at 100 ms the neglected acceleration moves a car by
+  under 1 cm, its yaw rate turns it by under 0.03 rad). ``occluders`` (the ego body) move rigidly
+  with the sensor.
 
-Objects are culled per azimuth bin (sensor-frame azimuth intervals of their bounding corners), so a
-ray only tests the few objects in its direction. All per-ray work runs in one numba kernel.
+Objects are culled once per sweep per azimuth bin (sensor-frame azimuth intervals of their bounding
+corners at the reference time, widened by how far they can move relative to the sensor and by the
+sensor's turn during the sweep), so a ray only tests the few objects in its direction. All per-ray
+work runs in one numba kernel.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 from types import MappingProxyType
@@ -53,6 +62,28 @@ def _pose(x: float, y: float, z: float, yaw_deg: float) -> np.ndarray:
     pose[:3, 3] = (x, y, z)
     pose.setflags(write=False)
     return pose
+
+
+@dataclass(frozen=True)
+class SweepMotion:
+    """How the sensor moves during one sweep: constant velocity and yaw rate (world frame) about
+    the pose given at ``reference_s`` after the sweep start."""
+
+    velocity_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Sensor origin velocity, world x, y, z, m/s."""
+    yaw_rate_rps: float = 0.0
+    """Turn rate about the world z axis, rad/s (ccw positive)."""
+    reference_s: float = 0.0
+    """Time after the sweep start at which the sensor pose, the scene and the occluders hold, s."""
+
+    def __post_init__(self) -> None:
+        values = (*self.velocity_mps, self.yaw_rate_rps, self.reference_s)
+        if len(self.velocity_mps) != 3 or not all(np.isfinite(values)):
+            raise ValueError(f"SweepMotion: need a finite 3-vector velocity, yaw rate and reference time, got {self}")
+
+
+STATIC = SweepMotion()
+"""A sensor at rest for the whole sweep."""
 
 
 @dataclass(frozen=True)
@@ -176,17 +207,25 @@ def _ground_tiles(height: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarra
 
 
 @njit(cache=True, error_model="numpy")
-def _cull(boxes: np.ndarray, cylinders: np.ndarray, sensor_from_world: np.ndarray, max_range: float,
-          n_bins: int) -> tuple[np.ndarray, np.ndarray]:
-    """CSR lists of object indices per azimuth bin (boxes first, then cylinders offset by N)."""
+def _cull(boxes: np.ndarray, box_velocity: np.ndarray, cylinders: np.ndarray, cylinder_velocity: np.ndarray,
+          sensor_from_world: np.ndarray, sensor_velocity: np.ndarray, yaw_rate: float, half_span: float,
+          max_range: float, n_bins: int) -> tuple[np.ndarray, np.ndarray]:
+    """CSR lists of object indices per azimuth bin (boxes first, then cylinders offset by N) for a
+    whole sweep: an object is listed in every bin its corners span at the reference time
+    (``sensor_from_world``), widened by the angle its largest displacement relative to the sensor
+    within ``half_span`` s of it subtends, and by the sensor's turn in that time (plus 10 % for a
+    tilted sensor axis); an object that may come within that displacement of the sensor's vertical
+    axis is listed in every bin."""
     n_box = boxes.shape[0]
     n_obj = n_box + cylinders.shape[0]
     lo = np.zeros(n_obj, dtype=np.int64)
     count = np.zeros(n_obj, dtype=np.int64)  # bins covered, 0 = culled
     corners = np.empty((8, 3))
+    turn = 1.1 * abs(yaw_rate) * half_span + 1e-4
     for k in range(n_obj):
         if k < n_box:
             cx, cy, zb, length, width, height, yaw = boxes[k]
+            vx, vy = box_velocity[k, 0], box_velocity[k, 1]
             c, s = np.cos(yaw), np.sin(yaw)
             hl, hw = 0.5 * length, 0.5 * width
             m = 0
@@ -201,6 +240,7 @@ def _cull(boxes: np.ndarray, cylinders: np.ndarray, sensor_from_world: np.ndarra
             cz = zb + 0.5 * height
         else:
             cx, cy, zb, r, height = cylinders[k - n_box]
+            vx, vy = cylinder_velocity[k - n_box, 0], cylinder_velocity[k - n_box, 1]
             m = 0
             for a in (-1.0, 1.0):
                 for b in (-1.0, 1.0):
@@ -211,16 +251,20 @@ def _cull(boxes: np.ndarray, cylinders: np.ndarray, sensor_from_world: np.ndarra
                         m += 1
             radius = np.sqrt(2.0 * r * r + 0.25 * height * height)
             cz = zb + 0.5 * height
+        rvx, rvy, rvz = vx - sensor_velocity[0], vy - sensor_velocity[1], -sensor_velocity[2]
+        moved = np.sqrt(rvx * rvx + rvy * rvy + rvz * rvz) * half_span
         R = sensor_from_world
         scx = R[0, 0] * cx + R[0, 1] * cy + R[0, 2] * cz + R[0, 3]
         scy = R[1, 0] * cx + R[1, 1] * cy + R[1, 2] * cz + R[1, 3]
         scz = R[2, 0] * cx + R[2, 1] * cy + R[2, 2] * cz + R[2, 3]
-        if np.sqrt(scx * scx + scy * scy + scz * scz) - radius > max_range:
+        if np.sqrt(scx * scx + scy * scy + scz * scz) - radius - moved > max_range:
             continue
-        if np.sqrt(scx * scx + scy * scy) <= radius:
+        r_xy = np.sqrt(scx * scx + scy * scy)
+        if r_xy <= radius + moved + 1e-9:
             lo[k] = 0
             count[k] = n_bins
             continue
+        widen = np.arcsin(min(1.0, moved / (r_xy - radius))) + turn
         phi_c = np.arctan2(scy, scx)
         rel_min, rel_max = np.inf, -np.inf
         for m in range(8):
@@ -233,8 +277,8 @@ def _cull(boxes: np.ndarray, cylinders: np.ndarray, sensor_from_world: np.ndarra
                 rel += 2.0 * np.pi
             rel_min = min(rel_min, rel)
             rel_max = max(rel_max, rel)
-        b_lo = int(np.floor((phi_c + rel_min - 1e-6 + np.pi) * n_bins / (2.0 * np.pi)))
-        b_hi = int(np.floor((phi_c + rel_max + 1e-6 + np.pi) * n_bins / (2.0 * np.pi)))
+        b_lo = int(np.floor((phi_c + rel_min - widen - 1e-6 + np.pi) * n_bins / (2.0 * np.pi)))
+        b_hi = int(np.floor((phi_c + rel_max + widen + 1e-6 + np.pi) * n_bins / (2.0 * np.pi)))
         lo[k] = b_lo
         count[k] = min(b_hi - b_lo + 1, n_bins)
     per_bin = np.zeros(n_bins + 1, dtype=np.int64)
@@ -450,15 +494,43 @@ def _box_entry(box, c, s, ox, oy, oz, dx, dy, dz):
 
 
 @njit(cache=True, error_model="numpy")
-def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_material, box_group, groups,
-          cylinders, cylinder_material, per_bin, items, x0, y0, resolution, height, ground_material, block_max,
-          block, coarse_max, coarse, g_min, g_max, reflectivity, return_probability, min_range, max_range,
-          quantum, dropout, ambient,
+def _occluded(occ_centre, occ_axes, occ_half, sx, sy, sz):
+    """Nearest entry (ray parameter) of the sensor-frame ray from the origin along (sx, sy, sz) into
+    the occluders (boxes in the sensor frame: centre, rows = the box's axes, half sizes); inf when it
+    enters none."""
+    t_min = np.inf
+    for k in range(occ_centre.shape[0]):
+        t_near, t_far = -np.inf, np.inf
+        for ax in range(3):
+            a0, a1, a2 = occ_axes[k, ax, 0], occ_axes[k, ax, 1], occ_axes[k, ax, 2]
+            lo = -(a0 * occ_centre[k, 0] + a1 * occ_centre[k, 1] + a2 * occ_centre[k, 2])
+            ld = a0 * sx + a1 * sy + a2 * sz
+            if abs(ld) < 1e-12:
+                if abs(lo) > occ_half[k, ax]:
+                    t_near = np.inf
+                    break
+            else:
+                ta = (-occ_half[k, ax] - lo) / ld
+                tb = (occ_half[k, ax] - lo) / ld
+                if ta > tb:
+                    ta, tb = tb, ta
+                t_near = max(t_near, ta)
+                t_far = min(t_far, tb)
+        if t_near <= t_far and t_near > 0.0:
+            t_min = min(t_min, t_near)
+    return t_min
+
+
+@njit(cache=True, error_model="numpy")
+def _cast(directions, bins, times, noise, uniform, world_from_sensor, sensor_velocity, yaw_rate, reference_s,
+          boxes, box_velocity, box_material, box_group, groups, group_velocity, cylinders, cylinder_velocity,
+          cylinder_material, occ_centre, occ_axes, occ_half, per_bin, items, x0, y0, resolution, height,
+          ground_material, block_max, block, coarse_max, coarse, g_min, g_max, reflectivity, return_probability,
+          min_range, max_range, quantum, dropout, ambient,
           out_x, out_y, out_z, out_intensity, keep):
     n = directions.shape[0]
     n_box = boxes.shape[0]
     R = world_from_sensor
-    ox, oy, oz = R[0, 3], R[1, 3], R[2, 3]
     inv_res = 1.0 / resolution
     ny, nx = height.shape
     result = np.empty(5)
@@ -469,12 +541,29 @@ def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_materi
     count = 0
     for r in range(n):
         sx, sy, sz = directions[r, 0], directions[r, 1], directions[r, 2]
-        dx = R[0, 0] * sx + R[0, 1] * sy + R[0, 2] * sz
-        dy = R[1, 0] * sx + R[1, 1] * sy + R[1, 2] * sz
+        tau = times[r] - reference_s  # the ray's firing time relative to the scene's, s
+        ox = R[0, 3] + sensor_velocity[0] * tau
+        oy = R[1, 3] + sensor_velocity[1] * tau
+        oz = R[2, 3] + sensor_velocity[2] * tau
+        ex = R[0, 0] * sx + R[0, 1] * sy + R[0, 2] * sz
+        ey = R[1, 0] * sx + R[1, 1] * sy + R[1, 2] * sz
         dz = R[2, 0] * sx + R[2, 1] * sy + R[2, 2] * sz
+        turn = yaw_rate * tau
+        if abs(turn) < 0.05:  # Taylor series, error below 3e-11 (libm's cos and sin cost a tenth of the kernel)
+            t2 = turn * turn
+            turn_c = 1.0 - t2 * (0.5 - t2 * (1.0 / 24.0))
+            turn_s = turn * (1.0 - t2 * (1.0 / 6.0 - t2 * (1.0 / 120.0)))
+        else:
+            turn_c, turn_s = np.cos(turn), np.sin(turn)
+        dx = turn_c * ex - turn_s * ey
+        dy = turn_s * ex + turn_c * ey
         t_best = max_range + 1.0
         nx_w, ny_w, nz_w = 0.0, 0.0, 1.0
         material = -1
+        if occ_centre.shape[0]:
+            t_occ = _occluded(occ_centre, occ_axes, occ_half, sx, sy, sz)
+            if t_occ < t_best:
+                t_best, material = t_occ, OCCLUDER_MATERIAL
         b = bins[r]
         last_group, skip_group = -1, False
         for q in range(per_bin[b], per_bin[b + 1]):
@@ -484,13 +573,16 @@ def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_materi
                 if g >= 0:
                     if g != last_group:  # a vehicle's parts are consecutive: one envelope test for them
                         last_group = g
-                        entry = _box_entry(groups[g], group_c[g], group_s[g], ox, oy, oz, dx, dy, dz)
+                        entry = _box_entry(groups[g], group_c[g], group_s[g], ox - group_velocity[g, 0] * tau,
+                                           oy - group_velocity[g, 1] * tau, oz, dx, dy, dz)
                         skip_group = entry >= t_best
                     if skip_group:
                         continue
                 c, s = box_c[k], box_s[k]
                 hl, hw, hh = 0.5 * boxes[k, 3], 0.5 * boxes[k, 4], 0.5 * boxes[k, 5]
-                px, py, pz = ox - boxes[k, 0], oy - boxes[k, 1], oz - (boxes[k, 2] + hh)
+                px = ox - boxes[k, 0] - box_velocity[k, 0] * tau
+                py = oy - boxes[k, 1] - box_velocity[k, 1] * tau
+                pz = oz - (boxes[k, 2] + hh)
                 lo = (c * px + s * py, -s * px + c * py, pz)
                 ld = (c * dx + s * dy, -s * dx + c * dy, dz)
                 half = (hl, hw, hh)
@@ -530,7 +622,8 @@ def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_materi
                 m = k - n_box
                 ccx, ccy, zb, rad, hgt = cylinders[m, 0], cylinders[m, 1], cylinders[m, 2], cylinders[m, 3], \
                     cylinders[m, 4]
-                px, py = ox - ccx, oy - ccy
+                px = ox - ccx - cylinder_velocity[m, 0] * tau
+                py = oy - ccy - cylinder_velocity[m, 1] * tau
                 qa = dx * dx + dy * dy
                 qb = 2.0 * (px * dx + py * dy)
                 qc = px * px + py * py - rad * rad
@@ -547,8 +640,8 @@ def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_materi
                     if dz != 0.0 and (oz - cap_z) * cap_n > 0.0:
                         t = (cap_z - oz) / dz
                         if 0.0 < t < t_best:
-                            ex, ey = px + t * dx, py + t * dy
-                            if ex * ex + ey * ey <= rad * rad:
+                            qx, qy = px + t * dx, py + t * dy
+                            if qx * qx + qy * qy <= rad * rad:
                                 t_best = t
                                 material = cylinder_material[m]
                                 nx_w, ny_w, nz_w = 0.0, 0.0, cap_n
@@ -579,18 +672,26 @@ def _cast(directions, bins, noise, uniform, world_from_sensor, boxes, box_materi
         out_x[count] = rng_m * sx
         out_y[count] = rng_m * sy
         out_z[count] = rng_m * sz
-        out_intensity[count] = min(255.0, 255.0 * reflectivity[material]
-                                   * (ambient + (1.0 - ambient) * cos_inc))
+        out_intensity[count] = np.floor(min(255.0, 255.0 * reflectivity[material]
+                                            * (ambient + (1.0 - ambient) * cos_inc)) + 0.5)
         keep[count] = r
         count += 1
     return count
 
 
-def _checked(scene: Scene, occluders: np.ndarray | None) -> tuple:
-    """The scene's arrays for the kernel (occluders appended to the boxes), validated."""
-    for name, array in (("scene boxes", scene.boxes), ("scene cylinders", scene.cylinders),
-                        ("occluders", occluders)):
-        if array is not None and not np.all(np.isfinite(array)):
+def _velocities(velocity: np.ndarray | None, n: int, name: str) -> np.ndarray:
+    if velocity is None:
+        return np.zeros((n, 2))
+    velocity = np.ascontiguousarray(velocity, dtype=np.float64)
+    if velocity.shape != (n, 2) or not np.all(np.isfinite(velocity)):
+        raise ValueError(f"cast_sweep: scene {name} must be finite and ({n}, 2), got {velocity.shape}")
+    return velocity
+
+
+def _checked(scene: Scene) -> tuple:
+    """The scene's arrays for the kernel, validated."""
+    for name, array in (("scene boxes", scene.boxes), ("scene cylinders", scene.cylinders)):
+        if not np.all(np.isfinite(array)):
             raise ValueError(f"cast_sweep: {name} contain non-finite values")
     boxes = np.ascontiguousarray(scene.boxes, dtype=np.float64)
     box_material = np.ascontiguousarray(scene.box_material, dtype=np.uint8)
@@ -599,13 +700,6 @@ def _checked(scene: Scene, occluders: np.ndarray | None) -> tuple:
     else:
         box_group = np.ascontiguousarray(scene.box_group, dtype=np.int64)
         groups = np.ascontiguousarray(scene.groups, dtype=np.float64)
-    if occluders is not None and len(occluders):
-        occluders = np.asarray(occluders, dtype=np.float64)
-        if occluders.ndim != 2 or occluders.shape[1] != 7:
-            raise ValueError(f"cast_sweep: occluders must be (K, 7), got {occluders.shape}")
-        boxes = np.ascontiguousarray(np.concatenate([boxes, occluders]))
-        box_material = np.concatenate([box_material, np.full(len(occluders), OCCLUDER_MATERIAL, np.uint8)])
-        box_group = np.concatenate([box_group, np.full(len(occluders), -1, np.int64)])
     cylinders = np.ascontiguousarray(scene.cylinders, dtype=np.float64)
     cylinder_material = np.ascontiguousarray(scene.cylinder_material, dtype=np.uint8)
     for name, codes in (("box_material", scene.box_material), ("cylinder_material", cylinder_material)):
@@ -614,40 +708,30 @@ def _checked(scene: Scene, occluders: np.ndarray | None) -> tuple:
     ground_material = np.ascontiguousarray(scene.ground.material, dtype=np.uint8)
     if int(ground_material.max()) >= len(REFLECTIVITY):
         raise ValueError(f"cast_sweep: ground material has unknown code {int(ground_material.max())}")
-    return boxes, box_material, cylinders, cylinder_material, ground_material, box_group, groups
+    return (boxes, _velocities(scene.box_velocity, len(boxes), "box_velocity"), box_material, box_group, groups,
+            _velocities(scene.group_velocity, len(groups), "group_velocity"), cylinders,
+            _velocities(scene.cylinder_velocity, len(cylinders), "cylinder_velocity"), cylinder_material,
+            ground_material)
 
 
-def _cast_rays(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig, occluders: np.ndarray | None,
-               rays: slice, noise: np.ndarray, uniform: np.ndarray) -> np.ndarray:
-    """The returns of the rays ``rays`` (firing-order indices) from one pose: POINT_DTYPE, sensor frame."""
-    pose = np.ascontiguousarray(world_from_sensor, dtype=np.float64)
-    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-        raise ValueError(f"cast_sweep: world_from_sensor must be a finite 4x4 matrix, got shape {pose.shape}")
-    boxes, box_material, cylinders, cylinder_material, ground_material, box_group, groups = _checked(scene, occluders)
-    ground = scene.ground
-    height = np.ascontiguousarray(ground.height_m, dtype=np.float32)
-    directions, _, ring, time, bins = _ray_table(config)
-    directions, ring, time, bins = directions[rays], ring[rays], time[rays], bins[rays]
-    n = len(directions)
-    sensor_from_world = np.linalg.inv(pose)
-    per_bin, items = _cull(boxes, cylinders, sensor_from_world, config.max_range_m, config.azimuth_bins)
-    block = int(config.ground_block_cells)
-    block_max, coarse_max, g_min, g_max = _ground_tiles(height, block)
-
-    points = np.empty(n, dtype=POINT_DTYPE)
-    keep = np.empty(n, dtype=np.int64)
-    count = _cast(directions, bins, noise[rays], uniform[rays], pose, boxes, box_material, box_group, groups,
-                  cylinders, cylinder_material, per_bin, items, float(ground.x0), float(ground.y0), float(ground.resolution_m),
-                  height, ground_material, block_max, block, coarse_max, _COARSE, g_min, g_max, REFLECTIVITY,
-                  RETURN_PROBABILITY,
-                  config.min_range_m, config.max_range_m, config.range_quantum_m, config.dropout,
-                  config.intensity_ambient,
-                  points["x"], points["y"], points["z"], points["intensity"], keep)
-    points = points[:count]
-    kept = keep[:count]
-    points["ring"] = ring[kept]
-    points["time"] = time[kept]
-    return points
+def _occluders_in_sensor(occluders: np.ndarray | None, sensor_from_world: np.ndarray) -> tuple:
+    """(K, 7) world boxes as sensor-frame boxes for :func:`_occluded`: centres (K, 3), axes (K, 3, 3)
+    (rows: the box's x, y, z axes), half sizes (K, 3)."""
+    if occluders is None or not len(occluders):
+        return np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3))
+    occluders = np.asarray(occluders, dtype=np.float64)
+    if occluders.ndim != 2 or occluders.shape[1] != 7:
+        raise ValueError(f"cast_sweep: occluders must be (K, 7), got {occluders.shape}")
+    if not np.all(np.isfinite(occluders)):
+        raise ValueError("cast_sweep: occluders contain non-finite values")
+    rotation, shift = sensor_from_world[:3, :3], sensor_from_world[:3, 3]
+    cx, cy, zb, length, width, height, yaw = occluders.T
+    centres = np.column_stack([cx, cy, zb + 0.5 * height]) @ rotation.T + shift
+    c, s, zero, one = np.cos(yaw), np.sin(yaw), np.zeros(len(yaw)), np.ones(len(yaw))
+    world_axes = np.stack([np.stack([c, s, zero], 1), np.stack([-s, c, zero], 1), np.stack([zero, zero, one], 1)], 1)
+    axes = world_axes @ rotation.T  # each row a box axis, in the sensor frame
+    half = 0.5 * np.column_stack([length, width, height])
+    return np.ascontiguousarray(centres), np.ascontiguousarray(axes), np.ascontiguousarray(half)
 
 
 def _draws(config: LidarConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -658,35 +742,50 @@ def _draws(config: LidarConfig, rng: np.random.Generator) -> tuple[np.ndarray, n
 
 
 def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig, rng: np.random.Generator,
-               occluders: np.ndarray | None = None) -> np.ndarray:
+               occluders: np.ndarray | None = None, motion: SweepMotion = STATIC) -> np.ndarray:
     """One full 360-degree sweep of a VLP-16 at ``world_from_sensor`` (4x4, world <- sensor).
 
-    Returns a :data:`POINT_DTYPE` array in the sensor frame, in firing order; ``time`` is s since
-    the sweep start. ``occluders`` are (K, 7) boxes (layout of ``Scene.boxes``) that block rays and
-    return nothing, e.g. :func:`ego_body_box`. Draws exactly two arrays of ``config.rays_per_sweep``
-    numbers from ``rng``, so the result is a function of the scene, pose and rng state.
+    Returns a :data:`POINT_DTYPE` array in the sensor frame (each point in the frame the sensor had
+    when it fired the point's laser), in firing order; ``time`` is s since the sweep start.
+    ``occluders`` are (K, 7) boxes (layout of ``Scene.boxes``) that block rays and return nothing,
+    e.g. :func:`ego_body_box`; they move with the sensor. ``motion``: the sensor's velocity and yaw
+    rate during the sweep and the time ``reference_s`` after the sweep start at which
+    ``world_from_sensor``, the scene and the occluders hold; moving objects move at the scene's
+    velocities (default: all at rest). Draws exactly two arrays of ``config.rays_per_sweep`` numbers
+    from ``rng``, so the result is a function of the scene, pose, motion and rng state.
     """
+    pose = np.ascontiguousarray(world_from_sensor, dtype=np.float64)
+    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+        raise ValueError(f"cast_sweep: world_from_sensor must be a finite 4x4 matrix, got shape {pose.shape}")
     noise, uniform = _draws(config, rng)
-    return _cast_rays(scene, world_from_sensor, config, occluders, slice(None), noise, uniform)
+    (boxes, box_velocity, box_material, box_group, groups, group_velocity, cylinders, cylinder_velocity,
+     cylinder_material, ground_material) = _checked(scene)
+    sensor_from_world = np.linalg.inv(pose)
+    occ_centre, occ_axes, occ_half = _occluders_in_sensor(occluders, sensor_from_world)
+    ground = scene.ground
+    height = np.ascontiguousarray(ground.height_m, dtype=np.float32)
+    directions, _, ring, time, bins = _ray_table(config)
+    sweep_s = 1.0 / config.rate_hz
+    half_span = max(motion.reference_s, sweep_s - motion.reference_s)
+    sensor_velocity = np.asarray(motion.velocity_mps, dtype=np.float64)
+    per_bin, items = _cull(boxes, box_velocity, cylinders, cylinder_velocity, sensor_from_world, sensor_velocity,
+                           motion.yaw_rate_rps, half_span, config.max_range_m, config.azimuth_bins)
+    block = int(config.ground_block_cells)
+    block_max, coarse_max, g_min, g_max = _ground_tiles(height, block)
 
-
-def cast_moving_sweep(at: Callable[[float], tuple[Scene, np.ndarray, np.ndarray | None]], config: LidarConfig,
-                      rng: np.random.Generator, slices: int) -> np.ndarray:
-    """One sweep of a moving sensor in a moving scene: the revolution is cut into ``slices`` equal
-    azimuth slices (whole firing cycles), each cast with ``at(t)`` = (scene, world <- sensor,
-    occluders) at the slice's middle firing time ``t`` (s since the sweep start). Same output and
-    random draws as :func:`cast_sweep` (which it equals for ``slices=1`` and a static ``at``);
-    within a slice the motion is frozen, so the residual distortion is at most half a slice's
-    motion (e.g. 20 slices at 25 m/s: 6 cm)."""
-    if slices < 1:
-        raise ValueError(f"cast_moving_sweep: slices must be >= 1, got {slices}")
-    noise, uniform = _draws(config, rng)
-    lasers, steps = len(config.elevations_deg), config.azimuth_steps
-    bounds = np.linspace(0, steps, slices + 1).round().astype(int) * lasers
-    cycle_s = 1.0 / (config.rate_hz * steps)
-    parts = []
-    for lo, hi in zip(bounds[:-1], bounds[1:]):
-        if hi > lo:
-            scene, pose, occluders = at(0.5 * (lo + hi) / lasers * cycle_s)
-            parts.append(_cast_rays(scene, pose, config, occluders, slice(lo, hi), noise, uniform))
-    return np.concatenate(parts) if parts else np.empty(0, POINT_DTYPE)
+    n = len(directions)
+    points = np.empty(n, dtype=POINT_DTYPE)
+    keep = np.empty(n, dtype=np.int64)
+    count = _cast(directions, bins, time, noise, uniform, pose, sensor_velocity, motion.yaw_rate_rps,
+                  motion.reference_s, boxes, box_velocity, box_material, box_group, groups, group_velocity,
+                  cylinders, cylinder_velocity, cylinder_material, occ_centre, occ_axes, occ_half, per_bin, items,
+                  float(ground.x0), float(ground.y0), float(ground.resolution_m), height, ground_material,
+                  block_max, block, coarse_max, _COARSE, g_min, g_max, REFLECTIVITY, RETURN_PROBABILITY,
+                  config.min_range_m, config.max_range_m, config.range_quantum_m, config.dropout,
+                  config.intensity_ambient,
+                  points["x"], points["y"], points["z"], points["intensity"], keep)
+    points = points[:count]
+    kept = keep[:count]
+    points["ring"] = ring[kept]
+    points["time"] = time[kept]
+    return points

@@ -128,6 +128,13 @@ class Scene:
     the returns are the same as without groups."""
     groups: np.ndarray | None = None
     """(G, 7) float64 envelopes, the layout of ``boxes``."""
+    box_velocity: np.ndarray | None = None
+    """(N, 2) float64 world x, y velocity of each box, m/s (None: all at rest); the ray caster moves
+    a box on at it during a sweep (:func:`~r3_ops.sim.lidar.cast_sweep`)."""
+    cylinder_velocity: np.ndarray | None = None
+    """(M, 2) float64 world x, y velocity of each cylinder, m/s (None: all at rest)."""
+    group_velocity: np.ndarray | None = None
+    """(G, 2) float64 world x, y velocity of each envelope, m/s: that of its parts (None: at rest)."""
 
     def __post_init__(self) -> None:
         if self.boxes.ndim != 2 or self.boxes.shape[1] != 7:
@@ -152,6 +159,12 @@ class Scene:
                 raise ValueError(f"Scene: groups must be (G, 7), got {self.groups.shape}")
             if len(self.box_group) and (self.box_group.min() < -1 or self.box_group.max() >= len(self.groups)):
                 raise ValueError("Scene: box_group indices must be -1 or index groups")
+        for name, velocity, rows in (("box_velocity", self.box_velocity, len(self.boxes)),
+                                     ("cylinder_velocity", self.cylinder_velocity, len(self.cylinders)),
+                                     ("group_velocity", self.group_velocity,
+                                      None if self.groups is None else len(self.groups))):
+            if velocity is not None and (rows is None or velocity.shape != (rows, 2)):
+                raise ValueError(f"Scene: {name} must be ({rows}, 2), got {velocity.shape}")
 
 
 def empty_boxes() -> np.ndarray:

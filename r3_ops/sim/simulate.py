@@ -28,7 +28,7 @@ from r3_ops.core.categories import VEHICLE_CLASSES, key_parts
 from r3_ops.logformat.contract import SENSORS
 from r3_ops.logformat.writer import LogWriter
 from r3_ops.sim.behaviours import Behaviour, make_behaviour
-from r3_ops.sim.lidar import DEFAULT_RIG, VLP16_HIRES, LidarConfig, SensorRig, cast_moving_sweep, ego_body_box
+from r3_ops.sim.lidar import DEFAULT_RIG, VLP16_HIRES, LidarConfig, SensorRig, SweepMotion, cast_sweep, ego_body_box
 from r3_ops.sim.presets import ScenarioSpec, preset_scenarios
 from r3_ops.sim.roads import RoadNetwork, Route, build_network
 from r3_ops.sim.scene import Scene
@@ -336,8 +336,9 @@ class _FrameWriter:
         return self.start_ns + int(round(t * 1e9))
 
     def sweeps(self, fs) -> None:
-        """The frame's three LiDAR sweeps, each starting at its sensor's phase offset and cast in
-        ``sweep_slices`` slices, each at its firing time's ego pose and traffic (issue 12)."""
+        """The frame's three LiDAR sweeps, each starting at its sensor's phase offset, against one
+        scene at the middle of the three sweeps; every ray is cast from the sensor pose at its own
+        firing time against the objects moved on at their velocities to that time (issue 12)."""
         config, net, times = self.config, self.network, self.times
         t1 = time.perf_counter()
         e0 = fs.ego[0]
@@ -347,39 +348,46 @@ class _FrameWriter:
             self.window = net.ground_window(cx, cy)
             self.window_centre = (cx, cy)
         sb, sbm, sc, scm, sbg = net.clutter_near(e0.x, e0.y, config.scene_range_m)
+        sweep_s = 1.0 / self.lidar.rate_hz
+        starts = [steps * self.dt_ins for steps in self.phase_steps]
+        at = float(np.mean(starts)) + 0.5 * sweep_s  # the scene's time after the frame time, s
         boxes = fs.traffic["boxes"]
         vsel = np.nonzero(np.hypot(boxes[:, 0] - e0.x, boxes[:, 1] - e0.y) < config.scene_range_m)[0]
-        layout = part_layout(boxes[vsel], fs.traffic["vehicle_class"][vsel])
+        envelopes = _traffic_at(boxes[vsel], fs.traffic, vsel, at)
+        layout = part_layout(envelopes, fs.traffic["vehicle_class"][vsel])
+        speed = fs.traffic["v"][vsel] + fs.traffic["a"][vsel] * at
+        v_velocity = speed[:, None] * np.column_stack([np.cos(envelopes[:, 6]), np.sin(envelopes[:, 6])])
         walkers = net.walkers
         everyone = walkers.boxes_at(fs.time_s)
         wsel = np.nonzero(np.hypot(*(everyone[:, :2] - [e0.x, e0.y]).T) < config.scene_range_m)[0]
-        w0 = everyone[wsel]  # walkers keep their heading within the sweep
-        w0[:, 2] = net.ground_height(w0[:, 0], w0[:, 1])
-        w_speed = np.abs(walkers.speed[wsel])
+        wb = everyone[wsel]  # walkers keep their heading within the sweep
+        w_velocity = np.abs(walkers.speed[wsel])[:, None] * np.column_stack([np.cos(wb[:, 6]), np.sin(wb[:, 6])])
+        wb[:, :2] += w_velocity * at
+        wb[:, 2] = net.ground_height(wb[:, 0], wb[:, 1])
+        cyclist = walkers.cyclist[wsel]
+        pb, pbm, pc, pcm = walker_scene(wb, cyclist)
+        scene = Scene(self.window, np.vstack([sb, place_parts(layout, envelopes), pb]),
+                      np.concatenate([sbm, layout.material, pbm]), np.vstack([sc, pc]), np.concatenate([scm, pcm]),
+                      np.concatenate([sbg, layout.owner + len(net.parked), np.full(len(pb), -1, np.int64)]),
+                      np.vstack([net.parked, envelopes]),
+                      box_velocity=np.vstack([np.zeros((len(sb), 2)), v_velocity[layout.owner],
+                                              np.vstack([w_velocity[cyclist]] * 2)]),
+                      cylinder_velocity=np.vstack([np.zeros((len(sc), 2)), w_velocity[~cyclist]]),
+                      group_velocity=np.vstack([np.zeros((len(net.parked), 2)), v_velocity]))
+        base = self._ego_pose_at(fs, at)
+        body = ego_body_box(base, self.rig)
         times.scene += time.perf_counter() - t1
         for si, sensor in enumerate(SENSORS):
-            offset = self.phase_steps[si] * self.dt_ins
-
-            def at(t: float, sensor: str = sensor, offset: float = offset):
-                """Scene, world <- sensor and the ego body at ``offset + t`` after the frame time."""
-                envelopes = _traffic_at(boxes[vsel], fs.traffic, vsel, offset + t)
-                vb = place_parts(layout, envelopes)
-                wb = w0.copy()
-                wb[:, 0] += w_speed * (offset + t) * np.cos(w0[:, 6])
-                wb[:, 1] += w_speed * (offset + t) * np.sin(w0[:, 6])
-                pb, pbm, pc, pcm = walker_scene(wb, walkers.cyclist[wsel])
-                groups = np.concatenate([sbg, layout.owner + len(net.parked), np.full(len(pb), -1, np.int64)])
-                scene = Scene(self.window, np.vstack([sb, vb, pb]), np.concatenate([sbm, layout.material, pbm]),
-                              np.vstack([sc, pc]), np.concatenate([scm, pcm]), groups,
-                              np.vstack([net.parked, envelopes]))
-                pose = self._ego_pose_at(fs, offset + t)
-                return scene, pose @ self.rig.mounts[sensor], ego_body_box(pose, self.rig)
-
             t3 = time.perf_counter()
-            points = cast_moving_sweep(at, self.lidar, self.lidar_rngs[si], config.sweep_slices)
+            mount, start = self.rig.mounts[sensor], starts[si]
+            first, last = self._ego_pose_at(fs, start) @ mount, self._ego_pose_at(fs, start + sweep_s) @ mount
+            turn = math.atan2(last[1, 0], last[0, 0]) - math.atan2(first[1, 0], first[0, 0])
+            motion = SweepMotion(tuple((last[:3, 3] - first[:3, 3]) / sweep_s),
+                                 ((turn + math.pi) % (2 * math.pi) - math.pi) / sweep_s, at - start)
+            points = cast_sweep(scene, base @ mount, self.lidar, self.lidar_rngs[si], body, motion)
             t4 = time.perf_counter()
             times.casting += t4 - t3
-            self.log.point_cloud(sensor, self.ns(fs.time_s + offset), points)
+            self.log.point_cloud(sensor, self.ns(fs.time_s + start), points)
             times.writing += time.perf_counter() - t4
 
     def _ego_pose_at(self, fs, tau: float) -> np.ndarray:

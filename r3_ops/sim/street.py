@@ -5,7 +5,7 @@ Scene geometry of the road network and, as envelope boxes, labelled ground truth
 (:meth:`~r3_ops.sim.roads.RoadNetwork.add_props`, classes
 :data:`r3_ops.core.categories.NON_VEHICLE_CLASSES`), so false positives on them can be counted by
 class. Pedestrians and cyclists (:class:`Walkers`) move along sidewalks at constant speed; the
-frames' sweeps see them where they are at each slice's firing time.
+frames' sweeps see them where they are at each ray's firing time.
 
 Sizes are those of common street furniture and people (each constant names its source); positions
 are drawn from the network's own random generator, so a seed gives the same street.
