@@ -207,21 +207,40 @@ def _ground_tiles(height: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarra
 
 
 @njit(cache=True, error_model="numpy")
-def _cull(boxes: np.ndarray, box_velocity: np.ndarray, cylinders: np.ndarray, cylinder_velocity: np.ndarray,
+def _cull(boxes: np.ndarray, box_velocity: np.ndarray, box_group: np.ndarray, groups: np.ndarray,
+          group_velocity: np.ndarray, cylinders: np.ndarray, cylinder_velocity: np.ndarray,
           sensor_from_world: np.ndarray, sensor_velocity: np.ndarray, yaw_rate: float, half_span: float,
-          max_range: float, n_bins: int) -> tuple[np.ndarray, np.ndarray]:
+          max_range: float, n_bins: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """CSR lists of object indices per azimuth bin (boxes first, then cylinders offset by N) for a
-    whole sweep: an object is listed in every bin its corners span at the reference time
-    (``sensor_from_world``), widened by the angle its largest displacement relative to the sensor
-    within ``half_span`` s of it subtends, and by the sensor's turn in that time (plus 10 % for a
-    tilted sensor axis); an object that may come within that displacement of the sensor's vertical
-    axis is listed in every bin."""
+    whole sweep, and each object's nearest possible hit (m along any ray of the sweep).
+
+    An object is listed in every bin its corners span at the reference time (``sensor_from_world``),
+    widened by the angle its largest displacement relative to the sensor within ``half_span`` s of
+    it subtends, and by the sensor's turn in that time (plus 10 % for a tilted sensor axis); an
+    object that may come within that displacement of the sensor's vertical axis is listed in every
+    bin. Each bin lists its objects nearest first (a box in a group by its group's envelope, so a
+    vehicle's parts stay consecutive), so a ray can stop at the first whose nearest possible hit
+    lies beyond its best hit so far."""
     n_box = boxes.shape[0]
     n_obj = n_box + cylinders.shape[0]
     lo = np.zeros(n_obj, dtype=np.int64)
     count = np.zeros(n_obj, dtype=np.int64)  # bins covered, 0 = culled
+    near = np.zeros(n_obj)
     corners = np.empty((8, 3))
     turn = 1.1 * abs(yaw_rate) * half_span + 1e-4
+    R = sensor_from_world
+    group_near = np.empty(groups.shape[0])
+    for g in range(groups.shape[0]):
+        gx, gy, gzb, gl, gw, gh, _ = groups[g]
+        gz = gzb + 0.5 * gh
+        px = R[0, 0] * gx + R[0, 1] * gy + R[0, 2] * gz + R[0, 3]
+        py = R[1, 0] * gx + R[1, 1] * gy + R[1, 2] * gz + R[1, 3]
+        pz = R[2, 0] * gx + R[2, 1] * gy + R[2, 2] * gz + R[2, 3]
+        rvx, rvy = group_velocity[g, 0] - sensor_velocity[0], group_velocity[g, 1] - sensor_velocity[1]
+        rvz = -sensor_velocity[2]
+        group_near[g] = max(0.0, np.sqrt(px * px + py * py + pz * pz)
+                            - np.sqrt(0.25 * (gl * gl + gw * gw + gh * gh))
+                            - np.sqrt(rvx * rvx + rvy * rvy + rvz * rvz) * half_span)
     for k in range(n_obj):
         if k < n_box:
             cx, cy, zb, length, width, height, yaw = boxes[k]
@@ -253,12 +272,14 @@ def _cull(boxes: np.ndarray, box_velocity: np.ndarray, cylinders: np.ndarray, cy
             cz = zb + 0.5 * height
         rvx, rvy, rvz = vx - sensor_velocity[0], vy - sensor_velocity[1], -sensor_velocity[2]
         moved = np.sqrt(rvx * rvx + rvy * rvy + rvz * rvz) * half_span
-        R = sensor_from_world
         scx = R[0, 0] * cx + R[0, 1] * cy + R[0, 2] * cz + R[0, 3]
         scy = R[1, 0] * cx + R[1, 1] * cy + R[1, 2] * cz + R[1, 3]
         scz = R[2, 0] * cx + R[2, 1] * cy + R[2, 2] * cz + R[2, 3]
-        if np.sqrt(scx * scx + scy * scy + scz * scz) - radius - moved > max_range:
+        near[k] = max(0.0, np.sqrt(scx * scx + scy * scy + scz * scz) - radius - moved)
+        if near[k] > max_range:
             continue
+        if k < n_box and box_group[k] >= 0:
+            near[k] = min(near[k], group_near[box_group[k]])
         r_xy = np.sqrt(scx * scx + scy * scy)
         if r_xy <= radius + moved + 1e-9:
             lo[k] = 0
@@ -289,12 +310,12 @@ def _cull(boxes: np.ndarray, box_velocity: np.ndarray, cylinders: np.ndarray, cy
         per_bin[b + 1] += per_bin[b]
     items = np.empty(per_bin[n_bins], dtype=np.int64)
     fill = per_bin[:n_bins].copy()
-    for k in range(n_obj):
+    for k in np.argsort(near, kind="mergesort"):  # stable: a group's parts keep their order
         for q in range(count[k]):
             b = (lo[k] + q) % n_bins
             items[fill[b]] = k
             fill[b] += 1
-    return per_bin, items
+    return per_bin, items, near
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -524,7 +545,7 @@ def _occluded(occ_centre, occ_axes, occ_half, sx, sy, sz):
 @njit(cache=True, error_model="numpy")
 def _cast(directions, bins, times, noise, uniform, world_from_sensor, sensor_velocity, yaw_rate, reference_s,
           boxes, box_velocity, box_material, box_group, groups, group_velocity, cylinders, cylinder_velocity,
-          cylinder_material, occ_centre, occ_axes, occ_half, per_bin, items, x0, y0, resolution, height,
+          cylinder_material, occ_centre, occ_axes, occ_half, per_bin, items, near, x0, y0, resolution, height,
           ground_material, block_max, block, coarse_max, coarse, g_min, g_max, reflectivity, return_probability,
           min_range, max_range, quantum, dropout, ambient,
           out_x, out_y, out_z, out_intensity, keep):
@@ -558,6 +579,7 @@ def _cast(directions, bins, times, noise, uniform, world_from_sensor, sensor_vel
         dx = turn_c * ex - turn_s * ey
         dy = turn_s * ex + turn_c * ey
         t_best = max_range + 1.0
+        k_best = 1 << 62  # equal ranges go to the object listed first in the scene: any test order gives the same
         nx_w, ny_w, nz_w = 0.0, 0.0, 1.0
         material = -1
         if occ_centre.shape[0]:
@@ -568,6 +590,8 @@ def _cast(directions, bins, times, noise, uniform, world_from_sensor, sensor_vel
         last_group, skip_group = -1, False
         for q in range(per_bin[b], per_bin[b + 1]):
             k = items[q]
+            if near[k] > t_best:
+                break  # nearest first: nothing farther on in this bin can be hit before t_best
             if k < n_box:
                 g = box_group[k]
                 if g >= 0:
@@ -575,7 +599,7 @@ def _cast(directions, bins, times, noise, uniform, world_from_sensor, sensor_vel
                         last_group = g
                         entry = _box_entry(groups[g], group_c[g], group_s[g], ox - group_velocity[g, 0] * tau,
                                            oy - group_velocity[g, 1] * tau, oz, dx, dy, dz)
-                        skip_group = entry >= t_best
+                        skip_group = entry > t_best
                     if skip_group:
                         continue
                 c, s = box_c[k], box_s[k]
@@ -609,8 +633,8 @@ def _cast(directions, bins, times, noise, uniform, world_from_sensor, sensor_vel
                 # return_probability of [0, 1); otherwise the ray passes on to what lies behind
                 code = box_material[k]
                 reflects = code >= return_probability.shape[0] or uniform[r] >= 1.0 - return_probability[code]
-                if hit and 0.0 < t_near < t_best and reflects:
-                    t_best = t_near
+                if hit and 0.0 < t_near and (t_near < t_best or (t_near == t_best and k < k_best)) and reflects:
+                    t_best, k_best = t_near, k
                     material = box_material[k]
                     if axis == 0:
                         nx_w, ny_w, nz_w = sign * c, sign * s, 0.0
@@ -632,17 +656,17 @@ def _cast(directions, bins, times, noise, uniform, world_from_sensor, sensor_vel
                     if disc >= 0.0:
                         t = (-qb - np.sqrt(disc)) / (2.0 * qa)
                         z = oz + dz * t
-                        if 0.0 < t < t_best and zb <= z <= zb + hgt:
-                            t_best = t
+                        if 0.0 < t and (t < t_best or (t == t_best and k < k_best)) and zb <= z <= zb + hgt:
+                            t_best, k_best = t, k
                             material = cylinder_material[m]
                             nx_w, ny_w, nz_w = (px + t * dx) / rad, (py + t * dy) / rad, 0.0
                 for cap_z, cap_n in ((zb, -1.0), (zb + hgt, 1.0)):
                     if dz != 0.0 and (oz - cap_z) * cap_n > 0.0:
                         t = (cap_z - oz) / dz
-                        if 0.0 < t < t_best:
+                        if 0.0 < t and (t < t_best or (t == t_best and k < k_best)):
                             qx, qy = px + t * dx, py + t * dy
                             if qx * qx + qy * qy <= rad * rad:
-                                t_best = t
+                                t_best, k_best = t, k
                                 material = cylinder_material[m]
                                 nx_w, ny_w, nz_w = 0.0, 0.0, cap_n
         rdx = 1.0 / dx if dx != 0.0 else 0.0
@@ -768,8 +792,9 @@ def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
     sweep_s = 1.0 / config.rate_hz
     half_span = max(motion.reference_s, sweep_s - motion.reference_s)
     sensor_velocity = np.asarray(motion.velocity_mps, dtype=np.float64)
-    per_bin, items = _cull(boxes, box_velocity, cylinders, cylinder_velocity, sensor_from_world, sensor_velocity,
-                           motion.yaw_rate_rps, half_span, config.max_range_m, config.azimuth_bins)
+    per_bin, items, near = _cull(boxes, box_velocity, box_group, groups, group_velocity, cylinders,
+                                 cylinder_velocity, sensor_from_world, sensor_velocity, motion.yaw_rate_rps,
+                                 half_span, config.max_range_m, config.azimuth_bins)
     block = int(config.ground_block_cells)
     block_max, coarse_max, g_min, g_max = _ground_tiles(height, block)
 
@@ -778,7 +803,7 @@ def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
     keep = np.empty(n, dtype=np.int64)
     count = _cast(directions, bins, time, noise, uniform, pose, sensor_velocity, motion.yaw_rate_rps,
                   motion.reference_s, boxes, box_velocity, box_material, box_group, groups, group_velocity,
-                  cylinders, cylinder_velocity, cylinder_material, occ_centre, occ_axes, occ_half, per_bin, items,
+                  cylinders, cylinder_velocity, cylinder_material, occ_centre, occ_axes, occ_half, per_bin, items, near,
                   float(ground.x0), float(ground.y0), float(ground.resolution_m), height, ground_material,
                   block_max, block, coarse_max, _COARSE, g_min, g_max, REFLECTIVITY, RETURN_PROBABILITY,
                   config.min_range_m, config.max_range_m, config.range_quantum_m, config.dropout,
