@@ -488,30 +488,45 @@ def _ground_span(ox, oy, oz, dx, dy, dz, rdx, rdy, t_max, x0, y0, inv_res, nx, n
     return t_lo, t_hi
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
+def _slab_axis(lo, ld, half, ax, t_near, t_far, axis):
+    """One axis of :func:`_slab`: the ray's interval inside the slab |x| <= ``half`` intersected
+    with (``t_near``, ``t_far``); ``axis`` is the axis whose slab the ray enters last."""
+    if abs(ld) < 1e-12:
+        if abs(lo) > half:
+            return np.inf, -np.inf, axis  # parallel to the slab and outside it: a miss
+        return t_near, t_far, axis
+    ta = (-half - lo) / ld
+    tb = (half - lo) / ld
+    if ta > tb:
+        ta, tb = tb, ta
+    if ta > t_near:
+        t_near, axis = ta, ax
+    return t_near, min(t_far, tb), axis
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _slab(l0, l1, l2, d0, d1, d2, h0, h1, h2):
+    """Slab test of the ray ``l + d t`` (in the box's own frame) against the box |x_i| <= ``h_i``:
+    (t_near, t_far, axis of t_near); the ray misses when t_near > t_far."""
+    t_near, t_far, axis = _slab_axis(l0, d0, h0, 0, -np.inf, np.inf, -1)
+    if t_near <= t_far:
+        t_near, t_far, axis = _slab_axis(l1, d1, h1, 1, t_near, t_far, axis)
+    if t_near <= t_far:
+        t_near, t_far, axis = _slab_axis(l2, d2, h2, 2, t_near, t_far, axis)
+    return t_near, t_far, axis
+
+
+@njit(cache=True, error_model="numpy")
 def _box_entry(box, c, s, ox, oy, oz, dx, dy, dz):
     """Ray parameter where the ray (origin o, direction d) enters ``box`` (a Scene box row with its
     yaw's cosine ``c`` and sine ``s``): 0 when it starts inside, inf when it misses."""
     hh = 0.5 * box[5]
     px, py, pz = ox - box[0], oy - box[1], oz - (box[2] + hh)
-    lo = (c * px + s * py, -s * px + c * py, pz)
-    ld = (c * dx + s * dy, -s * dx + c * dy, dz)
-    half = (0.5 * box[3], 0.5 * box[4], hh)
-    t_near, t_far = 0.0, np.inf
-    for ax in range(3):
-        if abs(ld[ax]) < 1e-12:
-            if abs(lo[ax]) > half[ax]:
-                return np.inf
-        else:
-            ta = (-half[ax] - lo[ax]) / ld[ax]
-            tb = (half[ax] - lo[ax]) / ld[ax]
-            if ta > tb:
-                ta, tb = tb, ta
-            t_near = max(t_near, ta)
-            t_far = min(t_far, tb)
-            if t_near > t_far:
-                return np.inf
-    return t_near
+    t_near, t_far, _ = _slab(c * px + s * py, -s * px + c * py, pz, c * dx + s * dy, -s * dx + c * dy, dz,
+                             0.5 * box[3], 0.5 * box[4], hh)
+    t_near = max(t_near, 0.0)
+    return t_near if t_near <= t_far else np.inf
 
 
 @njit(cache=True, error_model="numpy")
@@ -521,23 +536,14 @@ def _occluded(occ_centre, occ_axes, occ_half, sx, sy, sz):
     enters none."""
     t_min = np.inf
     for k in range(occ_centre.shape[0]):
-        t_near, t_far = -np.inf, np.inf
-        for ax in range(3):
-            a0, a1, a2 = occ_axes[k, ax, 0], occ_axes[k, ax, 1], occ_axes[k, ax, 2]
-            lo = -(a0 * occ_centre[k, 0] + a1 * occ_centre[k, 1] + a2 * occ_centre[k, 2])
-            ld = a0 * sx + a1 * sy + a2 * sz
-            if abs(ld) < 1e-12:
-                if abs(lo) > occ_half[k, ax]:
-                    t_near = np.inf
-                    break
-            else:
-                ta = (-occ_half[k, ax] - lo) / ld
-                tb = (occ_half[k, ax] - lo) / ld
-                if ta > tb:
-                    ta, tb = tb, ta
-                t_near = max(t_near, ta)
-                t_far = min(t_far, tb)
-        if t_near <= t_far and t_near > 0.0:
+        a, c = occ_axes[k], occ_centre[k]
+        t_near, t_far, _ = _slab(-(a[0, 0] * c[0] + a[0, 1] * c[1] + a[0, 2] * c[2]),
+                                 -(a[1, 0] * c[0] + a[1, 1] * c[1] + a[1, 2] * c[2]),
+                                 -(a[2, 0] * c[0] + a[2, 1] * c[1] + a[2, 2] * c[2]),
+                                 a[0, 0] * sx + a[0, 1] * sy + a[0, 2] * sz, a[1, 0] * sx + a[1, 1] * sy + a[1, 2] * sz,
+                                 a[2, 0] * sx + a[2, 1] * sy + a[2, 2] * sz, occ_half[k, 0], occ_half[k, 1],
+                                 occ_half[k, 2])
+        if 0.0 < t_near <= t_far:
             t_min = min(t_min, t_near)
     return t_min
 
@@ -607,28 +613,10 @@ def _cast(directions, bins, times, noise, uniform, world_from_sensor, sensor_vel
                 px = ox - boxes[k, 0] - box_velocity[k, 0] * tau
                 py = oy - boxes[k, 1] - box_velocity[k, 1] * tau
                 pz = oz - (boxes[k, 2] + hh)
-                lo = (c * px + s * py, -s * px + c * py, pz)
-                ld = (c * dx + s * dy, -s * dx + c * dy, dz)
-                half = (hl, hw, hh)
-                t_near, t_far, axis, sign = -np.inf, np.inf, -1, 0.0
-                hit = True
-                for ax in range(3):
-                    if abs(ld[ax]) < 1e-12:
-                        if abs(lo[ax]) > half[ax]:
-                            hit = False
-                            break
-                    else:
-                        ta = (-half[ax] - lo[ax]) / ld[ax]
-                        tb = (half[ax] - lo[ax]) / ld[ax]
-                        if ta > tb:
-                            ta, tb = tb, ta
-                        if ta > t_near:
-                            t_near, axis = ta, ax
-                            sign = -1.0 if ld[ax] > 0 else 1.0
-                        t_far = min(t_far, tb)
-                        if t_near > t_far:
-                            hit = False
-                            break
+                lx, ly = c * dx + s * dy, -s * dx + c * dy
+                t_near, t_far, axis = _slab(c * px + s * py, -s * px + c * py, pz, lx, ly, dz, hl, hw, hh)
+                hit = t_near <= t_far
+                sign = -1.0 if (lx if axis == 0 else ly if axis == 1 else dz) > 0 else 1.0
                 # a transmissive surface (glass) reflects this ray only when its draw is in the top
                 # return_probability of [0, 1); otherwise the ray passes on to what lies behind
                 code = box_material[k]
