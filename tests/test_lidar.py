@@ -353,3 +353,14 @@ def test_cast_sweep_rejects_a_malformed_pose_and_occluders():
         cast_sweep(scene, np.eye(3), VLP16_HIRES, np.random.default_rng(0))
     with pytest.raises(ValueError, match="occluders"):
         cast_sweep(scene, _pose(), VLP16_HIRES, np.random.default_rng(0), np.zeros((1, 5)))
+
+
+def test_scene_velocities_of_the_wrong_shape_or_not_finite_are_refused():
+    base = _moving_street(10.0)
+    with pytest.raises(ValueError, match="box_velocity"):
+        Scene(base.ground, base.boxes, base.box_material, base.cylinders, base.cylinder_material,
+              box_velocity=np.zeros((len(base.boxes) + 1, 2)))
+    broken = Scene(base.ground, base.boxes, base.box_material, base.cylinders, base.cylinder_material,
+                   cylinder_velocity=np.full((len(base.cylinders), 2), np.nan))
+    with pytest.raises(ValueError, match="cylinder_velocity"):
+        cast_sweep(broken, _pose(), VLP16_HIRES, np.random.default_rng(0))

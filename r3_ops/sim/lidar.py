@@ -81,6 +81,14 @@ class SweepMotion:
         if len(self.velocity_mps) != 3 or not all(np.isfinite(values)):
             raise ValueError(f"SweepMotion: need a finite 3-vector velocity, yaw rate and reference time, got {self}")
 
+    @classmethod
+    def between(cls, first: np.ndarray, last: np.ndarray, sweep_s: float, reference_s: float) -> SweepMotion:
+        """The constant velocity and yaw rate that take the sensor from pose ``first`` (4x4, world
+        <- sensor, at the sweep start) to ``last`` (``sweep_s`` later)."""
+        turn = np.arctan2(last[1, 0], last[0, 0]) - np.arctan2(first[1, 0], first[0, 0])
+        return cls(tuple(float(v) for v in (last[:3, 3] - first[:3, 3]) / sweep_s),
+                   float((turn + np.pi) % (2 * np.pi) - np.pi) / sweep_s, reference_s)
+
 
 STATIC = SweepMotion()
 """A sensor at rest for the whole sweep."""
@@ -692,12 +700,13 @@ def _cast(directions, bins, times, noise, uniform, world_from_sensor, sensor_vel
 
 
 def _velocities(velocity: np.ndarray | None, n: int, name: str) -> np.ndarray:
+    """A scene's (n, 2) velocities for the kernel (its shape is checked by :class:`Scene`); zeros
+    when the scene gives none."""
     if velocity is None:
         return np.zeros((n, 2))
-    velocity = np.ascontiguousarray(velocity, dtype=np.float64)
-    if velocity.shape != (n, 2) or not np.all(np.isfinite(velocity)):
-        raise ValueError(f"cast_sweep: scene {name} must be finite and ({n}, 2), got {velocity.shape}")
-    return velocity
+    if not np.all(np.isfinite(velocity)):
+        raise ValueError(f"cast_sweep: scene {name} contains non-finite values")
+    return np.ascontiguousarray(velocity, dtype=np.float64)
 
 
 def _checked(scene: Scene) -> tuple:

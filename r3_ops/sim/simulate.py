@@ -380,10 +380,8 @@ class _FrameWriter:
         for si, sensor in enumerate(SENSORS):
             t3 = time.perf_counter()
             mount, start = self.rig.mounts[sensor], starts[si]
-            first, last = self._ego_pose_at(fs, start) @ mount, self._ego_pose_at(fs, start + sweep_s) @ mount
-            turn = math.atan2(last[1, 0], last[0, 0]) - math.atan2(first[1, 0], first[0, 0])
-            motion = SweepMotion(tuple((last[:3, 3] - first[:3, 3]) / sweep_s),
-                                 ((turn + math.pi) % (2 * math.pi) - math.pi) / sweep_s, at - start)
+            motion = SweepMotion.between(self._ego_pose_at(fs, start) @ mount,
+                                         self._ego_pose_at(fs, start + sweep_s) @ mount, sweep_s, at - start)
             points = cast_sweep(scene, base @ mount, self.lidar, self.lidar_rngs[si], body, motion)
             t4 = time.perf_counter()
             times.casting += t4 - t3
