@@ -364,3 +364,55 @@ def test_scene_velocities_of_the_wrong_shape_or_not_finite_are_refused():
                    cylinder_velocity=np.full((len(base.cylinders), 2), np.nan))
     with pytest.raises(ValueError, match="cylinder_velocity"):
         cast_sweep(broken, _pose(), VLP16_HIRES, np.random.default_rng(0))
+
+
+def _bilinear(height: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    i = np.minimum(np.floor(u).astype(int), height.shape[1] - 2)
+    j = np.minimum(np.floor(v).astype(int), height.shape[0] - 2)
+    fu, fv = u - i, v - j
+    h = height.astype(np.float64)
+    return ((1 - fu) * (1 - fv) * h[j, i] + fu * (1 - fv) * h[j, i + 1] + (1 - fu) * fv * h[j + 1, i]
+            + fu * fv * h[j + 1, i + 1])
+
+
+@pytest.mark.parametrize("cells", [1, 4, 32])
+def test_tile_planes_bound_the_bilinear_ground_from_above_and_are_tight_on_a_grade(cells):
+    from r3_ops.sim.lidar import _tile_planes
+
+    rng = np.random.default_rng(cells)
+    ny, nx = 47, 70  # not multiples of the tile size: the last tiles are partial
+    v, u = np.mgrid[0:ny, 0:nx].astype(np.float64)
+    grade = 0.03 * u - 0.05 * v
+    rough = grade + 0.4 * np.sin(0.3 * u) * np.cos(0.2 * v) + np.where(u > 33, 0.15, 0.0) \
+        + rng.normal(0, 0.02, (ny, nx))
+    for height, tight in ((grade.astype(np.float32), True), (rough.astype(np.float32), False)):
+        planes = _tile_planes(height, cells)
+        assert planes.shape == ((ny - 2) // cells + 1, (nx - 2) // cells + 1, 3)
+        pu, pv = rng.uniform(0, nx - 1, 20_000), rng.uniform(0, ny - 1, 20_000)
+        ti = np.minimum(np.floor(pu).astype(int), nx - 2) // cells
+        tj = np.minimum(np.floor(pv).astype(int), ny - 2) // cells
+        c0, cu, cv = planes[tj, ti, 0], planes[tj, ti, 1], planes[tj, ti, 2]
+        gap = c0 + cu * pu + cv * pv - _bilinear(height, pu, pv)
+        assert gap.min() >= 0.0  # an upper bound everywhere, between the corners too
+        if tight:  # a tile's maximum height would sit up to 0.08 * cells m above a grade
+            assert gap.max() < 1e-4
+
+
+def test_caster_agrees_with_pure_numpy_reference_on_hills_that_rise_above_the_sensor():
+    bench = _bench_module()
+
+    def hills(x, y):  # a 6 % climb ahead, cross slope, undulation and a 0.3 m step: upward rays hit too
+        return (0.06 * np.maximum(x, 0.0) - 0.03 * y + 0.5 * np.sin(0.15 * x) * np.cos(0.1 * y)
+                + np.where(y < -9.0, 0.3, 0.0))
+
+    boxes = [(20.0, 3.0, float(hills(np.array(20.0), np.array(3.0))), 4.5, 1.8, 1.5, 0.2)]
+    scene = _scene(height_fn=hills, boxes=boxes, resolution_m=0.5, half_size_m=72.0)
+    config = LidarConfig(range_noise_m=0.0, range_quantum_m=1e-6, dropout=0.0, azimuth_steps=450)
+    pose = _pose(z=float(hills(np.array(0.0), np.array(0.0))) + 1.9)
+    ours = bench.numba_ranges(cast_sweep(scene, pose, config, np.random.default_rng(0)), config)
+    reference = bench.reference_ranges(scene, pose, config, step_m=0.05)
+    assert np.mean(np.isfinite(ours) == np.isfinite(reference)) > 0.999
+    both = np.isfinite(ours) & np.isfinite(reference)
+    upward = (np.asarray(config.elevations_deg) > 0)[np.arange(config.rays_per_sweep) % len(config.elevations_deg)]
+    assert (both & upward).sum() > 100  # rays above the horizon that meet the climb
+    assert np.mean(np.abs(ours[both] - reference[both]) < 0.01) > 0.999

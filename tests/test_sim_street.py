@@ -213,3 +213,21 @@ def test_testing_a_vehicles_envelope_first_gives_the_same_returns(seed):
         a = cast_sweep(plain, pose, VLP16_HIRES, np.random.default_rng(seed))
         b = cast_sweep(grouped, pose, VLP16_HIRES, np.random.default_rng(seed))
         assert len(a) > 1000 and a.tobytes() == b.tobytes()
+
+
+@pytest.mark.parametrize("kind,seed", [("fmtc", 0), ("urban", 1), ("highway", 2)])
+def test_a_ground_window_built_from_the_previous_one_equals_a_fresh_one(kind, seed):
+    network = build_network(kind, np.random.default_rng(seed))
+    rng = np.random.default_rng(seed)
+    cx, cy = (float(c) for c in next(iter(network.routes.values())).path.xy[0])
+    window = network.ground_window(cx, cy)
+    # shifts as the simulator makes them (about 30 m along the road), diagonal, backwards, none,
+    # less than a cell, and one with no overlap at all
+    for dx, dy in [(31.3, 2.2), (-17.9, 24.4), (0.0, 0.0), (0.2, -0.1), (-45.0, -33.3), (400.0, 0.0)]:
+        cx, cy = cx + dx + rng.normal(0, 0.01), cy + dy
+        reused = network.ground_window(cx, cy, previous=window)
+        fresh = network.ground_window(cx, cy)
+        assert (reused.x0, reused.y0) == (fresh.x0, fresh.y0)
+        np.testing.assert_array_equal(reused.height_m, fresh.height_m)
+        np.testing.assert_array_equal(reused.material, fresh.material)
+        window = reused

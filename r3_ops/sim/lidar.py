@@ -8,9 +8,9 @@ Model (REFERENCE §4):
   point's ``time`` is its firing time since the sweep start, and each laser's azimuth includes its
   in-cycle firing offset.
 - Each ray returns the nearest of: the ground heightmap (bilinear surface between cell centres,
-  solved exactly per cell after a coarse-tile / block / cell max-height traversal, so curbs' steep
-  steps show), oriented boxes (slab test), vertical cylinders (side and caps). ``occluders`` block
-  rays and return nothing (the ego body). A hit closer than ``min_range_m`` or farther than ``max_range_m`` gives no return.
+  solved exactly per cell after a coarse-tile / block traversal that skips tiles whose ground
+  stays below the ray (tilted bounding planes), so curbs' steep steps show), oriented boxes (slab
+  test), vertical cylinders (side and caps). ``occluders`` block rays and return nothing (the ego body). A hit closer than ``min_range_m`` or farther than ``max_range_m`` gives no return.
 - Range noise (Gaussian, ``range_noise_m``), quantisation (``range_quantum_m``), random dropout, and
   surfaces that reflect only some rays and let the others pass on to what lies behind (glass:
   ``scene.RETURN_PROBABILITY``; one uniform draw per ray decides, so a ray that passes one window
@@ -169,24 +169,48 @@ def _azimuth_bin(azimuth: np.ndarray, n_bins: int) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def _block_max(height: np.ndarray, block: int) -> np.ndarray:
-    """Max corner height of each block of ``block`` x ``block`` bilinear cells (cells between centres:
-    block (bj, bi) spans corner rows bj * block .. (bj + 1) * block, the last one shared)."""
+def _tile_planes(height: np.ndarray, cells: int) -> np.ndarray:
+    """Upper bounding planes of square tiles of ``cells`` x ``cells`` bilinear cells: (nty, ntx, 3)
+    (c0, cu, cv) with ``height <= c0 + cu * u + cv * v`` over the whole tile, u and v in cell units
+    (corner column and row indices). Tile (tj, ti) spans corner rows tj * cells .. (tj + 1) * cells
+    (the last one shared, clamped to the grid).
+
+    The plane is the least-squares plane of the tile's corner heights raised by their largest
+    residual (plus 1e-6 m for rounding): a bilinear cell minus a plane is bilinear and takes its
+    maximum at a corner, so the bound holds between the corners too. On a grade or a road's crown a
+    tilted bound is far tighter than the tile's maximum height, so a grazing ray dips under it only
+    near where it meets the ground.
+    """
     ny, nx = height.shape
-    nby = (ny - 2) // block + 1
-    nbx = (nx - 2) // block + 1
-    out = np.full((nby, nbx), -np.inf, dtype=np.float32)
-    for j in range(ny):
-        first = min(j // block, nby - 1)
-        second = j // block - 1 if j % block == 0 and j > 0 else -1
-        for bi in range(nbx):
-            i_end = min((bi + 1) * block, nx - 1)
-            m = height[j, bi * block]
-            for i in range(bi * block + 1, i_end + 1):
-                m = max(m, height[j, i])
-            out[first, bi] = max(out[first, bi], m)
-            if second >= 0:
-                out[second, bi] = max(out[second, bi], m)
+    nty = (ny - 2) // cells + 1
+    ntx = (nx - 2) // cells + 1
+    out = np.empty((nty, ntx, 3))
+    for tj in range(nty):
+        j0, j1 = tj * cells, min((tj + 1) * cells, ny - 1)
+        for ti in range(ntx):
+            i0, i1 = ti * cells, min((ti + 1) * cells, nx - 1)
+            count = (j1 - j0 + 1) * (i1 - i0 + 1)
+            mu, mv = 0.5 * (i0 + i1), 0.5 * (j0 + j1)
+            mean, su, sv, suu, svv = 0.0, 0.0, 0.0, 0.0, 0.0
+            for j in range(j0, j1 + 1):
+                for i in range(i0, i1 + 1):
+                    h = np.float64(height[j, i])
+                    mean += h
+                    su += (i - mu) * h
+                    sv += (j - mv) * h
+                    suu += (i - mu) * (i - mu)
+                    svv += (j - mv) * (j - mv)
+            mean /= count
+            cu = su / suu if suu > 0.0 else 0.0  # the corner grid is a full rectangle: u, v uncorrelated
+            cv = sv / svv if svv > 0.0 else 0.0
+            c0 = mean - cu * mu - cv * mv
+            top = -np.inf
+            for j in range(j0, j1 + 1):
+                for i in range(i0, i1 + 1):
+                    top = max(top, height[j, i] - (c0 + cu * i + cv * j))
+            out[tj, ti, 0] = c0 + top + 1e-6
+            out[tj, ti, 1] = cu
+            out[tj, ti, 2] = cv
     return out
 
 
@@ -198,17 +222,13 @@ _GROUND_CACHE: list = [None, 0, None]
 
 
 def _ground_tiles(height: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """Block maxima, coarse-tile maxima, min and max of ``height``; cached for the last read-only
-    array (a Heightmap's arrays are read-only views; writable ones are recomputed every call)."""
+    """Bounding planes of blocks and of coarse tiles (:func:`_tile_planes`), min and max of
+    ``height``; cached for the last read-only array (a Heightmap's arrays are read-only views;
+    writable ones are recomputed every call)."""
     if not height.flags.writeable and _GROUND_CACHE[0] is height and _GROUND_CACHE[1] == block:
         return _GROUND_CACHE[2]
-    block_max = _block_max(height, block)
-    nby, nbx = block_max.shape
-    pad = np.full((-(-nby // _COARSE) * _COARSE, -(-nbx // _COARSE) * _COARSE), -np.inf, dtype=np.float32)
-    pad[:nby, :nbx] = block_max
-    coarse_max = pad.reshape(pad.shape[0] // _COARSE, _COARSE, pad.shape[1] // _COARSE, _COARSE)
-    coarse_max = coarse_max.max(axis=(1, 3))
-    tiles = (block_max, np.ascontiguousarray(coarse_max), float(height.min()), float(height.max()))
+    tiles = (_tile_planes(height, block), _tile_planes(height, block * _COARSE), float(height.min()),
+             float(height.max()))
     if not height.flags.writeable:
         _GROUND_CACHE[:] = [height, block, tiles]
     return tiles
@@ -420,26 +440,32 @@ def _patch_hit(ox, oy, oz, dx, dy, dz, rdx, rdy, t0, t1, x0, y0, inv_res, height
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _tiles_start(ox, oy, dx, dy, rdx, rdy, t0, x0, y0, inv_res, cells, level_max):
-    """A walk of the ray from ``t0`` through square tiles of ``cells`` x ``cells`` cells whose
-    max heights are ``level_max``: (state, fixed steps) for :func:`_next_dip`."""
-    nby, nbx = level_max.shape
+def _tiles_start(ox, oy, dx, dy, rdx, rdy, t0, x0, y0, inv_res, cells, planes):
+    """A walk of the ray from ``t0`` through square tiles of ``cells`` x ``cells`` cells bounded
+    by ``planes`` (:func:`_tile_planes`): (state, fixed steps) for :func:`_next_dip`."""
+    nty, ntx = planes.shape[0], planes.shape[1]
     bi, next_u, delta_u, step_i, _ = _dda_axis(ox, dx, t0, x0, inv_res / cells, cells / inv_res, rdx,
-                                               nbx - 1)
+                                               ntx - 1)
     bj, next_v, delta_v, step_j, _ = _dda_axis(oy, dy, t0, y0, inv_res / cells, cells / inv_res, rdy,
-                                               nby - 1)
-    return (bi, bj, next_u, next_v, t0, True), (delta_u, delta_v, step_i, step_j, nbx - 1, nby - 1)
+                                               nty - 1)
+    return (bi, bj, next_u, next_v, t0, True), (delta_u, delta_v, step_i, step_j, ntx - 1, nty - 1)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _next_dip(state, steps, level_max, oz, dz, t1):
-    """Advance a tile walk (:func:`_tiles_start`) to the next tile before ``t1`` whose max height
-    the ray dips under: (found, s0, s1 of the ray in that tile, the walk's new state)."""
+def _next_dip(state, steps, planes, ray, t1):
+    """Advance a tile walk (:func:`_tiles_start`) to the next tile before ``t1`` whose bounding
+    plane the ray dips under: (found, s0, s1 of the ray in that tile, the walk's new state).
+    ``ray`` = (u, v, z, du, dv, dz): the ray in cell units (u, v) and metres (z) at t = 0 and per
+    unit t. Ray height minus plane is linear in t, so its endpoints decide."""
     bi, bj, next_u, next_v, s0, more = state
     delta_u, delta_v, step_i, step_j, last_i, last_j = steps
+    ou, ov, oz, du, dv, dz = ray
     while more and s0 < t1:
         s1 = min(next_u, next_v, t1)
-        dips = min(oz + dz * s0, oz + dz * s1) <= level_max[bj, bi]
+        c0, cu, cv = planes[bj, bi, 0], planes[bj, bi, 1], planes[bj, bi, 2]
+        gap0 = oz - c0 - cu * ou - cv * ov
+        slope = dz - cu * du - cv * dv
+        dips = min(gap0 + slope * s0, gap0 + slope * s1) <= 0.0
         bi, bj, next_u, next_v, more = _dda_step(s1, t1, bi, bj, next_u, next_v, delta_u, delta_v,
                                                  step_i, step_j, last_i, last_j)
         if dips:
@@ -449,20 +475,21 @@ def _next_dip(state, steps, level_max, oz, dz, t1):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _walk_coarse(ox, oy, oz, dx, dy, dz, rdx, rdy, t0, t1, x0, y0, inv_res, height, level_max, cells,
-                 fine_max, fine_cells, result):
-    """Walk the ray over [t0, t1] through coarse tiles of ``cells`` x ``cells`` cells whose max
-    heights are ``level_max``; descend into the ``fine_max`` tiles (``fine_cells`` wide) of those
-    the ray dips into, and solve in the cells of the fine tiles it dips into."""
-    coarse, coarse_steps = _tiles_start(ox, oy, dx, dy, rdx, rdy, t0, x0, y0, inv_res, cells, level_max)
+def _walk_coarse(ox, oy, oz, dx, dy, dz, rdx, rdy, t0, t1, x0, y0, inv_res, height, coarse_planes, cells,
+                 fine_planes, fine_cells, result):
+    """Walk the ray over [t0, t1] through coarse tiles of ``cells`` x ``cells`` cells bounded by
+    ``coarse_planes``; descend into the ``fine_planes`` tiles (``fine_cells`` wide) of those the
+    ray dips into, and solve in the cells of the fine tiles it dips into."""
+    ray = ((ox - x0) * inv_res, (oy - y0) * inv_res, oz, dx * inv_res, dy * inv_res, dz)
+    coarse, coarse_steps = _tiles_start(ox, oy, dx, dy, rdx, rdy, t0, x0, y0, inv_res, cells, coarse_planes)
     while True:
-        found, c0, c1, coarse = _next_dip(coarse, coarse_steps, level_max, oz, dz, t1)
+        found, c0, c1, coarse = _next_dip(coarse, coarse_steps, coarse_planes, ray, t1)
         if not found:
             return False
         fine, fine_steps = _tiles_start(ox, oy, dx, dy, rdx, rdy, c0, x0, y0, inv_res, fine_cells,
-                                        fine_max)
+                                        fine_planes)
         while True:
-            found, s0, s1, fine = _next_dip(fine, fine_steps, fine_max, oz, dz, c1)
+            found, s0, s1, fine = _next_dip(fine, fine_steps, fine_planes, ray, c1)
             if not found:
                 break
             if _patch_hit(ox, oy, oz, dx, dy, dz, rdx, rdy, s0, s1, x0, y0, inv_res, height, result):
@@ -560,7 +587,7 @@ def _occluded(occ_centre, occ_axes, occ_half, sx, sy, sz):
 def _cast(directions, bins, times, noise, uniform, world_from_sensor, sensor_velocity, yaw_rate, reference_s,
           boxes, box_velocity, box_material, box_group, groups, group_velocity, cylinders, cylinder_velocity,
           cylinder_material, occ_centre, occ_axes, occ_half, per_bin, items, near, x0, y0, resolution, height,
-          ground_material, block_max, block, coarse_max, coarse, g_min, g_max, reflectivity, return_probability,
+          ground_material, block_planes, block, coarse_planes, coarse, g_min, g_max, reflectivity, return_probability,
           min_range, max_range, quantum, dropout, ambient,
           out_x, out_y, out_z, out_intensity, keep):
     n = directions.shape[0]
@@ -670,7 +697,7 @@ def _cast(directions, bins, times, noise, uniform, world_from_sensor, sensor_vel
         t_lo, t_hi = _ground_span(ox, oy, oz, dx, dy, dz, rdx, rdy, min(t_best, max_range), x0, y0, inv_res,
                                   nx, ny, g_min, g_max)
         if t_lo < t_hi and _walk_coarse(ox, oy, oz, dx, dy, dz, rdx, rdy, t_lo, t_hi, x0, y0, inv_res, height,
-                                        coarse_max, block * coarse, block_max, block, result):
+                                        coarse_planes, block * coarse, block_planes, block, result):
             t_best = result[0]
             fu, fv = result[1], result[2]
             i, j = int(result[3]), int(result[4])
@@ -793,7 +820,7 @@ def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
                                  cylinder_velocity, sensor_from_world, sensor_velocity, motion.yaw_rate_rps,
                                  half_span, config.max_range_m, config.azimuth_bins)
     block = int(config.ground_block_cells)
-    block_max, coarse_max, g_min, g_max = _ground_tiles(height, block)
+    block_planes, coarse_planes, g_min, g_max = _ground_tiles(height, block)
 
     n = len(directions)
     points = np.empty(n, dtype=POINT_DTYPE)
@@ -802,7 +829,7 @@ def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
                   motion.reference_s, boxes, box_velocity, box_material, box_group, groups, group_velocity,
                   cylinders, cylinder_velocity, cylinder_material, occ_centre, occ_axes, occ_half, per_bin, items, near,
                   float(ground.x0), float(ground.y0), float(ground.resolution_m), height, ground_material,
-                  block_max, block, coarse_max, _COARSE, g_min, g_max, REFLECTIVITY, RETURN_PROBABILITY,
+                  block_planes, block, coarse_planes, _COARSE, g_min, g_max, REFLECTIVITY, RETURN_PROBABILITY,
                   config.min_range_m, config.max_range_m, config.range_quantum_m, config.dropout,
                   config.intensity_ambient,
                   points["x"], points["y"], points["z"], points["intensity"], keep)

@@ -350,8 +350,14 @@ class RoadNetwork:
         return hm.height_at(x, y)
 
     def ground_window(self, cx: float, cy: float, half_size_m: float | None = None,
-                      resolution_m: float | None = None) -> Heightmap:
-        """The ground as a square heightmap window centred near (cx, cy) (snapped to the grid)."""
+                      resolution_m: float | None = None, previous: Heightmap | None = None) -> Heightmap:
+        """The ground as a square heightmap window centred near (cx, cy) (snapped to the grid).
+
+        ``previous``: an earlier window of the same size and resolution; the cells it shares with
+        the new one are copied, not recomputed (the surface is a function of the point alone and
+        both grids hold the same world points exactly: multiples of ``resolution_m``, a power of
+        two in every preset), so the result equals a fresh window.
+        """
         half = self.config.window_half_size_m if half_size_m is None else half_size_m
         res = self.config.window_resolution_m if resolution_m is None else resolution_m
         n = int(round(2 * half / res)) + 1
@@ -360,7 +366,19 @@ class RoadNetwork:
         xs = x0 + res * np.arange(n)
         ys = y0 + res * np.arange(n)
         gx, gy = np.meshgrid(xs, ys)
-        height, material = self.surface(gx, gy)
+        height = np.empty((n, n))
+        material = np.empty((n, n), np.uint8)
+        need = np.ones((n, n), dtype=bool)
+        if previous is not None and previous.resolution_m == res and previous.shape == (n, n):
+            di, dj = int(round((x0 - previous.x0) / res)), int(round((y0 - previous.y0) / res))
+            if previous.x0 + di * res == x0 and previous.y0 + dj * res == y0:
+                new_i, new_j = slice(max(0, -di), min(n, n - di)), slice(max(0, -dj), min(n, n - dj))
+                old_i, old_j = slice(max(0, di), min(n, n + di)), slice(max(0, dj), min(n, n + dj))
+                height[new_j, new_i] = previous.height_m[old_j, old_i]
+                material[new_j, new_i] = previous.material[old_j, old_i]
+                need[new_j, new_i] = False
+        if need.any():
+            height[need], material[need] = self.surface(gx[need], gy[need])
         return Heightmap(float(x0), float(y0), float(res), height.astype(np.float32), material)
 
     # ---- clutter ------------------------------------------------------------------------

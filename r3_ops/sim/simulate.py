@@ -345,7 +345,7 @@ class _FrameWriter:
         if math.hypot(e0.x - self.window_centre[0], e0.y - self.window_centre[1]) > config.window_recentre_m:
             lead = 0.5 * config.window_recentre_m
             cx, cy = e0.x + lead * math.cos(e0.yaw), e0.y + lead * math.sin(e0.yaw)
-            self.window = net.ground_window(cx, cy)
+            self.window = net.ground_window(cx, cy, previous=self.window)
             self.window_centre = (cx, cy)
         sb, sbm, sc, scm, sbg = net.clutter_near(e0.x, e0.y, config.scene_range_m)
         sweep_s = 1.0 / self.lidar.rate_hz
