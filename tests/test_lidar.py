@@ -416,3 +416,27 @@ def test_caster_agrees_with_pure_numpy_reference_on_hills_that_rise_above_the_se
     upward = (np.asarray(config.elevations_deg) > 0)[np.arange(config.rays_per_sweep) % len(config.elevations_deg)]
     assert (both & upward).sum() > 100  # rays above the horizon that meet the climb
     assert np.mean(np.abs(ours[both] - reference[both]) < 0.01) > 0.999
+
+
+@pytest.mark.parametrize("seed", [0, 5, 9])
+def test_an_occluders_azimuth_bins_hold_every_point_of_it_seen_from_the_sensor(seed):
+    from r3_ops.sim.lidar import _azimuth_bin, _occluders_in_sensor
+
+    rng = np.random.default_rng(seed)
+    n_bins = VLP16_HIRES.azimuth_bins
+    # boxes beside the sensor (as the ego body is: a few cm away), across the +-pi seam, and far
+    boxes = np.array([(-1.55, 0.0, -0.6, 3.0, 1.8, 1.5, 0.0), (rng.uniform(-8, -3), rng.uniform(-0.5, 0.5), -0.5,
+                      2.0, 1.0, 1.0, rng.uniform(-1, 1)), (20.0, 20.0, 0.0, 4.0, 2.0, 1.5, rng.uniform(-3, 3)),
+                      (0.3, 0.0, -2.0, 1.0, 1.0, 1.0, 0.0)])  # the last under the sensor: every bin
+    sensor_from_world = np.linalg.inv(_pose(z=0.3, yaw=rng.uniform(-np.pi, np.pi)))
+    _, _, _, bins = _occluders_in_sensor(boxes, sensor_from_world, n_bins)
+    for k, (cx, cy, zb, length, width, height, yaw) in enumerate(boxes):
+        local = rng.uniform(-0.5, 0.5, (20_000, 3)) * [length, width, height]
+        c, s = np.cos(yaw), np.sin(yaw)
+        world = np.column_stack([cx + c * local[:, 0] - s * local[:, 1], cy + s * local[:, 0] + c * local[:, 1],
+                                 zb + 0.5 * height + local[:, 2], np.ones(len(local))])
+        sensor = world @ sensor_from_world.T
+        seen = np.unique(_azimuth_bin(np.arctan2(sensor[:, 1], sensor[:, 0]), n_bins))
+        assert bins[k, seen].all()
+        assert bins[k].sum() <= len(seen) + 4 or k == 3  # tight: the span and a bin each side
+    assert bins[3].all()

@@ -221,14 +221,14 @@ _GROUND_CACHE: list = [None, 0, None]
 """Last read-only height array, its block size and its :func:`_ground_tiles` (sensors share a ground)."""
 
 
-def _ground_tiles(height: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """Bounding planes of blocks and of coarse tiles (:func:`_tile_planes`), min and max of
-    ``height``; cached for the last read-only array (a Heightmap's arrays are read-only views;
-    writable ones are recomputed every call)."""
+def _ground_tiles(height: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
+    """Bounding planes of blocks, of coarse tiles and of the whole grid (:func:`_tile_planes`; the
+    last as (c0, cu, cv)), min and max of ``height``; cached for the last read-only array (a
+    Heightmap's arrays are read-only views; writable ones are recomputed every call)."""
     if not height.flags.writeable and _GROUND_CACHE[0] is height and _GROUND_CACHE[1] == block:
         return _GROUND_CACHE[2]
-    tiles = (_tile_planes(height, block), _tile_planes(height, block * _COARSE), float(height.min()),
-             float(height.max()))
+    tiles = (_tile_planes(height, block), _tile_planes(height, block * _COARSE),
+             _tile_planes(height, max(height.shape))[0, 0].copy(), float(height.min()), float(height.max()))
     if not height.flags.writeable:
         _GROUND_CACHE[:] = [height, block, tiles]
     return tiles
@@ -497,9 +497,10 @@ def _walk_coarse(ox, oy, oz, dx, dy, dz, rdx, rdy, t0, t1, x0, y0, inv_res, heig
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _ground_span(ox, oy, oz, dx, dy, dz, rdx, rdy, t_max, x0, y0, inv_res, nx, ny, g_min, g_max):
-    """The part [t_lo, t_hi] of the ray over the grid and inside the ground's height band (empty
-    when t_lo >= t_hi): only there can it hit the ground."""
+def _ground_span(ox, oy, oz, dx, dy, dz, rdx, rdy, t_max, x0, y0, inv_res, nx, ny, g_min, g_max, window_plane):
+    """The part [t_lo, t_hi] of the ray over the grid, inside the ground's height band and under
+    the whole window's bounding plane (empty when t_lo >= t_hi): only there can it hit the ground.
+    A ray that climbs away from the plane (most above the horizon) is done in one test."""
     t_lo, t_hi = 0.0, t_max
     u0, v0 = (ox - x0) * inv_res, (oy - y0) * inv_res
     du, dv = dx * inv_res, dy * inv_res
@@ -519,6 +520,14 @@ def _ground_span(ox, oy, oz, dx, dy, dz, rdx, rdy, t_max, x0, y0, inv_res, nx, n
     elif dz > 0.0:
         t_hi = min(t_hi, (g_max - oz) / dz + 1e-6)
     elif oz > g_max:
+        t_hi = -1.0
+    gap = oz - window_plane[0] - window_plane[1] * u0 - window_plane[2] * v0  # ray height over the plane
+    slope = dz - window_plane[1] * du - window_plane[2] * dv
+    if slope > 0.0:
+        t_hi = min(t_hi, -gap / slope + 1e-6)
+    elif slope < 0.0:
+        t_lo = max(t_lo, -gap / slope - 1e-6)
+    elif gap > 0.0:
         t_hi = -1.0
     return t_lo, t_hi
 
@@ -564,17 +573,17 @@ def _box_entry(box, c, s, ox, oy, oz, dx, dy, dz):
     return t_near if t_near <= t_far else np.inf
 
 
-@njit(cache=True, error_model="numpy")
-def _occluded(occ_centre, occ_axes, occ_half, sx, sy, sz):
-    """Nearest entry (ray parameter) of the sensor-frame ray from the origin along (sx, sy, sz) into
-    the occluders (boxes in the sensor frame: centre, rows = the box's axes, half sizes); inf when it
-    enters none."""
+@njit(cache=True, error_model="numpy", inline="always")
+def _occluded(occ_origin, occ_axes, occ_half, occ_bins, b, sx, sy, sz):
+    """Nearest entry (ray parameter) of the sensor-frame ray from the origin along (sx, sy, sz), in
+    azimuth bin ``b``, into the occluders (boxes in the sensor frame: the sensor origin in each box's
+    frame, rows = the box's axes, half sizes, the bins each may be hit in); inf when it enters none."""
     t_min = np.inf
-    for k in range(occ_centre.shape[0]):
-        a, c = occ_axes[k], occ_centre[k]
-        t_near, t_far, _ = _slab(-(a[0, 0] * c[0] + a[0, 1] * c[1] + a[0, 2] * c[2]),
-                                 -(a[1, 0] * c[0] + a[1, 1] * c[1] + a[1, 2] * c[2]),
-                                 -(a[2, 0] * c[0] + a[2, 1] * c[1] + a[2, 2] * c[2]),
+    for k in range(occ_origin.shape[0]):
+        if not occ_bins[k, b]:
+            continue
+        a = occ_axes[k]
+        t_near, t_far, _ = _slab(occ_origin[k, 0], occ_origin[k, 1], occ_origin[k, 2],
                                  a[0, 0] * sx + a[0, 1] * sy + a[0, 2] * sz, a[1, 0] * sx + a[1, 1] * sy + a[1, 2] * sz,
                                  a[2, 0] * sx + a[2, 1] * sy + a[2, 2] * sz, occ_half[k, 0], occ_half[k, 1],
                                  occ_half[k, 2])
@@ -586,8 +595,8 @@ def _occluded(occ_centre, occ_axes, occ_half, sx, sy, sz):
 @njit(cache=True, error_model="numpy")
 def _cast(directions, bins, times, noise, uniform, world_from_sensor, sensor_velocity, yaw_rate, reference_s,
           boxes, box_velocity, box_material, box_group, groups, group_velocity, cylinders, cylinder_velocity,
-          cylinder_material, occ_centre, occ_axes, occ_half, per_bin, items, near, x0, y0, resolution, height,
-          ground_material, block_planes, block, coarse_planes, coarse, g_min, g_max, reflectivity, return_probability,
+          cylinder_material, occ_origin, occ_axes, occ_half, occ_bins, per_bin, items, near, x0, y0, resolution, height,
+          ground_material, block_planes, block, coarse_planes, coarse, g_min, g_max, window_plane, reflectivity, return_probability,
           min_range, max_range, quantum, dropout, ambient,
           out_x, out_y, out_z, out_intensity, keep):
     n = directions.shape[0]
@@ -623,8 +632,8 @@ def _cast(directions, bins, times, noise, uniform, world_from_sensor, sensor_vel
         k_best = 1 << 62  # equal ranges go to the object listed first in the scene: any test order gives the same
         nx_w, ny_w, nz_w = 0.0, 0.0, 1.0
         material = -1
-        if occ_centre.shape[0]:
-            t_occ = _occluded(occ_centre, occ_axes, occ_half, sx, sy, sz)
+        if occ_origin.shape[0]:
+            t_occ = _occluded(occ_origin, occ_axes, occ_half, occ_bins, bins[r], sx, sy, sz)
             if t_occ < t_best:
                 t_best, material = t_occ, OCCLUDER_MATERIAL
         b = bins[r]
@@ -695,7 +704,7 @@ def _cast(directions, bins, times, noise, uniform, world_from_sensor, sensor_vel
         rdx = 1.0 / dx if dx != 0.0 else 0.0
         rdy = 1.0 / dy if dy != 0.0 else 0.0
         t_lo, t_hi = _ground_span(ox, oy, oz, dx, dy, dz, rdx, rdy, min(t_best, max_range), x0, y0, inv_res,
-                                  nx, ny, g_min, g_max)
+                                  nx, ny, g_min, g_max, window_plane)
         if t_lo < t_hi and _walk_coarse(ox, oy, oz, dx, dy, dz, rdx, rdy, t_lo, t_hi, x0, y0, inv_res, height,
                                         coarse_planes, block * coarse, block_planes, block, result):
             t_best = result[0]
@@ -762,11 +771,12 @@ def _checked(scene: Scene) -> tuple:
             ground_material)
 
 
-def _occluders_in_sensor(occluders: np.ndarray | None, sensor_from_world: np.ndarray) -> tuple:
-    """(K, 7) world boxes as sensor-frame boxes for :func:`_occluded`: centres (K, 3), axes (K, 3, 3)
-    (rows: the box's x, y, z axes), half sizes (K, 3)."""
+def _occluders_in_sensor(occluders: np.ndarray | None, sensor_from_world: np.ndarray, n_bins: int) -> tuple:
+    """(K, 7) world boxes as sensor-frame boxes for :func:`_occluded`: the sensor origin in each box's
+    own frame (K, 3), the axes (K, 3, 3) (rows: the box's x, y, z axes), half sizes (K, 3), and the
+    azimuth bins (of :func:`_azimuth_bin`) each may be hit in (K, ``n_bins``, bool)."""
     if occluders is None or not len(occluders):
-        return np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3))
+        return np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, n_bins), dtype=np.bool_)
     occluders = np.asarray(occluders, dtype=np.float64)
     if occluders.ndim != 2 or occluders.shape[1] != 7:
         raise ValueError(f"cast_sweep: occluders must be (K, 7), got {occluders.shape}")
@@ -779,7 +789,30 @@ def _occluders_in_sensor(occluders: np.ndarray | None, sensor_from_world: np.nda
     world_axes = np.stack([np.stack([c, s, zero], 1), np.stack([-s, c, zero], 1), np.stack([zero, zero, one], 1)], 1)
     axes = world_axes @ rotation.T  # each row a box axis, in the sensor frame
     half = 0.5 * np.column_stack([length, width, height])
-    return np.ascontiguousarray(centres), np.ascontiguousarray(axes), np.ascontiguousarray(half)
+    origin = -(axes[:, :, 0] * centres[:, None, 0] + axes[:, :, 1] * centres[:, None, 1]
+               + axes[:, :, 2] * centres[:, None, 2])  # -(axis . centre), the same sums as a per-ray loop
+    corners = centres[:, None, :] + np.einsum("ci,ki,kij->kcj", _CORNER_SIGNS, half, axes)
+    bins = np.array([_arc_bins(np.arctan2(k[:, 1], k[:, 0]), n_bins) for k in corners])
+    return np.ascontiguousarray(origin), np.ascontiguousarray(axes), np.ascontiguousarray(half), bins
+
+
+_CORNER_SIGNS = np.array([(i, j, k) for i in (-1.0, 1.0) for j in (-1.0, 1.0) for k in (-1.0, 1.0)])
+
+
+def _arc_bins(azimuths: np.ndarray, n_bins: int) -> np.ndarray:
+    """Azimuth bins (bool, ``n_bins``) that a convex body with these vertex azimuths (rad) covers
+    seen from the origin, widened by a bin each side; all when no gap of more than half a turn
+    between its vertex directions leaves the origin outside its outline."""
+    a = np.sort(np.mod(azimuths, 2.0 * np.pi))
+    gaps = np.diff(np.concatenate([a, [a[0] + 2.0 * np.pi]]))
+    j = int(np.argmax(gaps))
+    if gaps[j] <= np.pi:
+        return np.ones(n_bins, dtype=np.bool_)
+    start, span = a[(j + 1) % len(a)], 2.0 * np.pi - gaps[j]
+    width = 2.0 * np.pi / n_bins
+    lo_edge = -np.pi + width * np.arange(n_bins)  # bin b holds azimuths [lo_edge, lo_edge + width)
+    rel = np.mod(lo_edge - start, 2.0 * np.pi)  # where each bin starts along the arc
+    return (rel <= span + width) | (rel >= 2.0 * np.pi - 2.0 * width)
 
 
 def _draws(config: LidarConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -809,7 +842,8 @@ def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
     (boxes, box_velocity, box_material, box_group, groups, group_velocity, cylinders, cylinder_velocity,
      cylinder_material, ground_material) = _checked(scene)
     sensor_from_world = np.linalg.inv(pose)
-    occ_centre, occ_axes, occ_half = _occluders_in_sensor(occluders, sensor_from_world)
+    occ_origin, occ_axes, occ_half, occ_bins = _occluders_in_sensor(occluders, sensor_from_world,
+                                                                    config.azimuth_bins)
     ground = scene.ground
     height = np.ascontiguousarray(ground.height_m, dtype=np.float32)
     directions, _, ring, time, bins = _ray_table(config)
@@ -820,16 +854,16 @@ def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
                                  cylinder_velocity, sensor_from_world, sensor_velocity, motion.yaw_rate_rps,
                                  half_span, config.max_range_m, config.azimuth_bins)
     block = int(config.ground_block_cells)
-    block_planes, coarse_planes, g_min, g_max = _ground_tiles(height, block)
+    block_planes, coarse_planes, window_plane, g_min, g_max = _ground_tiles(height, block)
 
     n = len(directions)
     points = np.empty(n, dtype=POINT_DTYPE)
     keep = np.empty(n, dtype=np.int64)
     count = _cast(directions, bins, time, noise, uniform, pose, sensor_velocity, motion.yaw_rate_rps,
                   motion.reference_s, boxes, box_velocity, box_material, box_group, groups, group_velocity,
-                  cylinders, cylinder_velocity, cylinder_material, occ_centre, occ_axes, occ_half, per_bin, items, near,
+                  cylinders, cylinder_velocity, cylinder_material, occ_origin, occ_axes, occ_half, occ_bins, per_bin, items, near,
                   float(ground.x0), float(ground.y0), float(ground.resolution_m), height, ground_material,
-                  block_planes, block, coarse_planes, _COARSE, g_min, g_max, REFLECTIVITY, RETURN_PROBABILITY,
+                  block_planes, block, coarse_planes, _COARSE, g_min, g_max, window_plane, REFLECTIVITY, RETURN_PROBABILITY,
                   config.min_range_m, config.max_range_m, config.range_quantum_m, config.dropout,
                   config.intensity_ambient,
                   points["x"], points["y"], points["z"], points["intensity"], keep)
