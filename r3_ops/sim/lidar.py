@@ -10,7 +10,8 @@ Model (REFERENCE §4):
 - Each ray returns the nearest of: the ground heightmap (bilinear surface between cell centres,
   solved exactly per cell after a coarse-tile / block traversal that skips tiles whose ground
   stays below the ray (tilted bounding planes), so curbs' steep steps show), oriented boxes (slab
-  test), vertical cylinders (side and caps). ``occluders`` block rays and return nothing (the ego body). A hit closer than ``min_range_m`` or farther than ``max_range_m`` gives no return.
+  test), vertical cylinders (side and caps). ``occluders`` block rays and return nothing (the ego
+  body). A hit closer than ``min_range_m`` or farther than ``max_range_m`` gives no return.
 - Range noise (Gaussian, ``range_noise_m``), quantisation (``range_quantum_m``), random dropout, and
   surfaces that reflect only some rays and let the others pass on to what lies behind (glass:
   ``scene.RETURN_PROBABILITY``; one uniform draw per ray decides, so a ray that passes one window
@@ -595,9 +596,9 @@ def _occluded(occ_origin, occ_axes, occ_half, occ_bins, b, sx, sy, sz):
 @njit(cache=True, error_model="numpy")
 def _cast(directions, bins, times, noise, uniform, world_from_sensor, sensor_velocity, yaw_rate, reference_s,
           boxes, box_velocity, box_material, box_group, groups, group_velocity, cylinders, cylinder_velocity,
-          cylinder_material, occ_origin, occ_axes, occ_half, occ_bins, per_bin, items, near, x0, y0, resolution, height,
-          ground_material, block_planes, block, coarse_planes, coarse, g_min, g_max, window_plane, reflectivity, return_probability,
-          min_range, max_range, quantum, dropout, ambient,
+          cylinder_material, occ_origin, occ_axes, occ_half, occ_bins, per_bin, items, near, x0, y0, resolution,
+          height, ground_material, block_planes, block, coarse_planes, coarse, g_min, g_max, window_plane,
+          reflectivity, return_probability, min_range, max_range, quantum, dropout, ambient,
           out_x, out_y, out_z, out_intensity, keep):
     n = directions.shape[0]
     n_box = boxes.shape[0]
@@ -861,10 +862,10 @@ def cast_sweep(scene: Scene, world_from_sensor: np.ndarray, config: LidarConfig,
     keep = np.empty(n, dtype=np.int64)
     count = _cast(directions, bins, time, noise, uniform, pose, sensor_velocity, motion.yaw_rate_rps,
                   motion.reference_s, boxes, box_velocity, box_material, box_group, groups, group_velocity,
-                  cylinders, cylinder_velocity, cylinder_material, occ_origin, occ_axes, occ_half, occ_bins, per_bin, items, near,
-                  float(ground.x0), float(ground.y0), float(ground.resolution_m), height, ground_material,
-                  block_planes, block, coarse_planes, _COARSE, g_min, g_max, window_plane, REFLECTIVITY, RETURN_PROBABILITY,
-                  config.min_range_m, config.max_range_m, config.range_quantum_m, config.dropout,
+                  cylinders, cylinder_velocity, cylinder_material, occ_origin, occ_axes, occ_half, occ_bins, per_bin,
+                  items, near, float(ground.x0), float(ground.y0), float(ground.resolution_m), height, ground_material,
+                  block_planes, block, coarse_planes, _COARSE, g_min, g_max, window_plane, REFLECTIVITY,
+                  RETURN_PROBABILITY, config.min_range_m, config.max_range_m, config.range_quantum_m, config.dropout,
                   config.intensity_ambient,
                   points["x"], points["y"], points["z"], points["intensity"], keep)
     points = points[:count]

@@ -355,8 +355,8 @@ class RoadNetwork:
 
         ``previous``: an earlier window of the same size and resolution; the cells it shares with
         the new one are copied, not recomputed (the surface is a function of the point alone and
-        both grids hold the same world points exactly: multiples of ``resolution_m``, a power of
-        two in every preset), so the result equals a fresh window.
+        both grids hold the same world points exactly when ``resolution_m`` is a power of two, as in
+        every preset; otherwise every cell is computed), so the result equals a fresh window.
         """
         half = self.config.window_half_size_m if half_size_m is None else half_size_m
         res = self.config.window_resolution_m if resolution_m is None else resolution_m
@@ -369,7 +369,8 @@ class RoadNetwork:
         height = np.empty((n, n))
         material = np.empty((n, n), np.uint8)
         need = np.ones((n, n), dtype=bool)
-        if previous is not None and previous.resolution_m == res and previous.shape == (n, n):
+        exact = math.frexp(res)[0] == 0.5  # a power of two: x0 + res * k holds every grid point exactly
+        if exact and previous is not None and previous.resolution_m == res and previous.shape == (n, n):
             di, dj = int(round((x0 - previous.x0) / res)), int(round((y0 - previous.y0) / res))
             if previous.x0 + di * res == x0 and previous.y0 + dj * res == y0:
                 new_i, new_j = slice(max(0, -di), min(n, n - di)), slice(max(0, -dj), min(n, n - dj))
