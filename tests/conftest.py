@@ -3,21 +3,15 @@
 from __future__ import annotations
 
 import os
-import signal
 from pathlib import Path
 
 import pytest
 
-# A suite started in the background of a non-interactive shell inherits SIGINT ignored. Dagster
-# gives SIGTERM SIGINT's disposition (dagster._utils.interrupts.setup_interrupt_handlers), so the
-# `tail -F` processes of its compute-log capture then ignore terminate() too, and each capture
-# waits 30 s for them before giving up (seen in a clean-clone run started that way: 50 tails
-# alive, steps waiting in Popen.wait). Tests run with Python's own SIGINT handler, whoever
-# started them.
-if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-if signal.getsignal(signal.SIGTERM) is signal.SIG_IGN:
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+from r3_assets.runtime.signals import restore_interrupts
+
+# A suite started in the background of a non-interactive shell inherits SIGINT ignored; tests
+# run with Python's own handlers, whoever started them (r3_assets/runtime/signals.py says why).
+restore_interrupts()
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("R3_SHARED", REPO.parent / "shared"))

@@ -130,3 +130,33 @@ def test_ctrl_c_while_waiting_for_a_slot_cancels_the_run_and_exits_130(env):
         info = storage.get_concurrency_info(POOL)
         assert info.pending_step_count == 0
         assert info.active_run_ids == {"held-by-another-user"}
+
+
+def _log_tails(home: str) -> list[str]:
+    """Command lines of live processes tailing a compute log under ``home``."""
+    found = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        with contextlib.suppress(OSError):
+            command = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+            if command.startswith("tail ") and home in command:
+                found.append(command)
+    return found
+
+
+def test_r3_started_with_sigint_ignored_leaves_no_compute_log_tail_behind(env, tmp_path,
+                                                                         release_archive):
+    """A background job of a non-interactive shell starts with SIGINT ignored; Dagster would
+    pass that on to SIGTERM and to its compute-log tails, which then outlive the run
+    (r3_assets/runtime/signals.py). The command restores the handlers first."""
+    output = tmp_path / "r3.log"  # a file, as for nohup: a pipe's reader going away would end
+    with output.open("w") as log:  # the tails by SIGPIPE and hide them
+        # --stale: planning first is the path where Dagster's handlers were seen installed
+        done = subprocess.run([sys.executable, "-m", "r3_assets.runtime.cli", "materialize",
+                               "--select", "+release/features", "--partition",
+                               "unknown/any/expert", "--stale"],
+                              env={**env, "R3_RELEASE": str(release_archive)}, cwd=REPO,
+                              stdout=log, stderr=subprocess.STDOUT, timeout=900,
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    assert done.returncode == 0, output.read_text()
+    time.sleep(1.5)  # the orphan watchers look once a second
+    assert _log_tails(env["DAGSTER_HOME"]) == []

@@ -89,7 +89,7 @@ def _materialize_plan(args: argparse.Namespace, settings, instance) -> int:
     _sweep_leftovers(settings)
     if args.stale:
         observe_sources(defs, instance)  # changed logs or release count as stale inputs
-        plan = stale_plan(defs, instance, args.select)
+        plan = stale_plan(defs, instance, args.select, args.partition)
         if not plan:
             print("nothing is stale or missing")
             return 0
@@ -158,6 +158,9 @@ def _at_least_one(text: str) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from r3_assets.runtime.signals import restore_interrupts
+
+    restore_interrupts()  # started as a background job: Dagster's log tails must stay killable
     arguments = sys.argv[1:] if argv is None else list(argv)
     if arguments[:1] == ["reproduce"]:
         from r3_assets.runtime import reproduce
