@@ -122,9 +122,11 @@ def observe_sources(defs: dg.Definitions, instance: dg.DagsterInstance) -> list[
 
 
 def stale_plan(defs: dg.Definitions, instance: dg.DagsterInstance,
-               selection: str | None = None) -> list[Step]:
+               selection: str | None = None,
+               partitions: Sequence[str] | None = None) -> list[Step]:
     """Exactly the asset partitions Dagster reports as stale or missing, as runs (observe the
-    inputs first with :func:`observe_sources`, or changed inputs go unseen)."""
+    inputs first with :func:`observe_sources`, or changed inputs go unseen); with
+    ``partitions``, only those partition keys (and the fan-in assets they make stale)."""
     from dagster._core.asset_graph_view.asset_graph_view import AssetGraphView, TemporalContext
     from dagster._core.definitions.data_version import CachingStaleStatusResolver, StaleStatus
     from dagster._time import get_current_datetime
@@ -145,8 +147,12 @@ def stale_plan(defs: dg.Definitions, instance: dg.DagsterInstance,
             if resolver.get_status(key) in wanted:
                 unpartitioned.add(key)
             continue
-        stale = {p for p in partitions_def.get_partition_keys()
-                 if resolver.get_status(key, p) in wanted}
+        all_keys = partitions_def.get_partition_keys()
+        unknown = [p for p in partitions or () if p not in all_keys]
+        if unknown:
+            raise ValueError(f"partition {unknown[0]!r} is not a partition key; keys are: "
+                             f"{', '.join(all_keys)}")
+        stale = {p for p in (partitions or all_keys) if resolver.get_status(key, p) in wanted}
         if stale:
             per_partition[key] = stale
     # Dagster reports staleness one hop at a time (a partition goes stale once its upstream has

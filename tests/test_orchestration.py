@@ -43,10 +43,10 @@ def _materialize(defs, instance, selection: str, partition: str | None) -> None:
     assert result.success
 
 
-def _planned(defs, instance, selection: str) -> set[str | None]:
+def _planned(defs, instance, selection: str, partitions=None) -> set[str | None]:
     """Partitions of the stale-or-missing plan for ``selection`` after observing the inputs."""
     observe_sources(defs, instance)
-    return {step.partition_key for step in stale_plan(defs, instance, selection)}
+    return {step.partition_key for step in stale_plan(defs, instance, selection, partitions)}
 
 
 def _touch(path, seconds: float = 5.0) -> None:
@@ -118,6 +118,12 @@ def test_a_changed_release_makes_the_release_chain_stale(tmp_path, dagster_insta
     _materialize(defs, dagster_instance, selection, key)
     assert _planned(defs, dagster_instance, selection) == set(PARTITION_KEYS) - {key}
     assert _planned(defs, dagster_instance, "release/*") == set(PARTITION_KEYS) | {None}
+    # --partition restricts --stale to the named keys (and the fan-in they feed)
+    assert _planned(defs, dagster_instance, selection, [key]) == set()
+    assert _planned(defs, dagster_instance, selection, [CROSS, key]) == {CROSS} - {key}
+    assert _planned(defs, dagster_instance, "release/*", [CROSS]) == {CROSS, None}
+    with pytest.raises(ValueError, match="'nowhere/any/expert' is not a partition key"):
+        _planned(defs, dagster_instance, selection, ["nowhere/any/expert"])
     _touch(release / "dataset/abnormal/scenario_009/data/000001.json")
     assert _planned(defs, dagster_instance, selection) == set(PARTITION_KEYS)
     _materialize(defs, dagster_instance, selection, key)
