@@ -31,7 +31,7 @@ bench: install  ## benchmarks, written to bench/results.md
 
 RESULTS := metric_table_blocked.md metric_table_paper.md roc_blocked.png roc_paper.png nuisance_leakage.md \
            metric_intervals_blocked.md metric_intervals_paper.md metric_intervals.csv \
-           training_curves_blocked.png
+           training_curves_blocked.png declared_detector.md declared_detector.csv declared_detector.png
 
 results: install  ## the release's metric tables (full training) into docs/results: what is stale or missing, then a copy
 	$(BIN)/r3 materialize --select 'release/*' --stale

@@ -36,7 +36,7 @@ def build_assets(settings: Settings, stages: Stages) -> list:
               *build_logs_assets(stages, recording_rig(settings)), *build_learning_assets("logs", stages),
               build_release_source(observe), build_release_import(stages),
               *build_learning_assets("release", stages),
-              *build_published_assets("release", stages.published, settings.paper_table_path)]
+              *build_published_assets("release", stages, settings.paper_table_path)]
     return [a.with_attributes(automation_condition=nightly)
             if isinstance(a, dg.AssetsDefinition) and a.is_materializable else a
             for a in assets]

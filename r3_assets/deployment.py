@@ -47,7 +47,7 @@ STEP_MODULES: tuple[str, ...] = (
     "r3_ops.perception.detect", "r3_ops.perception.detection_quality", "r3_ops.perception.rigs",
     "r3_ops.tracking.track", "r3_ops.tracking.tracking_quality", "r3_ops.learning.models",
     "r3_ops.learning.scores", "r3_ops.learning.plots", "r3_ops.learning.published",
-    "r3_ops.learning.paper_report", "r3_ops.learning.bootstrap")
+    "r3_ops.learning.paper_report", "r3_ops.learning.bootstrap", "r3_ops.learning.declared")
 """The stage modules the asset bodies import (torch, numba, scikit-learn, scipy, the simulator):
 not imported by the definitions, preloaded by the multiprocess executor's fork server."""
 

@@ -13,7 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from r3_assets.settings import Settings
-from r3_ops.config.learning import BootstrapConfig, FeatureConfig, PublishedConfig, TrainingConfig
+from r3_ops.config.learning import (BootstrapConfig, DeclaredConfig, FeatureConfig, PublishedConfig,
+                                   TrainingConfig)
 from r3_ops.config.perception import DEFAULT_DETECTION, DetectionConfig
 from r3_ops.config.perception import QualityConfig as DetectionQualityConfig
 from r3_ops.config.sources import IngestConfig, ReleaseConfig
@@ -49,6 +50,8 @@ class Stages:
     """The authors' experiment code re-implemented (:mod:`r3_ops.learning.published`)."""
     intervals: BootstrapConfig = BootstrapConfig()
     """The metric tables' scenario-level bootstrap (``<source>/metric_intervals``)."""
+    declared: DeclaredConfig = DeclaredConfig()
+    """The one declared detector's validation/test split (``release/declared_detector``)."""
 
 
 def stages_for(settings: Settings) -> Stages:

@@ -13,8 +13,10 @@ from r3_ops.core.categories import CATEGORY_NAMES
 from storage.layout import DataRoot
 from storage.parquet import scan_table
 
-PARTITIONS = ["unknown/any/expert", "fmtc/straight/dangerous_lane_changing+near_collision",
+PARTITIONS = ["highway/any/expert", "fmtc/straight/dangerous_lane_changing+near_collision",
               "fmtc/crossroad/unstable_driving"]
+"""Three drives on the highway (six held-out blocks, so the declared detector's validation half
+has expert frames) and two abnormal keys (20 and 28 scenarios)."""
 
 
 def test_release_chain_materializes_to_a_metric_table(tmp_path, release_archive,
@@ -30,7 +32,7 @@ def test_release_chain_materializes_to_a_metric_table(tmp_path, release_archive,
 
     ego = scan_table(DataRoot(str(tmp_path / "data")), "release", "ego_states")
     frames = ego.group_by("hazards").agg(pl.len()).collect()
-    assert dict(frames.iter_rows()) == {"expert": 2200, "dangerous_lane_changing+near_collision": 860,
+    assert dict(frames.iter_rows()) == {"expert": 9000, "dangerous_lane_changing+near_collision": 860,
                                         "unstable_driving": 1380}
 
     table = pl.read_parquet(tmp_path / "data/release/metric_table.parquet")
@@ -52,8 +54,8 @@ def test_release_chain_materializes_to_a_metric_table(tmp_path, release_archive,
     assert abs(stored[f"{category}_auroc"][0] - expected) < 1e-12
     assert all(f"{c}_auroc" in table.columns for c in CATEGORY_NAMES)
 
-    # the intervals' point estimates are the metric table's; the subset's only expert drive is
-    # of unknown location, so the location-matched view has no negatives for the FMTC positives
+    # the intervals' point estimates are the metric table's; the subset's expert drives are on
+    # the highway, so the location-matched view has no negatives for the FMTC positives
     intervals = pl.read_parquet(tmp_path / "data/release/metric_intervals.parquet")
     cells = intervals.filter((pl.col("protocol") == "blocked") & (pl.col("category") == category)
                              & (pl.col("score_column") == column))
@@ -65,3 +67,15 @@ def test_release_chain_materializes_to_a_metric_table(tmp_path, release_archive,
     assert matched["n_negative"] == 0 and matched["auroc"] is None
     assert "held-out expert frames of the positives' location only" in \
         (tmp_path / "data/release/metric_intervals_blocked.md").read_text()
+
+    # the declared detector: chosen on the validation half, its test cells named per category
+    report = pl.read_parquet(tmp_path / "data/release/declared_detector.parquet")
+    assert report["category"].to_list() == list(CATEGORY_NAMES)
+    assert report["detector"].n_unique() == 1
+    present = report.filter(pl.col("auroc").is_not_null())
+    assert set(present["category"]) == {"straight_dangerous_lane_changing",
+                                        "straight_near_collision", "crossroad_unstable_driving"}
+    assert (present["auroc_low"] <= present["auroc"]).all()
+    assert (report["target"] >= report["paper_best"]).all()
+    text = (tmp_path / "data/release/declared_detector.md").read_text()
+    assert f"`{report['detector'][0]}`" in text

@@ -3,7 +3,9 @@ re-implemented (:mod:`r3_ops.learning.published`), beside the project's own defi
 
 ``<source>/published_features`` (partitioned, the authors' feature rules), ``published_models``,
 ``published_scores``, ``published_metric_table`` (protocol ``published``, the same layout as
-``metric_table``) and ``paper_comparison`` (Table III of the paper, cell by cell).
+``metric_table``), ``paper_comparison`` (Table III of the paper, cell by cell) and
+``declared_detector`` (one detector chosen on a validation half of the blocked protocol's
+held-out frames, reported on the other half against the paper's best per column).
 
 The variant's code (torch, matplotlib) is imported in the asset bodies; the definitions need only
 its configs (:mod:`r3_ops.config.learning`).
@@ -19,15 +21,26 @@ import polars as pl
 from r3_assets.assets.learning_chain import build_features_asset
 from r3_assets.metadata import describe, image, markdown_table
 from r3_assets.resources import Dataset
+from r3_assets.stages import Stages
 from r3_assets.versions import code_version, parameters
 from r3_ops.config.learning import PUBLISHED_FEATURES, PublishedConfig
 from r3_ops.learning import metrics
 
 
-def build_published_assets(source: str, config: PublishedConfig,
-                           paper_table_path: str) -> list:
-    """The published variant's assets for one source (``release``)."""
-    return [*_learning_assets(source, config), *_report_assets(source, config, paper_table_path)]
+def build_published_assets(source: str, stages: Stages, paper_table_path: str) -> list:
+    """The published variant's assets for one source (``release``), and the declared
+    detector reported against the paper."""
+    return [*_learning_assets(source, stages.published),
+            *_report_assets(source, stages.published, paper_table_path),
+            _declared_asset(source, stages, paper_table_path)]
+
+
+def _paper_table(paper_table_path: str) -> dict:
+    path = Path(paper_table_path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: the paper's Table III (paper_table3.json) is "
+                                f"missing; set R3_PAPER_TABLE")
+    return json.loads(path.read_text())
 
 
 def _learning_assets(source: str, config: PublishedConfig) -> list:
@@ -108,11 +121,7 @@ def _report_assets(source: str, config: PublishedConfig, paper_table_path: str) 
                          dataset: Dataset) -> dg.Output:
         from r3_ops.learning import paper_report, published
 
-        path = Path(paper_table_path)
-        if not path.exists():
-            raise FileNotFoundError(f"{path}: the paper's Table III (paper_table3.json) is "
-                                    f"missing; set R3_PAPER_TABLE")
-        paper = json.loads(path.read_text())
+        paper = _paper_table(paper_table_path)
         table = published_metric_table.collect().drop("protocol")
         comparison = published.paper_comparison(table, paper)
         summary = published.comparison_summary(comparison)
@@ -130,3 +139,53 @@ def _report_assets(source: str, config: PublishedConfig, paper_table_path: str) 
             **{key: dg.MetadataValue.float(float(value)) for key, value in summary.items()}})
 
     return [published_metric_table, paper_comparison]
+
+
+def _declared_asset(source: str, stages: Stages, paper_table_path: str) -> dg.AssetsDefinition:
+    """``<source>/declared_detector``: one detector chosen on the validation half, reported on
+    the test half (:mod:`r3_ops.learning.declared`)."""
+    config = stages.declared
+
+    @dg.asset(key=[source, "declared_detector"], group_name=source, kinds={"parquet"},
+              code_version=code_version(config, stages.intervals),
+              ins={"scores": dg.AssetIn([source, "scores"]),
+                   "features": dg.AssetIn([source, "features"]),
+                   "published_metric_table": dg.AssetIn([source, "published_metric_table"])},
+              description="One declared detector (issue 14, part 3): the blocked protocol's "
+                          "held-out frames cut into validation and test halves (expert blocks "
+                          "and abnormal scenarios disjoint, per partition key); a score or a "
+                          "pairwise rank fusion chosen on validation alone, reported on test "
+                          "with scenario-level bootstrap intervals against the paper's best per "
+                          "column.")
+    def declared_detector(context: dg.AssetExecutionContext, scores: pl.LazyFrame,
+                          features: pl.LazyFrame, published_metric_table: pl.LazyFrame,
+                          dataset: Dataset) -> dg.Output:
+        from r3_ops.learning import declared
+
+        held_out = (scores.filter(pl.col("protocol") == config.protocol).drop("protocol")
+                    .join(features.select("scenario", "frame", "block"),
+                          on=["scenario", "frame"], how="left").collect())
+        halves = declared.validation_halves(held_out, config)
+        validation = held_out.filter(pl.Series(halves == "validation"))
+        test = held_out.filter(pl.Series(halves == "test"))
+        choice = declared.choose_detector(validation)
+        targets = declared.column_targets(_paper_table(paper_table_path),
+                                          published_metric_table.collect())
+        report = declared.declared_report(test, choice, targets, stages.intervals)
+        summary = declared.split_summary(held_out, halves)
+        markdown = declared.report_markdown(report, choice, summary, config.protocol)
+        png = declared.report_png(report, f"Declared detector {choice.name}: test half, "
+                                          f"{config.protocol} protocol")
+        dataset.write_result(source, "declared_detector.md", markdown)
+        csv = dataset.write_result(source, "declared_detector.csv", report.write_csv())
+        dataset.write_result(source, "declared_detector.png", png)
+        context.log.info(f"declared detector: {choice.name}")
+        return dg.Output(report, metadata={
+            "detector": dg.MetadataValue.text(choice.name),
+            "beaten": dg.MetadataValue.int(int(report["beaten"].fill_null(False).sum())),
+            "report": dg.MetadataValue.md(markdown),
+            "picture": image(png, "declared detector against the targets"),
+            "validation_ranking": dg.MetadataValue.md(markdown_table(choice.ranking, max_rows=20)),
+            "csv": dg.MetadataValue.path(csv)})
+
+    return declared_detector

@@ -218,3 +218,26 @@ class BootstrapConfig:
                              f"({self.chunk}) must be at least 1")
         if not 0.0 < self.confidence < 1.0:
             raise ValueError(f"BootstrapConfig: confidence {self.confidence} must lie in (0, 1)")
+
+
+@dataclass(frozen=True)
+class DeclaredConfig:
+    """How the one declared detector is chosen and reported (:mod:`r3_ops.learning.declared`)."""
+
+    version: str = "1"
+    validation_fraction: float = 0.5
+    """Share of each partition key's held-out units (expert blocks, abnormal scenarios) that
+    go to validation, rounded down, so a key with one unit gives it to test; the rest is test.
+    A half: validation and test are as alike as they can be, and test keeps the odd unit."""
+    seed: int = 0
+    """Seed of the validation/test permutations (one generator per partition key)."""
+    protocol: str = "blocked"
+    """The protocol whose held-out frames are cut in two (issue 14: the blocked protocol)."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.validation_fraction < 1.0:
+            raise ValueError(f"DeclaredConfig: validation_fraction {self.validation_fraction}; "
+                             f"expected in (0, 1)")
+        if self.protocol not in ("blocked", "paper"):
+            raise ValueError(f"DeclaredConfig: protocol {self.protocol!r}; expected 'blocked' or "
+                             f"'paper'")
