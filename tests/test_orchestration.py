@@ -6,6 +6,8 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import sys
+from pathlib import Path
 from datetime import datetime, timedelta, timezone
 
 import dagster as dg
@@ -215,3 +217,23 @@ def test_sensor_observes_the_folder_and_requests_runs_for_changed_partitions(
         log.unlink()
     result, cursor = tick(cursor)
     assert [r.partition_key for r in result.run_requests] == [CROSS]
+
+
+def test_after_a_plain_r3_materialize_nothing_is_stale(tmp_path, release_archive):
+    """``r3 materialize`` observes the inputs before its runs as ``--stale`` does, so its
+    outputs record the release's data version (unobserved, the next ``--stale`` reran the import
+    and everything after it: a whole retraining after ``make demo``)."""
+    home = tmp_path / "home"
+    home.mkdir()
+    repo = Path(__file__).resolve().parents[1]
+    shutil.copy(repo / "deploy" / "dagster.yaml", home / "dagster.yaml")
+    env = {**os.environ, "DAGSTER_HOME": str(home), "R3_DATA": str(tmp_path / "data"),
+           "R3_RELEASE": str(release_archive), "R3_DEPLOYMENT": "local", "PYTHONPATH": str(repo)}
+    command = [sys.executable, "-m", "r3_assets.runtime.cli", "materialize", "--select",
+               "release/ego_states", "--partition", "unknown/any/expert"]
+    first = subprocess.run(command, env=env, cwd=repo, capture_output=True, text=True)
+    assert first.returncode == 0 and "release/ego_states" in first.stdout, first.stderr
+    again = subprocess.run([*command, "--stale"], env=env, cwd=repo, capture_output=True,
+                           text=True)
+    assert again.returncode == 0, again.stderr
+    assert "nothing is stale or missing" in again.stdout, again.stdout

@@ -87,8 +87,11 @@ def _materialize_plan(args: argparse.Namespace, settings, instance) -> int:
     for run_id in reap_orphaned_runs(instance):
         print(f"run {run_id}: its process is gone; marked failed, its pool slots freed")
     _sweep_leftovers(settings)
+    # observed before every plan, so that what runs records the inputs' current data versions
+    # (changed logs or release count as stale inputs; unobserved, a plain run's outputs would
+    # all be stale to the next --stale)
+    observe_sources(defs, instance)
     if args.stale:
-        observe_sources(defs, instance)  # changed logs or release count as stale inputs
         plan = stale_plan(defs, instance, args.select, args.partition)
         if not plan:
             print("nothing is stale or missing")
