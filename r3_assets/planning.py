@@ -110,14 +110,30 @@ def plan_runs(defs: dg.Definitions, keys: set[dg.AssetKey],
     return [Step(s.partition_key, tuple(_topological(defs, set(s.asset_keys)))) for s in steps]
 
 
+class ObservationFailed(RuntimeError):
+    """Observing an input failed (a mistyped ``R3_RAW``, a missing release); ``errors``: the
+    failed observations' errors, as Dagster recorded them."""
+
+    def __init__(self, errors: list) -> None:
+        super().__init__(f"{len(errors)} input observation(s) failed")
+        self.errors = errors
+
+
 def observe_sources(defs: dg.Definitions, instance: dg.DagsterInstance) -> list[dg.AssetKey]:
     """Observe every observable source asset (the raw log folder with ``R3_RAW``, the release),
-    so that staleness sees changed inputs; returns their keys."""
+    so that staleness sees changed inputs; returns their keys. Raises
+    :class:`ObservationFailed` when one fails."""
     from dagster._core.definitions.observe import observe
 
     sources = [a for a in defs.assets if isinstance(a, dg.SourceAsset) and a.is_observable]
     if sources:
-        observe(sources, instance=instance, resources=defs.resources)
+        quiet = {"loggers": {"console": {"config": {"log_level": "CRITICAL"}}}}
+        # a failure is reported once, by its root cause, by the caller
+        result = observe(sources, instance=instance, resources=defs.resources,
+                         raise_on_error=False, run_config=quiet)
+        if not result.success:
+            raise ObservationFailed([e.step_failure_data.error for e in result.all_events
+                                     if e.is_step_failure])
     return [a.key for a in sources]
 
 

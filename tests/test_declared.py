@@ -78,7 +78,8 @@ def test_the_halves_share_no_block_or_abnormal_scenario_and_each_category_has_bo
 def test_a_key_with_one_unit_gives_it_to_test_and_a_missing_block_is_named():
     frames = pl.DataFrame({"scenario": ["e1"] * 4 + ["a1", "a1"],
                            "frame": [0, 1, 2, 3, 0, 1],
-                           "partition_key": ["fmtc/any/expert"] * 4 + ["fmtc/straight/near_collision"] * 2,
+                           "partition_key": ["fmtc/any/expert"] * 4
+                           + ["fmtc/straight/near_collision"] * 2,
                            "is_expert": [True] * 4 + [False] * 2,
                            "block": [3, 3, 3, 3, -1, -1]})
     assert declared.validation_halves(frames).tolist() == ["test"] * 6

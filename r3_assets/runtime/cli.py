@@ -80,7 +80,8 @@ def _sweep_leftovers(settings) -> None:
 
 def _materialize_plan(args: argparse.Namespace, settings, instance) -> int:
     from r3_assets.definitions import defs
-    from r3_assets.planning import observe_sources, plan_runs, resolve_selection, stale_plan
+    from r3_assets.planning import (ObservationFailed, observe_sources, plan_runs,
+                                    resolve_selection, stale_plan)
     from r3_assets.runtime.materialize import materialize
     from r3_assets.runtime.runs import reap_orphaned_runs
 
@@ -90,7 +91,14 @@ def _materialize_plan(args: argparse.Namespace, settings, instance) -> int:
     # observed before every plan, so that what runs records the inputs' current data versions
     # (changed logs or release count as stale inputs; unobserved, a plain run's outputs would
     # all be stale to the next --stale)
-    observe_sources(defs, instance)
+    try:
+        observe_sources(defs, instance)
+    except ObservationFailed as failed:  # a bad input, named by its root cause
+        from r3_assets.runtime.runs import root_cause
+
+        for error in failed.errors or [None]:
+            print(f"observing the inputs failed: {root_cause(error)}", flush=True)
+        return 1
     if args.stale:
         plan = stale_plan(defs, instance, args.select, args.partition)
         if not plan:

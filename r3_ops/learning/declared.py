@@ -294,9 +294,10 @@ def report_png(report: pl.DataFrame, title: str) -> bytes:
     high = np.array([r["auroc_high"] for r in rows])
     axis.errorbar(x, auroc, yerr=[auroc - low, high - auroc], fmt="o", color="C0", capsize=4,
                   label="declared detector, test half (95 % CI)")
-    for key, marker, colour, label in (("target", "_", "C3", "target"),
-                                       ("paper_best", "x", "C1", "paper's best (Table III)"),
-                                       ("best_on_test", "^", "0.5", "best per column, picked on test")):
+    markers = (("target", "_", "C3", "target"),
+               ("paper_best", "x", "C1", "paper's best (Table III)"),
+               ("best_on_test", "^", "0.5", "best per column, picked on test"))
+    for key, marker, colour, label in markers:
         values = [r[key] for r in rows]
         keep = [i for i, v in enumerate(values) if v is not None]
         axis.scatter(x[keep], [values[i] for i in keep], marker=marker, s=160 if marker == "_"
