@@ -177,12 +177,19 @@ def main(argv: list[str] | None = None) -> int:
         from r3_assets.runtime import reproduce
 
         return reproduce.main(arguments[1:])
+    if arguments[:1] == ["drive-out"]:
+        from r3_assets.runtime import drive_out
+
+        return drive_out.main(arguments[1:])
     parser = argparse.ArgumentParser(prog="r3", description="r3-pipeline: driving demonstrations "
                                      "of mixed quality, from raw logs to anomaly metric tables.")
     commands = parser.add_subparsers(dest="command", required=True)
     commands.add_parser("reproduce", add_help=False,
                         help="the published variant for several seeds against the paper's "
                              "Table III, into docs/results/published (r3 reproduce --help)")
+    commands.add_parser("drive-out", add_help=False,
+                        help="leave-one-expert-drive-out evaluation of the project's models on "
+                             "the release, into docs/results/drive_out (r3 drive-out --help)")
     for add in (_add_simulate, _add_materialize, _add_metrics, _add_evaluate_lidar):
         add(commands)
     args = parser.parse_args(argv)
