@@ -110,6 +110,11 @@ def plan_runs(defs: dg.Definitions, keys: set[dg.AssetKey],
     return [Step(s.partition_key, tuple(_topological(defs, set(s.asset_keys)))) for s in steps]
 
 
+OBSERVATION_TAGS = {"r3/cli": "observe"}
+"""Tags of the observation runs of :func:`observe_sources` (told apart from materializations in
+the UI and the run storage)."""
+
+
 class ObservationFailed(RuntimeError):
     """Observing an input failed (a mistyped ``R3_RAW``, a missing release); ``errors``: the
     failed observations' errors, as Dagster recorded them."""
@@ -130,7 +135,7 @@ def observe_sources(defs: dg.Definitions, instance: dg.DagsterInstance) -> list[
         quiet = {"loggers": {"console": {"config": {"log_level": "CRITICAL"}}}}
         # a failure is reported once, by its root cause, by the caller
         result = observe(sources, instance=instance, resources=defs.resources,
-                         raise_on_error=False, run_config=quiet)
+                         raise_on_error=False, run_config=quiet, tags=OBSERVATION_TAGS)
         if not result.success:
             raise ObservationFailed([e.step_failure_data.error for e in result.all_events
                                      if e.is_step_failure])

@@ -25,6 +25,7 @@ import pytest
 
 from r3_assets.definitions import build_definitions
 from r3_assets.deployment import instance_yaml
+from r3_assets.planning import OBSERVATION_TAGS
 from r3_assets.runtime.backfill import run_backfill, step_workers
 from r3_assets.runtime.materialize import materialize
 from r3_assets.settings import Settings
@@ -187,7 +188,8 @@ def cluster_chain(local_chain, cluster, cluster_instance, s3_endpoint, release_a
     before = {r.run_id for r in cluster_instance.get_runs()}
     done = _r3(["materialize", "--select", FULL_CHAIN, "--parallel", "2"],
                _cluster_env(cluster, s3_endpoint, local_chain, release_archive))
-    runs = [r for r in cluster_instance.get_runs() if r.run_id not in before]
+    runs = [r for r in cluster_instance.get_runs() if r.run_id not in before
+            and r.tags.get("r3/cli") != OBSERVATION_TAGS["r3/cli"]]  # the inputs' observation
     # what a failure shows: the progress and failure lines (stdout), then the end of stderr
     # without the warnings of every worker import
     errors = [line for line in done.stderr.splitlines() if "Warning" not in line
