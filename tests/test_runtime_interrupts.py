@@ -150,7 +150,7 @@ def test_r3_started_with_sigint_ignored_leaves_no_compute_log_tail_behind(env, t
     (r3_assets/runtime/signals.py). The command restores the handlers first."""
     output = tmp_path / "r3.log"  # a file, as for nohup: a pipe's reader going away would end
     with output.open("w") as log:  # the tails by SIGPIPE and hide them
-        # --stale: planning first is the path where Dagster's handlers were seen installed
+        # --stale and two steps, as in the run where the tails were seen left behind
         done = subprocess.run([sys.executable, "-m", "r3_assets.runtime.cli", "materialize",
                                "--select", "+release/features", "--partition",
                                "unknown/any/expert", "--stale"],
