@@ -33,17 +33,6 @@ from r3_ops.config.learning import FeatureConfig, TrainingConfig
 from r3_ops.learning import drive_out
 
 
-def _features(release_path: str) -> pl.DataFrame:
-    from r3_ops.learning import features
-    from r3_ops.sources.release import open_release
-
-    with open_release(release_path) as release:
-        ego, tracks = release.read_scenarios()
-        keys = {s.name: s.partition_key for s in release.scenarios()}
-    return features.build_features(pl.from_arrow(ego), pl.from_arrow(tracks), keys,
-                                   FeatureConfig())
-
-
 def _run_fold(features_ipc: bytes, drive: str, config: TrainingConfig) -> tuple[bytes, float]:
     """One fold: train on the other drives, score, its metric table's cells (IPC bytes) and the
     fold's seconds."""
@@ -67,7 +56,9 @@ def run(release_path: str, out: Path, workers: int = 2, epochs: int | None = Non
     ``out``; returns the manifest."""
     import torch
 
-    table = _features(release_path)
+    from r3_assets.runtime.reproduce import release_features
+
+    table = release_features(release_path, FeatureConfig())
     chosen = drives or drive_out.expert_drives(table)
     base = TrainingConfig(threads=1) if epochs is None else TrainingConfig(
         threads=1, epochs=epochs, late_epoch=min(TrainingConfig().late_epoch, epochs))

@@ -40,15 +40,16 @@ from r3_ops.learning import paper_report
 from r3_ops.learning import published
 
 
-def _features(release_path: str) -> pl.DataFrame:
+def release_features(release_path: str, config=published.FEATURES) -> pl.DataFrame:
+    """The whole release's features table with ``config`` (default: the published variant's),
+    outside the pipeline (the commands that train many model sets on it)."""
     from r3_ops.learning import features
     from r3_ops.sources.release import open_release
 
     with open_release(release_path) as release:
         ego, tracks = release.read_scenarios()
         keys = {s.name: s.partition_key for s in release.scenarios()}
-    return features.build_features(pl.from_arrow(ego), pl.from_arrow(tracks), keys,
-                                   published.FEATURES)
+    return features.build_features(pl.from_arrow(ego), pl.from_arrow(tracks), keys, config)
 
 
 def _cache_path(cache: Path | None, config: published.PublishedConfig) -> Path | None:
@@ -118,7 +119,7 @@ def reproduce(release_path: str, paper_path: str, out: Path, seeds: list[int],
     import torch
 
     paper = json.loads(Path(paper_path).read_text())
-    table = _features(release_path)
+    table = release_features(release_path)
     buffer = io.BytesIO()
     table.write_ipc(buffer)
     payload = buffer.getvalue()
