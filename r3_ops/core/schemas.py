@@ -25,6 +25,7 @@ POINT_CLOUDS = pa.schema([
     ("z", pa.float32()),
     ("intensity", pa.float32()),   # 0..255 as VLP-16 reports it
     ("ring", pa.uint16()),         # laser index 0..15 in firing order
+    ("capture_dt_s", pa.float32()), # s after the frame time at which the point was captured
 ])
 
 LANE_COLUMNS: tuple[str, ...] = tuple(f"lane{i}_c{j}" for i in range(4) for j in range(4))
@@ -98,6 +99,7 @@ OBJECT_LISTS = pa.schema([
     ("width", pa.float64()),       # m
     ("z_min", pa.float64()),       # m
     ("z_max", pa.float64()),       # m
+    ("capture_dt_s", pa.float64()), # s after the frame time: mean capture time of its points
     ("point_count", pa.int32()),
     ("final_loss", pa.float64()),
     ("iterations", pa.int32()),

@@ -204,17 +204,28 @@ def _empty_objects() -> dict[str, np.ndarray]:
 
 def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
                  timings: dict[str, float] | None = None,
-                 diagnostics: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+                 diagnostics: dict[str, np.ndarray] | None = None,
+                 capture_dt_s: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Detected vehicles of one frame (points N x 3, m) as OBJECT_LISTS columns minus scenario/frame.
 
     Objects are numbered by increasing distance from ``config.origin_xy``. ``timings``, when
     given, accumulates seconds per step (keys ground, cluster, boxfit, filter). ``diagnostics``,
     when given, receives per fitted cluster (before the vehicle filter) its box, heights,
-    observed extents, tall flag and ``kept`` (for tuning and inspection).
+    observed extents, tall flag and ``kept`` (for tuning and inspection). ``capture_dt_s`` (N,),
+    each point's capture time in s after the frame time (POINT_CLOUDS), gives every object the
+    mean capture time of its cluster's points: where a moving vehicle's box is, it was then
+    (0 without it).
     """
     clock = time.perf_counter
     t0 = clock()
-    xyz = _usable_points(xyz, config)
+    n_input = len(xyz)
+    xyz, rows = _usable_points(xyz, config)
+    if capture_dt_s is not None:
+        capture_dt_s = np.asarray(capture_dt_s, dtype=np.float64)
+        if capture_dt_s.shape != (n_input,):
+            raise ValueError(f"detect_frame: capture_dt_s has shape {capture_dt_s.shape}, "
+                             f"the points {(n_input, 3)}")
+        capture_dt_s = capture_dt_s if rows is None else capture_dt_s[rows]
     ground = segment_ground(xyz, config.ground)
     obstacles = xyz[ground.keep]
     height = ground.height_above_ground_m[ground.keep]
@@ -255,7 +266,12 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
             point_count=chosen.point_count, bottom_m=bottom[candidate], top_m=top[candidate],
             lowest_visible_m=lowest, range_m=near, observed_along_m=along,
             observed_across_m=across, tall=tall_chosen, interior_fraction=interior, kept=keep)
-    result = _objects(fit, chosen, keep, config.origin_xy)
+    when = np.zeros(candidate.size)
+    if capture_dt_s is not None:
+        counts = np.bincount(labels, minlength=k)
+        when = (np.bincount(labels, weights=capture_dt_s[ground.keep], minlength=k)
+                / np.maximum(counts, 1))[candidate]
+    result = _objects(fit, chosen, keep, config.origin_xy, when)
     _add_timings(timings, ground=t1 - t0, cluster=t2 - t1, boxfit=t3 - t2, filter=clock() - t3)
     return result
 
@@ -266,19 +282,20 @@ def _add_timings(timings: dict[str, float] | None, **seconds: float) -> None:
             timings[key] = timings.get(key, 0.0) + dt
 
 
-def _usable_points(xyz: np.ndarray, config: DetectionConfig) -> np.ndarray:
-    """The frame's finite points outside the ego body box, float64 (N, 3)."""
+def _usable_points(xyz: np.ndarray, config: DetectionConfig) -> tuple[np.ndarray, np.ndarray | None]:
+    """The frame's finite points outside the ego body box, float64 (N, 3), and the input rows
+    they came from (None when every row is kept)."""
     xyz = np.asarray(xyz, dtype=np.float64)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise ValueError(f"detect_frame: expected an (N, 3) array of points, got shape {xyz.shape}")
-    finite = np.isfinite(xyz).all(axis=1)
-    if not finite.all():
-        xyz = xyz[finite]
+    keep = np.isfinite(xyz).all(axis=1)
     if config.ego_body is not None:
         x0, x1, y0, y1, z0, z1 = config.ego_body
-        xyz = xyz[~((xyz[:, 0] > x0) & (xyz[:, 0] < x1) & (xyz[:, 1] > y0) & (xyz[:, 1] < y1)
-                    & (xyz[:, 2] > z0) & (xyz[:, 2] < z1))]
-    return xyz
+        keep &= ~((xyz[:, 0] > x0) & (xyz[:, 0] < x1) & (xyz[:, 1] > y0) & (xyz[:, 1] < y1)
+                  & (xyz[:, 2] > z0) & (xyz[:, 2] < z1))
+    if keep.all():
+        return xyz, None
+    return xyz[keep], np.flatnonzero(keep)
 
 
 def _tall_clusters(xyz: np.ndarray, ground, obstacles: np.ndarray, height: np.ndarray,
@@ -322,8 +339,9 @@ def _fit_candidate_boxes(start: np.ndarray, xy: np.ndarray, tall: np.ndarray,
     return fit
 
 
-def _objects(fit: BoxFit, chosen: Hulls, keep: np.ndarray, origin_xy) -> dict[str, np.ndarray]:
-    """OBJECT_LISTS columns of the kept boxes, nearest first."""
+def _objects(fit: BoxFit, chosen: Hulls, keep: np.ndarray, origin_xy,
+             capture_dt_s: np.ndarray) -> dict[str, np.ndarray]:
+    """OBJECT_LISTS columns of the kept boxes, nearest first (``capture_dt_s`` per candidate)."""
     idx = np.flatnonzero(keep)
     distance = np.hypot(fit.cx[idx] - origin_xy[0], fit.cy[idx] - origin_xy[1])
     idx = idx[np.argsort(distance, kind="stable")]
@@ -331,7 +349,7 @@ def _objects(fit: BoxFit, chosen: Hulls, keep: np.ndarray, origin_xy) -> dict[st
         "object_index": np.arange(idx.size, dtype=np.int32),
         "cx": fit.cx[idx], "cy": fit.cy[idx], "yaw": fit.yaw[idx],
         "length": fit.length[idx], "width": fit.width[idx],
-        "z_min": chosen.z_min[idx], "z_max": chosen.z_max[idx],
+        "z_min": chosen.z_min[idx], "z_max": chosen.z_max[idx], "capture_dt_s": capture_dt_s[idx],
         "point_count": chosen.point_count[idx].astype(np.int32),
         "final_loss": fit.loss[idx], "iterations": fit.iterations[idx].astype(np.int32),
     }
@@ -491,7 +509,8 @@ def _hull_diameter_bound(hulls: Hulls) -> np.ndarray:
 
 
 def detect(point_clouds: pa.Table | pl.DataFrame, config: DetectionConfig = DEFAULT) -> pa.Table:
-    """Detect every frame of a point-cloud table (columns scenario, frame, x, y, z at least).
+    """Detect every frame of a point-cloud table (columns scenario, frame, x, y, z at least; with
+    ``capture_dt_s`` each object carries its points' mean capture time).
 
     Returns an OBJECT_LISTS table sorted by scenario, frame, object_index; frames without
     detections contribute no rows.
@@ -500,15 +519,19 @@ def detect(point_clouds: pa.Table | pl.DataFrame, config: DetectionConfig = DEFA
     missing = {"scenario", "frame", "x", "y", "z"} - set(frame.columns)
     if missing:
         raise ValueError(f"detect: point_clouds lacks columns {sorted(missing)}")
-    frame = frame.select("scenario", "frame", "x", "y", "z").sort(["scenario", "frame"],
-                                                                 maintain_order=True)
+    timed = "capture_dt_s" in frame.columns
+    frame = frame.select("scenario", "frame", "x", "y", "z",
+                         *(["capture_dt_s"] if timed else [])).sort(["scenario", "frame"],
+                                                                     maintain_order=True)
     xyz = frame.select("x", "y", "z").to_numpy().astype(np.float64)
+    when = frame["capture_dt_s"].to_numpy().astype(np.float64) if timed else None
     keys = frame.select("scenario", "frame")
     bounds = keys.with_row_index("row").group_by(["scenario", "frame"], maintain_order=True).agg(
         pl.col("row").min().alias("lo"), pl.col("row").max().alias("hi"))
     parts: dict[str, list[np.ndarray]] = {name: [] for name in OBJECT_LISTS.names}
     for scenario, frame_number, lo, hi in bounds.iter_rows():
-        objects = detect_frame(xyz[lo: hi + 1], config)
+        objects = detect_frame(xyz[lo: hi + 1], config,
+                               capture_dt_s=None if when is None else when[lo: hi + 1])
         n = objects["object_index"].size
         parts["scenario"].append(np.full(n, scenario, dtype=object))
         parts["frame"].append(np.full(n, frame_number, dtype=np.int32))

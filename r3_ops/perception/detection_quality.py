@@ -13,7 +13,9 @@ parked when not counted) are *ignored*: a detection matched to an ignored vehicl
 true nor a false positive.
 
 **Matching** (per frame, one-to-one, Hungarian on the pair score; two matchings, reported
-separately): bird's-eye-view IoU of the rotated boxes (shapely) at least ``iou_threshold``;
+separately), each detection against the truth at its ``capture_dt_s`` (the truth boxes, stamped at
+the frame time, moved on along their headings at their speeds; a parked car stays where it is):
+bird's-eye-view IoU of the rotated boxes (shapely) at least ``iou_threshold``;
 centre distance at most ``centre_threshold_m``. True positives and false negatives fall in the
 range bin of the ground-truth centre, false positives in that of the detection's centre
 (detections outside every bin are dropped). Errors of true positives: heading modulo 180 degrees
@@ -155,23 +157,37 @@ def _match(score: np.ndarray, ok: np.ndarray, maximise: bool) -> tuple[np.ndarra
 
 def count_frame(tables: dict[str, np.ndarray], det: Sequence[np.ndarray], gt: Sequence[np.ndarray],
                 evaluated: np.ndarray, edges: np.ndarray, config: QualityConfig,
-                gt_class: np.ndarray | None = None, det_class: np.ndarray | None = None
-                ) -> dict[str, np.ndarray]:
+                gt_class: np.ndarray | None = None, det_class: np.ndarray | None = None,
+                capture: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:
     """Add one frame's counts and error sums to ``tables`` (matching -> (bins, COUNT_COLUMNS)).
 
     ``det`` and ``gt`` are the boxes as ``(x, y, yaw, length, width)`` arrays (m, rad) in the
     sensor frame; ``evaluated`` marks the ground-truth boxes that count (see the module
     docstring). With ``gt_class`` and ``det_class`` (per box, a row index: the class a truth box's
     true positive or miss, and a detection's false positive, counts under) the tables are
-    (classes, bins, COUNT_COLUMNS). Returns, per matching, the indices of the unmatched detections
-    inside a range bin: the false positives just counted.
+    (classes, bins, COUNT_COLUMNS). ``capture``: each detection's capture time (s after the frame
+    time) and each truth box's speed over ground (m/s); detection ``i`` is then compared with the
+    truth boxes moved on along their headings to its capture time (a moving vehicle's box is where
+    it was when its points were seen; range bins stay those of the frame time). Returns, per
+    matching, the indices of the unmatched detections inside a range bin: the false positives just
+    counted.
     """
     dx, dy, dyaw, dlength, dwidth = (np.asarray(a, dtype=np.float64) for a in det)
     gx, gy, gyaw, glength, gwidth = (np.asarray(a, dtype=np.float64) for a in gt)
     d_bin, g_bin = range_bin(np.hypot(dx, dy), edges), range_bin(np.hypot(gx, gy), edges)
     g_row = np.zeros(gx.size, np.int64) if gt_class is None else np.asarray(gt_class, np.int64)
     d_row = np.zeros(dx.size, np.int64) if det_class is None else np.asarray(det_class, np.int64)
-    if dx.size and gx.size:
+    if dx.size and gx.size and capture is not None and np.any(capture[0]) and np.any(capture[1]):
+        step = np.outer(np.asarray(capture[0], np.float64), np.asarray(capture[1], np.float64))
+        px, py = gx[None, :] + step * np.cos(gyaw)[None, :], gy[None, :] + step * np.sin(gyaw)[None, :]
+        shape = px.shape
+        moved = box_polygons(px.ravel(), py.ravel(), *(np.broadcast_to(a, shape).ravel()
+                                                        for a in (gyaw, glength, gwidth))).reshape(shape)
+        polygons = box_polygons(dx, dy, dyaw, dlength, dwidth)[:, None]
+        inter = shapely.area(shapely.intersection(polygons, moved))
+        iou = inter / np.maximum(shapely.area(polygons) + shapely.area(moved) - inter, 1e-12)
+        dist = np.hypot(dx[:, None] - px, dy[:, None] - py)
+    elif dx.size and gx.size:
         iou = bev_iou(box_polygons(dx, dy, dyaw, dlength, dwidth),
                       box_polygons(gx, gy, gyaw, glength, gwidth))
         dist = np.hypot(dx[:, None] - gx[None, :], dy[:, None] - gy[None, :])
@@ -272,8 +288,11 @@ def detection_counts(object_lists, ground_truth, point_clouds,
             if not config.count_parked:
                 evaluated &= ~g["parked"].to_numpy()
             classes = np.array([OBJECT_CLASSES.index(k) for k in g["vehicle_class"].to_list()], np.int64)
+        capture = None
+        if d is not None and g is not None and "capture_dt_s" in d.columns:
+            capture = d["capture_dt_s"].to_numpy(), g["v"].to_numpy()
         count_frame(sums, boxes, truth, evaluated, edges, config, classes,
-                    _sits_on(boxes, groups["all"].get(key), config.box_margin_m))
+                    _sits_on(boxes, groups["all"].get(key), config.box_margin_m), capture)
     labels = [f"{edges[i]:g}-{edges[i + 1]:g}" for i in range(n_bins)]
     rows_out = []
     for matching in MATCHINGS:

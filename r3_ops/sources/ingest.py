@@ -483,6 +483,17 @@ def compensate_sweep(sweep: Sweep, t_ref_ns: int, heading: tuple[np.ndarray, np.
                           y=(ty + s * x + c * y).astype(np.float32))
 
 
+def capture_dt_s(sweep: Sweep, t_ref_ns: int) -> np.ndarray:
+    """Each point's capture time in s after ``t_ref_ns`` (float32): the sweep's stamp plus the
+    point's ``time`` (a non-finite time counts as 0, as in :func:`compensate_sweep`), or the stamp
+    alone for a cloud without a time field. Compensation moves where a point is, never when it was
+    seen: a moving object's returns stay where the object was at this time."""
+    base = (sweep.stamp_ns - t_ref_ns) / 1e9
+    if sweep.time is None:
+        return np.full(len(sweep.x), base, np.float32)
+    return (base + np.where(np.isfinite(sweep.time), sweep.time, 0.0)).astype(np.float32)
+
+
 def _string_column(value: str, n: int) -> pa.Array:
     encoded = value.encode()
     offsets = np.arange(n + 1, dtype=np.int32) * len(encoded)
@@ -661,7 +672,7 @@ class FrameAssembler:
             self.stats["ground_truth_objects"] += len(objects["id"])
         if self._compensate:
             parts = self._compensated(parts, t)
-        return self._points(parts)
+        return self._points(parts, t)
 
     def _compensated(self, parts: list[tuple[int, Sweep]], t: int) -> list[tuple[int, Sweep]]:
         """The sweeps moved to ``base_link`` at the frame time ``t`` (module docs); unchanged
@@ -701,8 +712,9 @@ class FrameAssembler:
                 *(ins_values[c] for c in _EGO_INS_ORDER), *lane_values,
                 deviation, decision, has[0], has[1], lane is not None, complete)
 
-    def _points(self, parts: list[tuple[int, Sweep]]) -> pa.Table:
-        """The frame's ``POINT_CLOUDS`` table: the sweeps' points, sensor by sensor."""
+    def _points(self, parts: list[tuple[int, Sweep]], t: int) -> pa.Table:
+        """The frame's ``POINT_CLOUDS`` table: the sweeps' points, sensor by sensor, each with its
+        capture time relative to the frame time ``t`` (:func:`capture_dt_s`)."""
         n = sum(len(s.intensity) for _, s in parts)
         self.stats["points"] += n
         if n > len(self._scenario_column):
@@ -714,6 +726,7 @@ class FrameAssembler:
                                [len(s.intensity) for _, s in parts])),
             *(pa.array(np.concatenate([getattr(s, c) for _, s in parts]))
               for c in ("x", "y", "z", "intensity", "ring")),
+            pa.array(np.concatenate([capture_dt_s(s, t) for _, s in parts])),
         ]
         return pa.Table.from_arrays(columns, schema=POINT_CLOUDS)
 

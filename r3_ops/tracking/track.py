@@ -28,6 +28,14 @@ the cost exceeds ``max_cost``; update matched tracks with the box centre and hea
 others on their prediction; delete a track after ``max_missed_frames`` consecutive misses; start a
 track for each unmatched detection.
 
+A detection is the box where the object was when its points were captured, ``tau`` =
+``capture_dt_s`` after the frame time (ingest moves every point to the frame time for the ego's
+motion only; a moving object's returns stay where it was then). Its measurement model is therefore
+``h(x) = (x + tau v cos theta, y + tau v sin theta, theta + tau omega)`` (first order in ``tau``:
+``tau`` is at most about 0.14 s, so the dropped ``a tau^2 / 2`` is below 3 cm at 3 m/s^2), with its
+Jacobian in the innovation covariance; tracks are reported at the frame time. Without a
+``capture_dt_s`` column ``tau`` is 0 and ``h`` selects the box centre and heading.
+
 Matching cost between predicted track ``i`` and detection ``j``::
 
     cost = nu_xy^T S_xy^-1 nu_xy                            position, squared Mahalanobis distance
@@ -255,6 +263,68 @@ def _update3(x: np.ndarray, p: np.ndarray, first: int, nu: np.ndarray, r: np.nda
 
 
 @numba.njit(cache=True)
+def _capture_jacobian(x: np.ndarray, tau: float, h: np.ndarray) -> None:
+    """Into ``h`` (3, 9): the Jacobian of the box measured ``tau`` s after the frame time,
+    ``(x + tau v cos theta, y + tau v sin theta, theta + tau omega)`` (module docs)."""
+    h[:, :] = 0.0
+    ct, st, v = np.cos(x[2]), np.sin(x[2]), x[3]
+    h[0, 0], h[0, 2], h[0, 3] = 1.0, -tau * v * st, tau * ct
+    h[1, 1], h[1, 2], h[1, 3] = 1.0, tau * v * ct, tau * st
+    h[2, 2], h[2, 5] = 1.0, tau
+
+
+@numba.njit(cache=True)
+def _innovation_covariance(p: np.ndarray, h: np.ndarray, r: np.ndarray, s: np.ndarray,
+                           ph: np.ndarray) -> None:
+    """``ph`` = H P (3, 9) and ``s`` = H P H^T + diag(r) (3, 3)."""
+    for k in range(3):
+        for j in range(STATE_SIZE):
+            acc = 0.0
+            for i in range(STATE_SIZE):
+                if h[k, i] != 0.0:
+                    acc += h[k, i] * p[i, j]
+            ph[k, j] = acc
+    for k in range(3):
+        for l in range(3):
+            acc = 0.0
+            for j in range(STATE_SIZE):
+                if h[l, j] != 0.0:
+                    acc += ph[k, j] * h[l, j]
+            s[k, l] = acc
+        s[k, k] += r[k]
+
+
+@numba.njit(cache=True)
+def _update_h(x: np.ndarray, p: np.ndarray, h: np.ndarray, nu: np.ndarray, r: np.ndarray) -> None:
+    """EKF update in place with a three-quantity measurement of Jacobian ``h`` (3, 9), innovation
+    ``nu`` and diagonal noise variances ``r`` (Joseph-free form, P kept symmetric)."""
+    s = np.empty((3, 3))
+    ph = np.empty((3, STATE_SIZE))
+    _innovation_covariance(p, h, r, s, ph)
+    a, b, c, d, e, g = s[0, 0], s[0, 1], s[0, 2], s[1, 1], s[1, 2], s[2, 2]
+    i00, i01, i02 = d * g - e * e, c * e - b * g, b * e - c * d
+    i11, i12, i22 = a * g - c * c, b * c - a * e, a * d - b * b
+    inv_det = 1.0 / (a * i00 + b * i01 + c * i02)
+    s_inv = np.empty((3, 3))
+    s_inv[0, 0], s_inv[0, 1], s_inv[0, 2] = i00 * inv_det, i01 * inv_det, i02 * inv_det
+    s_inv[1, 0], s_inv[1, 1], s_inv[1, 2] = s_inv[0, 1], i11 * inv_det, i12 * inv_det
+    s_inv[2, 0], s_inv[2, 1], s_inv[2, 2] = s_inv[0, 2], s_inv[1, 2], i22 * inv_det
+    gain = np.empty((STATE_SIZE, 3))                  # K = (H P)^T S^-1
+    for i in range(STATE_SIZE):
+        for j in range(3):
+            gain[i, j] = ph[0, i] * s_inv[0, j] + ph[1, i] * s_inv[1, j] + ph[2, i] * s_inv[2, j]
+    for i in range(STATE_SIZE):
+        x[i] += gain[i, 0] * nu[0] + gain[i, 1] * nu[1] + gain[i, 2] * nu[2]
+        for j in range(STATE_SIZE):
+            p[i, j] -= gain[i, 0] * ph[0, j] + gain[i, 1] * ph[1, j] + gain[i, 2] * ph[2, j]
+    for i in range(STATE_SIZE):                       # keep P symmetric
+        for j in range(i + 1, STATE_SIZE):
+            m = 0.5 * (p[i, j] + p[j, i])
+            p[i, j] = m
+            p[j, i] = m
+
+
+@numba.njit(cache=True)
 def _sparse_left_product(f: np.ndarray, m: np.ndarray, out: np.ndarray) -> None:
     """out = F M for 9 x 9 matrices, skipping the zeros of F (the motion Jacobian is sparse)."""
     for i in range(STATE_SIZE):
@@ -281,7 +351,8 @@ def _frame_step(x: np.ndarray, p: np.ndarray, size: np.ndarray, hits: np.ndarray
                 prm: np.ndarray, matched: np.ndarray) -> None:
     """Predict, ego update, cost, greedy matching and update for the first ``n`` tracks.
 
-    ``det``: (M, 5) detections cx, cy, yaw, length, width; ``ego``: v, a, omega of this frame;
+    ``det``: (M, 6) detections cx, cy, yaw, length, width, capture time (s after the frame
+    time); ``ego``: v, a, omega of this frame;
     ``t``: seconds since the previous frame (0 for none). ``matched[i]`` receives the detection
     index of track i or -1.
     """
@@ -325,25 +396,29 @@ def _frame_step(x: np.ndarray, p: np.ndarray, size: np.ndarray, hits: np.ndarray
             nu[k] = ego[k] - x[i, 6 + k]
         _update3(x[i], p[i], 6, nu, r_ego)
 
-    # cost matrix
+    # cost matrix: each track's box predicted to each detection's capture time
     inf = np.inf
     cost = np.full((n, m), inf)
     r_pos = prm[_POS_STD] ** 2
     r_head = prm[_HEAD_STD] ** 2
+    r_meas = np.array([r_pos, r_pos, r_head])
+    h = np.empty((3, STATE_SIZE))
+    s = np.empty((3, 3))
+    ph = np.empty((3, STATE_SIZE))
     for i in range(n):
-        s00 = p[i, 0, 0] + r_pos
-        s01 = p[i, 0, 1]
-        s11 = p[i, 1, 1] + r_pos
-        det_s = s00 * s11 - s01 * s01
-        s_head = p[i, 2, 2] + r_head
+        ct, st = np.cos(x[i, 2]), np.sin(x[i, 2])
         for j in range(m):
-            dx = det[j, 0] - x[i, 0]
-            dy = det[j, 1] - x[i, 1]
+            tau = det[j, 5]
+            dx = det[j, 0] - (x[i, 0] + tau * x[i, 3] * ct)
+            dy = det[j, 1] - (x[i, 1] + tau * x[i, 3] * st)
             if dx * dx + dy * dy > prm[_MAX_DIST] ** 2:
                 continue
-            c = (s11 * dx * dx - 2.0 * s01 * dx * dy + s00 * dy * dy) / det_s
-            dth = _wrap_half(det[j, 2] - x[i, 2])
-            c += min(dth * dth / s_head, prm[_HEAD_CAP])
+            _capture_jacobian(x[i], tau, h)
+            _innovation_covariance(p[i], h, r_meas, s, ph)
+            det_s = s[0, 0] * s[1, 1] - s[0, 1] * s[0, 1]
+            c = (s[1, 1] * dx * dx - 2.0 * s[0, 1] * dx * dy + s[0, 0] * dy * dy) / det_s
+            dth = _wrap_half(det[j, 2] - (x[i, 2] + tau * x[i, 5]))
+            c += min(dth * dth / s[2, 2], prm[_HEAD_CAP])
             dl = (det[j, 3] - size[i, 0]) / prm[_SIZE_STD]
             dw = (det[j, 4] - size[i, 1]) / prm[_SIZE_STD]
             c += prm[_SIZE_W] * (dl * dl + dw * dw)
@@ -365,21 +440,23 @@ def _frame_step(x: np.ndarray, p: np.ndarray, size: np.ndarray, hits: np.ndarray
             det_used[j] = True
 
     # update matched tracks, count misses
-    r_meas = np.array([r_pos, r_pos, r_head])
     for i in range(n):
         j = matched[i]
         if j < 0:
             misses[i] += 1
             continue
-        nu[0] = det[j, 0] - x[i, 0]
-        nu[1] = det[j, 1] - x[i, 1]
-        nu[2] = _wrap_half(det[j, 2] - x[i, 2])
+        tau = det[j, 5]
+        ct, st = np.cos(x[i, 2]), np.sin(x[i, 2])
+        nu[0] = det[j, 0] - (x[i, 0] + tau * x[i, 3] * ct)
+        nu[1] = det[j, 1] - (x[i, 1] + tau * x[i, 3] * st)
+        nu[2] = _wrap_half(det[j, 2] - (x[i, 2] + tau * x[i, 5]))
         if abs(nu[2]) > prm[_HEAD_GATE]:
             nu[2] = 0.0
             r_meas[2] = 1e12
         else:
             r_meas[2] = r_head
-        _update3(x[i], p[i], 0, nu, r_meas)
+        _capture_jacobian(x[i], tau, h)
+        _update_h(x[i], p[i], h, nu, r_meas)
         x[i, 2] = _wrap(x[i, 2])
         hits[i] += 1
         misses[i] = 0
@@ -501,8 +578,9 @@ def _scenario_inputs(detections: pl.DataFrame, ego_states: pl.DataFrame, scenari
     ego_values = _fill_ego_gaps(ego_values, frames, scenario)
     det = detections.sort("frame", "object_index")
     det_frames = det["frame"].to_numpy().astype(np.int64)
+    when = [pl.col("capture_dt_s")] if "capture_dt_s" in det.columns else [pl.lit(0.0)]
     boxes = np.ascontiguousarray(
-        det.select("cx", "cy", "yaw", "length", "width").to_numpy(), dtype=np.float64)
+        det.select("cx", "cy", "yaw", "length", "width", *when).to_numpy(), dtype=np.float64)
     if not np.isfinite(boxes).all():
         bad = int(det_frames[~np.isfinite(boxes).all(axis=1)][0])
         raise ValueError(f"scenario {scenario!r}: object_lists frame {bad} has a non-finite box")
@@ -592,7 +670,8 @@ def run(object_lists: pa.Table | pl.DataFrame, ego_states: pa.Table | pl.DataFra
     """Track every scenario of the input independently; a TRACKS table sorted by scenario, frame,
     id (ids start at 0 in each scenario).
 
-    ``object_lists``: OBJECT_LISTS rows (cx, cy, yaw, length, width used); ``ego_states``: EGO_STATES
+    ``object_lists``: OBJECT_LISTS rows (cx, cy, yaw, length, width used, and capture_dt_s where
+    present); ``ego_states``: EGO_STATES
     rows (speed_mps, accel_lon_mps2, yaw_rate_rps used); a scenario present in ``ego_states`` but
     without detections yields no tracks; detections of a scenario without ego states are an error.
     """

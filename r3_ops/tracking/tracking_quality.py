@@ -57,8 +57,9 @@ def noisy_detections(ground_truth: pa.Table | pl.DataFrame, noise: NoiseConfig =
     """OBJECT_LISTS-shaped detections from truth boxes plus noise (position, heading with random
     180-degree flips, size, dropouts). Deterministic for a given seed.
 
-    ``z_min``/``z_max`` come from the truth box (z -/+ h/2); ``point_count``, ``final_loss`` and
-    ``iterations`` describe a box fit and are 0, NaN and 0 here.
+    ``z_min``/``z_max`` come from the truth box (z -/+ h/2); the boxes are the truth at the frame
+    time (``capture_dt_s`` 0); ``point_count``, ``final_loss`` and ``iterations`` describe a box fit
+    and are 0, NaN and 0 here.
     """
     truth = _frame(ground_truth).sort("scenario", "frame", "id")
     rng = np.random.default_rng(seed)
@@ -85,7 +86,7 @@ def noisy_detections(ground_truth: pa.Table | pl.DataFrame, noise: NoiseConfig =
         "object_index": pa.array(index, pa.int32()),
         "cx": cx[keep], "cy": cy[keep], "yaw": heading[keep], "length": length[keep],
         "width": width[keep], "z_min": (z - h / 2)[keep], "z_max": (z + h / 2)[keep],
-        "point_count": pa.array(np.zeros(k, np.int32)), "final_loss": np.full(k, np.nan),
+        "capture_dt_s": np.zeros(k), "point_count": pa.array(np.zeros(k, np.int32)), "final_loss": np.full(k, np.nan),
         "iterations": pa.array(np.zeros(k, np.int32)),
     }, schema=OBJECT_LISTS)
 
