@@ -170,7 +170,7 @@ class VehicleFilter:
 class DetectionConfig:
     """The detection stage: all steps' parameters. ``version`` covers the nested configs."""
 
-    version: str = "1"
+    version: str = "2"
     ground: GroundConfig = field(default_factory=GroundConfig)
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
     boxfit: BoxFitConfig = field(default_factory=BoxFitConfig)
@@ -197,7 +197,7 @@ DEFAULT_DETECTION = DetectionConfig(ground=GroundConfig(max_height_m=1.95))
 class QualityConfig:
     """How detections are scored (:mod:`r3_ops.perception.detection_quality` docstring)."""
 
-    version: str = "1"
+    version: str = "2"
     range_bins_m: tuple[float, ...] = (0.0, 15.0, 30.0, 50.0)
     """Edges of the range bins (horizontal distance of a box centre from the origin), m."""
     iou_threshold: float = 0.5

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 class IngestConfig:
     """Frame assembly parameters (REFERENCE §3)."""
 
-    version: str = "2"
+    version: str = "3"
     """Bumped whenever the ingest's output for the same log changes."""
     max_sensor_offset_s: float = 0.05
     """s; largest |stamp difference| between a frame's front-left sweep and the front-right /

@@ -13,7 +13,7 @@ import numpy as np
 class TrackingConfig:
     """Parameters of the tracker (all standard deviations are 1-sigma)."""
 
-    version: str = "1"
+    version: str = "2"
     dt_s: float = 0.1
     """s, time between consecutive frames (10 Hz)."""
     max_missed_frames: int = 5
