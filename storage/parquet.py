@@ -77,9 +77,18 @@ class WrittenPartition:
 
 
 def _writer_options(schema: pa.Schema) -> dict:
+    """zstd; float columns byte-stream-split; a column whose schema field names a
+    ``parquet_encoding`` in its metadata (e.g. ``DELTA_BINARY_PACKED`` for a sorted integer
+    column) written with that encoding instead of a dictionary."""
     floats = [f.name for f in schema if pa.types.is_floating(f.type)]
-    return {"compression": "zstd", "use_byte_stream_split": floats or False,
-            "write_statistics": True}
+    encoded = {f.name: f.metadata[b"parquet_encoding"].decode() for f in schema
+               if f.metadata and b"parquet_encoding" in f.metadata}
+    options = {"compression": "zstd", "use_byte_stream_split": floats or False,
+               "write_statistics": True}
+    if encoded:
+        options["column_encoding"] = encoded
+        options["use_dictionary"] = [f.name for f in schema if f.name not in encoded]
+    return options
 
 
 def _split_scenarios(table: pa.Table) -> Iterator[pa.Table]:

@@ -49,7 +49,7 @@ def _point_table(xyz: np.ndarray, scenario: str = "s", frame_number: int = 1) ->
         "sensor": np.zeros(n, np.uint8), "x": xyz[:, 0].astype(np.float32),
         "y": xyz[:, 1].astype(np.float32), "z": xyz[:, 2].astype(np.float32),
         "intensity": np.zeros(n, np.float32), "ring": np.zeros(n, np.uint16),
-        "capture_dt_s": np.zeros(n, np.float32),
+        "capture_dt_us": np.zeros(n, np.int32),
     }, schema=pl.Schema(POINT_CLOUDS))
 
 

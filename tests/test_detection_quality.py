@@ -108,7 +108,7 @@ def _cloud_inside(truth: pl.DataFrame, per_box: int = 40) -> pl.DataFrame:
     return pl.DataFrame({"scenario": ["s"] * n, "frame": np.ones(n, np.int32), "sensor": np.zeros(n, np.uint8),
                          "x": np.float32(xs), "y": np.float32(ys), "z": np.float32(zs),
                          "intensity": np.zeros(n, np.float32), "ring": np.zeros(n, np.uint16),
-                         "capture_dt_s": np.zeros(n, np.float32)},
+                         "capture_dt_us": np.zeros(n, np.int32)},
                         schema=pl.Schema(POINT_CLOUDS))
 
 

@@ -12,6 +12,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import polars as pl
 import pyarrow as pa
 import pytest
@@ -386,3 +387,29 @@ def test_staging_of_killed_raw_writers_is_swept(tmp_path):
     replace_partition_logs(raw, KEY, _write_logs(KEY, "v0"))
     assert sorted(staging.iterdir()) == [live]
     assert (partition_folder(raw, KEY) / "scenario_0.mcap").read_text() == "v0"
+
+
+def test_a_column_declaring_a_parquet_encoding_is_written_with_it_and_reads_back(root):
+    """POINT_CLOUDS' capture times (us, rising in firing order) are delta-encoded: about 6 KB
+    per 33,000-point frame instead of about 66 KB as byte-stream-split float32 seconds."""
+    import pyarrow.parquet as pq
+
+    from r3_ops.core.schemas import POINT_CLOUDS
+
+    n = 5_000
+    rng = np.random.default_rng(0)
+    data = pa.table({"scenario": ["expert_scenario_001"] * n, "frame": np.ones(n, np.int32),
+                     "sensor": np.zeros(n, np.uint8),
+                     **{c: rng.normal(0, 10, n).astype(np.float32) for c in ("x", "y", "z")},
+                     "intensity": rng.integers(0, 255, n).astype(np.float32),
+                     "ring": np.tile(np.arange(16, dtype=np.uint16), n // 16 + 1)[:n],
+                     "capture_dt_us": np.sort(rng.integers(0, 100_000, n)).astype(np.int32)},
+                    schema=POINT_CLOUDS)
+    written = parquet.write_partition(root, "logs", "point_clouds", KEY, data, POINT_CLOUDS)
+    folder, files = parquet.committed_partition(root, "logs", "point_clouds", KEY)
+    column = pq.ParquetFile(f"{folder}/{files[0]}").metadata.row_group(0).column(
+        POINT_CLOUDS.get_field_index("capture_dt_us"))
+    assert "DELTA_BINARY_PACKED" in column.encodings
+    assert column.total_compressed_size < 2 * n  # under 2 bytes a point
+    back = parquet.scan_partitions(root, "logs", "point_clouds", [KEY], POINT_CLOUDS).collect()
+    assert back.equals(pl.from_arrow(data)) and written.rows == n

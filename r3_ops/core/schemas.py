@@ -25,7 +25,9 @@ POINT_CLOUDS = pa.schema([
     ("z", pa.float32()),
     ("intensity", pa.float32()),   # 0..255 as VLP-16 reports it
     ("ring", pa.uint16()),         # laser index 0..15 in firing order
-    ("capture_dt_s", pa.float32()), # s after the frame time at which the point was captured
+    # us after the frame time at which the point was captured (delta-encoded: a sweep's times
+    # rise in firing order, so a point costs about 1.5 bytes instead of float32's 4 + zstd)
+    pa.field("capture_dt_us", pa.int32(), metadata={"parquet_encoding": "DELTA_BINARY_PACKED"}),
 ])
 
 LANE_COLUMNS: tuple[str, ...] = tuple(f"lane{i}_c{j}" for i in range(4) for j in range(4))

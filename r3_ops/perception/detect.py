@@ -212,9 +212,9 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     given, accumulates seconds per step (keys ground, cluster, boxfit, filter). ``diagnostics``,
     when given, receives per fitted cluster (before the vehicle filter) its box, heights,
     observed extents, tall flag and ``kept`` (for tuning and inspection). ``capture_dt_s`` (N,),
-    each point's capture time in s after the frame time (POINT_CLOUDS), gives every object the
-    mean capture time of its cluster's points: where a moving vehicle's box is, it was then
-    (0 without it).
+    each point's capture time in s after the frame time (POINT_CLOUDS ``capture_dt_us`` / 1e6),
+    gives every object the mean capture time of its cluster's points: where a moving vehicle's box
+    is, it was then (0 without it).
     """
     clock = time.perf_counter
     t0 = clock()
@@ -510,7 +510,7 @@ def _hull_diameter_bound(hulls: Hulls) -> np.ndarray:
 
 def detect(point_clouds: pa.Table | pl.DataFrame, config: DetectionConfig = DEFAULT) -> pa.Table:
     """Detect every frame of a point-cloud table (columns scenario, frame, x, y, z at least; with
-    ``capture_dt_s`` each object carries its points' mean capture time).
+    ``capture_dt_us`` each object carries its points' mean capture time, ``capture_dt_s``).
 
     Returns an OBJECT_LISTS table sorted by scenario, frame, object_index; frames without
     detections contribute no rows.
@@ -519,12 +519,12 @@ def detect(point_clouds: pa.Table | pl.DataFrame, config: DetectionConfig = DEFA
     missing = {"scenario", "frame", "x", "y", "z"} - set(frame.columns)
     if missing:
         raise ValueError(f"detect: point_clouds lacks columns {sorted(missing)}")
-    timed = "capture_dt_s" in frame.columns
+    timed = "capture_dt_us" in frame.columns
     frame = frame.select("scenario", "frame", "x", "y", "z",
-                         *(["capture_dt_s"] if timed else [])).sort(["scenario", "frame"],
-                                                                     maintain_order=True)
+                         *(["capture_dt_us"] if timed else [])).sort(["scenario", "frame"],
+                                                                      maintain_order=True)
     xyz = frame.select("x", "y", "z").to_numpy().astype(np.float64)
-    when = frame["capture_dt_s"].to_numpy().astype(np.float64) if timed else None
+    when = frame["capture_dt_us"].to_numpy().astype(np.float64) * 1e-6 if timed else None
     keys = frame.select("scenario", "frame")
     bounds = keys.with_row_index("row").group_by(["scenario", "frame"], maintain_order=True).agg(
         pl.col("row").min().alias("lo"), pl.col("row").max().alias("hi"))

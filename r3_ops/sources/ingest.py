@@ -483,15 +483,17 @@ def compensate_sweep(sweep: Sweep, t_ref_ns: int, heading: tuple[np.ndarray, np.
                           y=(ty + s * x + c * y).astype(np.float32))
 
 
-def capture_dt_s(sweep: Sweep, t_ref_ns: int) -> np.ndarray:
-    """Each point's capture time in s after ``t_ref_ns`` (float32): the sweep's stamp plus the
-    point's ``time`` (a non-finite time counts as 0, as in :func:`compensate_sweep`), or the stamp
-    alone for a cloud without a time field. Compensation moves where a point is, never when it was
-    seen: a moving object's returns stay where the object was at this time."""
-    base = (sweep.stamp_ns - t_ref_ns) / 1e9
+def capture_dt_us(sweep: Sweep, t_ref_ns: int) -> np.ndarray:
+    """Each point's capture time in whole us after ``t_ref_ns`` (int32; a VLP-16 fires a laser
+    every 2.3 us): the sweep's stamp plus the point's ``time`` (a non-finite time counts as 0, as
+    in :func:`compensate_sweep`), or the stamp alone for a cloud without a time field.
+    Compensation moves where a point is, never when it was seen: a moving object's returns stay
+    where the object was at this time."""
+    base_us = (sweep.stamp_ns - t_ref_ns) / 1e3
     if sweep.time is None:
-        return np.full(len(sweep.x), base, np.float32)
-    return (base + np.where(np.isfinite(sweep.time), sweep.time, 0.0)).astype(np.float32)
+        return np.full(len(sweep.x), round(base_us), np.int32)
+    offset = np.where(np.isfinite(sweep.time), sweep.time, 0.0).astype(np.float64)
+    return np.rint(base_us + offset * 1e6).astype(np.int32)
 
 
 def _string_column(value: str, n: int) -> pa.Array:
@@ -714,7 +716,7 @@ class FrameAssembler:
 
     def _points(self, parts: list[tuple[int, Sweep]], t: int) -> pa.Table:
         """The frame's ``POINT_CLOUDS`` table: the sweeps' points, sensor by sensor, each with its
-        capture time relative to the frame time ``t`` (:func:`capture_dt_s`)."""
+        capture time relative to the frame time ``t`` (:func:`capture_dt_us`)."""
         n = sum(len(s.intensity) for _, s in parts)
         self.stats["points"] += n
         if n > len(self._scenario_column):
@@ -726,7 +728,7 @@ class FrameAssembler:
                                [len(s.intensity) for _, s in parts])),
             *(pa.array(np.concatenate([getattr(s, c) for _, s in parts]))
               for c in ("x", "y", "z", "intensity", "ring")),
-            pa.array(np.concatenate([capture_dt_s(s, t) for _, s in parts])),
+            pa.array(np.concatenate([capture_dt_us(s, t) for _, s in parts])),
         ]
         return pa.Table.from_arrays(columns, schema=POINT_CLOUDS)
 
