@@ -391,14 +391,17 @@ def test_staging_of_killed_raw_writers_is_swept(tmp_path):
 
 def test_a_column_declaring_a_parquet_encoding_is_written_with_it_and_reads_back(root):
     """POINT_CLOUDS' capture times (us, rising in firing order) are delta-encoded: about 6 KB
-    per 33,000-point frame instead of about 66 KB as byte-stream-split float32 seconds."""
+    per 33,000-point frame instead of about 66 KB as byte-stream-split float32 seconds; the
+    floats byte-stream-split, in every scenario's file (pyarrow's writer once changed the options
+    it was given, and the second file failed)."""
     import pyarrow.parquet as pq
 
     from r3_ops.core.schemas import POINT_CLOUDS
 
     n = 5_000
     rng = np.random.default_rng(0)
-    data = pa.table({"scenario": ["expert_scenario_001"] * n, "frame": np.ones(n, np.int32),
+    data = pa.table({"scenario": ["expert_scenario_001"] * (n // 2) + ["expert_scenario_002"] * (n - n // 2),
+                     "frame": np.ones(n, np.int32),
                      "sensor": np.zeros(n, np.uint8),
                      **{c: rng.normal(0, 10, n).astype(np.float32) for c in ("x", "y", "z")},
                      "intensity": rng.integers(0, 255, n).astype(np.float32),
@@ -407,9 +410,12 @@ def test_a_column_declaring_a_parquet_encoding_is_written_with_it_and_reads_back
                     schema=POINT_CLOUDS)
     written = parquet.write_partition(root, "logs", "point_clouds", KEY, data, POINT_CLOUDS)
     folder, files = parquet.committed_partition(root, "logs", "point_clouds", KEY)
-    column = pq.ParquetFile(f"{folder}/{files[0]}").metadata.row_group(0).column(
-        POINT_CLOUDS.get_field_index("capture_dt_us"))
-    assert "DELTA_BINARY_PACKED" in column.encodings
-    assert column.total_compressed_size < 2 * n  # under 2 bytes a point
+    assert len(files) == 2
+    for name in files:
+        group = pq.ParquetFile(f"{folder}/{name}").metadata.row_group(0)
+        column = group.column(POINT_CLOUDS.get_field_index("capture_dt_us"))
+        assert "DELTA_BINARY_PACKED" in column.encodings
+        assert column.total_compressed_size < n  # under 2 bytes a point
+        assert "BYTE_STREAM_SPLIT" in group.column(POINT_CLOUDS.get_field_index("x")).encodings
     back = parquet.scan_partitions(root, "logs", "point_clouds", [KEY], POINT_CLOUDS).collect()
     assert back.equals(pl.from_arrow(data)) and written.rows == n
