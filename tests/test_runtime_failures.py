@@ -132,8 +132,26 @@ def test_a_failed_non_blocking_error_check_fails_the_command_a_warning_does_not(
                      dagster_instance, echo=lines.append)
     assert not ok
     assert lines[0].startswith("[1/1] (all partitions): model ... FAILED")
-    assert lines[1:] == ["1 of 1 runs FAILED:",
+    assert lines[0].endswith(" s, 1 check(s) warned)")
+    assert lines[1:] == ["(all partitions): check model:few_epochs warned",
+                         "1 of 1 runs FAILED:",
                          "  (all partitions): check model:loss_decreased failed (ERROR)"]
+
+
+def test_a_failed_warning_check_is_named_and_the_command_succeeds(dagster_instance):
+    @dg.asset
+    def table() -> int:
+        return 1
+
+    @dg.asset_check(asset=table)
+    def above_chance() -> dg.AssetCheckResult:
+        return dg.AssetCheckResult(passed=False, severity=dg.AssetCheckSeverity.WARN)
+
+    lines: list[str] = []
+    assert materialize(dg.Definitions(assets=[table], asset_checks=[above_chance]),
+                       dagster_instance, echo=lines.append)
+    assert lines[0].startswith("[1/1] (all partitions): table ... ok (")
+    assert lines[1:] == ["(all partitions): check table:above_chance warned"]
 
 
 def _r3(tmp_path, *args: str, **env: str) -> subprocess.CompletedProcess:

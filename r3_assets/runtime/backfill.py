@@ -23,7 +23,7 @@ from r3_assets.definitions import build_definitions
 from r3_assets.deployment import CELERY_QUEUE, CONSOLE_RUN_CONFIG, console_logger
 from r3_assets.planning import Step, failed_dependencies, plan_runs, resolve_selection
 from r3_assets.runtime.runs import (RunOutcome, failure_lines, outcome_line, owner_tags, skipped,
-                                    summary_lines)
+                                    summary_lines, warning_lines)
 from r3_assets.settings import Settings
 
 
@@ -88,7 +88,8 @@ def _execute(settings: Settings, instance_ref, step, tags: dict) -> RunOutcome:
                            raise_on_error=False) as result:
         errors = tuple(failure_lines(result.all_events)) or (() if result.success else ("failed",))
         return RunOutcome(step.partition_key, tuple(k.to_user_string() for k in step.asset_keys),
-                          result.run_id, not errors, time.perf_counter() - started, errors)
+                          result.run_id, not errors, time.perf_counter() - started, errors,
+                          warnings=tuple(warning_lines(result.all_events)))
 
 
 def _stop(pool: ProcessPoolExecutor) -> None:

@@ -13,7 +13,7 @@ import dagster as dg
 from r3_assets.deployment import CONSOLE_RUN_CONFIG, with_console_logger
 from r3_assets.planning import Step, failed_dependencies, plan_runs, resolve_selection
 from r3_assets.runtime.runs import (RunOutcome, failure_lines, outcome_line, owner_tags, skipped,
-                                    summary_lines)
+                                    summary_lines, warning_lines)
 
 
 def _in_thread(function: Callable[[], dg.ExecuteInProcessResult]) -> dg.ExecuteInProcessResult:
@@ -46,7 +46,8 @@ def run_step(job: dg.JobDefinition, instance: dg.DagsterInstance, step: Step) ->
         tags={"r3/cli": "materialize", **owner_tags()}))
     errors = tuple(failure_lines(result.all_events)) or (() if result.success else ("failed",))
     return RunOutcome(step.partition_key, tuple(k.to_user_string() for k in step.asset_keys),
-                      result.run_id, not errors, time.perf_counter() - started, errors)
+                      result.run_id, not errors, time.perf_counter() - started, errors,
+                      warnings=tuple(warning_lines(result.all_events)))
 
 
 def materialize(defs: dg.Definitions, instance: dg.DagsterInstance,

@@ -229,6 +229,15 @@ def failure_lines(events: Iterable[dg.DagsterEvent]) -> list[str]:
     return lines
 
 
+def warning_lines(events: Iterable[dg.DagsterEvent]) -> list[str]:
+    """``check <asset>:<check> warned`` for every failed WARN check among a run's events (the
+    run still succeeds)."""
+    return [f"check {check.asset_key.to_user_string()}:{check.check_name} warned"
+            for check in (e.event_specific_data for e in events
+                          if e.event_type == dg.DagsterEventType.ASSET_CHECK_EVALUATION)
+            if not check.passed and check.severity == dg.AssetCheckSeverity.WARN]
+
+
 @dataclass(frozen=True)
 class RunOutcome:
     """One run of a plan: its partition and assets, and the failed steps' root causes; a run
@@ -241,6 +250,7 @@ class RunOutcome:
     seconds: float
     errors: tuple[str, ...] = ()
     needed: tuple[str, ...] = ()
+    warnings: tuple[str, ...] = ()
 
 
 def _name(partition_key: str | None) -> str:
@@ -260,15 +270,17 @@ def outcome_line(number: int, total: int, outcome: RunOutcome) -> str:
     head = f"[{number}/{total}] {_name(outcome.partition_key)}: {', '.join(outcome.asset_keys)}"
     if outcome.needed:
         return f"{head} ... SKIPPED (needs {len(outcome.needed)} failed run(s))"
-    return (f"{head} ... {'ok' if outcome.success else 'FAILED'} ({outcome.seconds:.1f} s)")
+    warned = f", {len(outcome.warnings)} check(s) warned" if outcome.warnings else ""
+    return f"{head} ... {'ok' if outcome.success else 'FAILED'} ({outcome.seconds:.1f} s{warned})"
 
 
 def summary_lines(outcomes: Sequence[RunOutcome]) -> list[str]:
-    """What a plan's end prints: the skipped runs, then one line per failed run with the root
-    cause of each failed step (last, where a terminal shows it)."""
+    """What a plan's end prints: the checks that warned, the skipped runs, then one line per
+    failed run with the root cause of each failed step (last, where a terminal shows it)."""
     failed = [o for o in outcomes if not o.success and not o.needed]
-    lines = [f"skipped {_name(o.partition_key)}: it reads from failed "
-             f"{', '.join(o.needed)}" for o in outcomes if o.needed]
+    lines = [f"{_name(o.partition_key)}: {warning}" for o in outcomes for warning in o.warnings]
+    lines += [f"skipped {_name(o.partition_key)}: it reads from failed "
+              f"{', '.join(o.needed)}" for o in outcomes if o.needed]
     if failed:
         lines.append(f"{len(failed)} of {len(outcomes)} runs FAILED:")
         lines += [f"  {_name(o.partition_key)}: {' | '.join(o.errors) or 'failed'}"
