@@ -23,7 +23,10 @@ class IngestConfig:
     is assembled, i.e. the longest header-stamp-to-log-time delay a message may have and still be
     used. Bounds the buffered frames to about ``10 Hz x (offset + delay)``."""
     motion_compensation: bool = True
-    """Move every point from its capture time to the frame time with the INS (:mod:`r3_ops.sources.ingest` docs)."""
+    """Move every point from its capture time to the frame time with the INS (:mod:`r3_ops.sources.ingest` docs).
+    Off (an ablation): points stay where they were relative to the ego when captured; their
+    ``capture_dt_us`` is kept, but the tracker's capture-time model assumes compensated points
+    (``bench/bench_motion.py`` shows both)."""
     sweep_duration_s: float = 0.1
     """s; longest capture span of one sweep (a VLP-16 turns once in 100 ms at 10 Hz): with
     compensation the INS must be buffered until ``max_sensor_offset_s + sweep_duration_s`` after
