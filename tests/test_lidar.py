@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -14,17 +11,14 @@ from r3_ops.sim.lidar import (
 from r3_ops.sim.scene import (
     MATERIAL, REFLECTIVITY, Scene, empty_boxes, empty_cylinders, heightmap_from_function,
 )
+from support.bench import bench_module
 
 SENSOR_HEIGHT_M = 0.6
 NOISE_FREE = LidarConfig(range_noise_m=0.0, range_quantum_m=1e-6, dropout=0.0)
 
 
 def _bench_module():
-    path = Path(__file__).resolve().parents[1] / "bench" / "bench_lidar.py"
-    spec = importlib.util.spec_from_file_location("bench_lidar", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return bench_module("lidar")
 
 
 def _scene(height_fn=None, material_fn=None, boxes=None, box_material=None, cylinders=None,

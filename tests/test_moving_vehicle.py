@@ -8,24 +8,13 @@ points were captured (``capture_dt_s``); the tracker brings it to the frame time
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from r3_ops.sim.drive_by import DriveBy
+from support.bench import bench_module
 
-
-def _bench():
-    path = Path(__file__).resolve().parents[1] / "bench" / "bench_motion.py"
-    spec = importlib.util.spec_from_file_location("bench_motion", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-BENCH = _bench()
+BENCH = bench_module("motion")
 MOVING = {"alongside, right lane": DriveBy(other_speed_mps=25.0, gap_m=8.0, lateral_m=-3.5),
           "alongside, left lane": DriveBy(other_speed_mps=25.0, gap_m=10.0, lateral_m=3.5),
           "overtaken at 60 km/h": DriveBy(other_speed_mps=16.7, gap_m=15.0, lateral_m=-3.5)}

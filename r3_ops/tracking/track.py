@@ -227,42 +227,6 @@ def _wrap(angle: float) -> float:
 
 
 @numba.njit(cache=True)
-def _update3(x: np.ndarray, p: np.ndarray, first: int, nu: np.ndarray, r: np.ndarray) -> None:
-    """EKF update in place with a measurement of the three state entries ``first .. first+2``
-    (selection matrix H), innovation ``nu`` and diagonal noise variances ``r``."""
-    a, b, c = p[first, first] + r[0], p[first, first + 1], p[first, first + 2]
-    d, e, g = p[first + 1, first + 1] + r[1], p[first + 1, first + 2], p[first + 2, first + 2] + r[2]
-    # inverse of the symmetric S = [[a, b, c], [b, d, e], [c, e, g]]
-    i00, i01, i02 = d * g - e * e, c * e - b * g, b * e - c * d
-    i11, i12, i22 = a * g - c * c, b * c - a * e, a * d - b * b
-    inv_det = 1.0 / (a * i00 + b * i01 + c * i02)
-    s_inv = np.empty((3, 3))
-    s_inv[0, 0], s_inv[0, 1], s_inv[0, 2] = i00 * inv_det, i01 * inv_det, i02 * inv_det
-    s_inv[1, 0], s_inv[1, 1], s_inv[1, 2] = s_inv[0, 1], i11 * inv_det, i12 * inv_det
-    s_inv[2, 0], s_inv[2, 1], s_inv[2, 2] = s_inv[0, 2], s_inv[1, 2], i22 * inv_det
-    gain = np.empty((STATE_SIZE, 3))                  # K = P H^T S^-1
-    for i in range(STATE_SIZE):
-        for j in range(3):
-            acc = 0.0
-            for k in range(3):
-                acc += p[i, first + k] * s_inv[k, j]
-            gain[i, j] = acc
-    ph = np.empty((3, STATE_SIZE))                    # H P, copied before P changes
-    for k in range(3):
-        for j in range(STATE_SIZE):
-            ph[k, j] = p[first + k, j]
-    for i in range(STATE_SIZE):
-        x[i] += gain[i, 0] * nu[0] + gain[i, 1] * nu[1] + gain[i, 2] * nu[2]
-        for j in range(STATE_SIZE):
-            p[i, j] -= gain[i, 0] * ph[0, j] + gain[i, 1] * ph[1, j] + gain[i, 2] * ph[2, j]
-    for i in range(STATE_SIZE):                       # keep P symmetric
-        for j in range(i + 1, STATE_SIZE):
-            m = 0.5 * (p[i, j] + p[j, i])
-            p[i, j] = m
-            p[j, i] = m
-
-
-@numba.njit(cache=True)
 def _capture_jacobian(x: np.ndarray, tau: float, h: np.ndarray) -> None:
     """Into ``h`` (3, 9): the Jacobian of the box measured ``tau`` s after the frame time,
     ``(x + tau v cos theta, y + tau v sin theta, theta + tau omega)`` (module docs)."""
@@ -276,21 +240,10 @@ def _capture_jacobian(x: np.ndarray, tau: float, h: np.ndarray) -> None:
 @numba.njit(cache=True)
 def _innovation_covariance(p: np.ndarray, h: np.ndarray, r: np.ndarray, s: np.ndarray,
                            ph: np.ndarray) -> None:
-    """``ph`` = H P (3, 9) and ``s`` = H P H^T + diag(r) (3, 3)."""
+    """``ph`` = H P (3, 9) and ``s`` = H P H^T + diag(r) (3, 3), H's zeros skipped."""
+    _sparse_left_product(h, p, ph)
+    _sparse_left_product(h, ph.T, s.T)
     for k in range(3):
-        for j in range(STATE_SIZE):
-            acc = 0.0
-            for i in range(STATE_SIZE):
-                if h[k, i] != 0.0:
-                    acc += h[k, i] * p[i, j]
-            ph[k, j] = acc
-    for k in range(3):
-        for l in range(3):
-            acc = 0.0
-            for j in range(STATE_SIZE):
-                if h[l, j] != 0.0:
-                    acc += ph[k, j] * h[l, j]
-            s[k, l] = acc
         s[k, k] += r[k]
 
 
@@ -326,11 +279,11 @@ def _update_h(x: np.ndarray, p: np.ndarray, h: np.ndarray, nu: np.ndarray, r: np
 
 @numba.njit(cache=True)
 def _sparse_left_product(f: np.ndarray, m: np.ndarray, out: np.ndarray) -> None:
-    """out = F M for 9 x 9 matrices, skipping the zeros of F (the motion Jacobian is sparse)."""
-    for i in range(STATE_SIZE):
-        for j in range(STATE_SIZE):
+    """out = F M, skipping the zeros of F (the motion and measurement Jacobians are sparse)."""
+    for i in range(f.shape[0]):
+        for j in range(m.shape[1]):
             acc = 0.0
-            for k in range(STATE_SIZE):
+            for k in range(f.shape[1]):
                 if f[i, k] != 0.0:
                     acc += f[i, k] * m[k, j]
             out[i, j] = acc
@@ -360,6 +313,8 @@ def _frame_step(x: np.ndarray, p: np.ndarray, size: np.ndarray, hits: np.ndarray
     out = np.empty(STATE_SIZE)
     f = np.empty((STATE_SIZE, STATE_SIZE))
     r_ego = np.array([prm[_EGO_V_STD] ** 2, prm[_EGO_A_STD] ** 2, prm[_EGO_W_STD] ** 2])
+    h_ego = np.zeros((3, STATE_SIZE))                 # the INS measures v_ego, a_ego, omega_ego
+    h_ego[0, 6], h_ego[1, 7], h_ego[2, 8] = 1.0, 1.0, 1.0
     nu = np.empty(3)
     t2, t3 = t * t, t * t * t
     q_jerk, q_yaw = prm[_JERK] ** 2, prm[_YAW_ACC] ** 2
@@ -394,7 +349,7 @@ def _frame_step(x: np.ndarray, p: np.ndarray, size: np.ndarray, hits: np.ndarray
             p[i, :, :] = pi
         for k in range(3):
             nu[k] = ego[k] - x[i, 6 + k]
-        _update3(x[i], p[i], 6, nu, r_ego)
+        _update_h(x[i], p[i], h_ego, nu, r_ego)
 
     # cost matrix: each track's box predicted to each detection's capture time
     inf = np.inf
