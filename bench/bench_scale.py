@@ -97,6 +97,20 @@ def _run(code: str, args: list[str], env: dict[str, str], log: Path) -> dict:
             "failed_checks": [e.removeprefix("check ") for e in errors] if result.get("code") else []}
 
 
+def _table_bytes(data: Path, table: str) -> int:
+    """Bytes of a table's committed version (every partition; superseded versions awaiting their
+    sweep not counted), or of its file(s) ``logs/<table>*`` when it is not partitioned."""
+    from storage import parquet
+    from storage.layout import DataRoot
+
+    root = DataRoot(str(data))
+    total = 0
+    for key in parquet.committed_keys(root, "logs", table):
+        folder, files = parquet.committed_partition(root, "logs", table, key)
+        total += sum(Path(folder, name).stat().st_size for name in files)
+    return total or _bytes(data / "logs" / table)
+
+
 def _bytes(path: Path) -> int:
     """Bytes of a folder's files, of a file, or of the files ``path.*`` (a table stored as
     ``scores.parquet``)."""
@@ -121,7 +135,7 @@ def measure(name: str, preset: str, fraction: float, base: Path) -> dict:
         print(f"  {name}: {stage} ...", flush=True)
         stages[stage] = _run(_MATERIALIZE, [selection], env, log)
     sizes = {"raw MCAP": _bytes(raw)}
-    sizes.update({table: _bytes(data / "logs" / table) for table in TABLES})
+    sizes.update({table: _table_bytes(data, table) for table in TABLES})
     sizes["everything else"] = _bytes(data) - sum(sizes[t] for t in TABLES)
     return {"name": name, "frames": simulated["frames"], "scenarios": simulated["scenarios"],
             "stages": stages, "bytes": sizes, "load": os.getloadavg()[0]}
@@ -188,8 +202,9 @@ def main() -> str:
         f"scaled. Load average {started:.1f} at the start, "
         f"{max(s['load'] for s in sizes):.1f} at most after a size.", "",
         *_stage_rows(sizes), "",
-        "Bytes per frame on disk (the data root after the run; `models` is the trained networks, "
-        "`everything else` the metric tables, pictures and manifests):", "",
+        "Bytes per frame on disk (each table's committed version; `models` is the trained "
+        "networks, `everything else` the rest of the data root: metric tables, pictures, "
+        "manifests, and versions superseded by the stage reruns awaiting their sweep):", "",
         *_size_rows(sizes), "",
         f"Everything the pipeline stores besides the raw logs: "
         f"{stored / largest['frames'] / 1e6:.2f} MB per frame at `{largest['name']}` "

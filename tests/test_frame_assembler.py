@@ -116,7 +116,8 @@ def test_motion_compensation_moves_later_sweeps_by_the_distance_driven_since_the
     def driven(t0: float, t1: float) -> float:  # m, the integral of 10 + 2 t over [t0, t1]
         return 10.0 * (t1 - t0) + (t1 ** 2 - t0 ** 2)
 
+    grid = IngestConfig().position_quantum_m + 2e-5  # a difference of two values on the grid
     for index, stamp_s in ((0, 0.10), (1, 0.12), (2, 0.14)):
-        np.testing.assert_allclose(shift_x[sensor == index], driven(0.10, stamp_s), atol=2e-5)
-    np.testing.assert_allclose(shift_y, 0.0, atol=2e-5)
+        np.testing.assert_allclose(shift_x[sensor == index], driven(0.10, stamp_s), atol=grid)
+    np.testing.assert_allclose(shift_y, 0.0, atol=grid)
     assert stats["compensated_points"] == 17

@@ -22,6 +22,8 @@ T0 = 1_700_000_000_000_000_000  # ns
 SWEEP_NS = 100_000_000
 PHASE_NS = {"front_left": 0, "front_right": 33_000_000, "rear": 66_000_000}
 INS_NS = 20_000_000
+ON_GRID_M = IngestConfig().position_quantum_m / 2 + 2e-5
+"""m: how far a stored coordinate may lie from the exact one (half the storage grid, plus float32)."""
 INS_PHASE_NS = 7_000_000  # INS samples fall between frame times, so frames are interpolated
 LANE_NS = 66_666_667
 RAW = IngestConfig(motion_compensation=False)
@@ -198,7 +200,9 @@ def test_points_are_nearest_sweeps_transformed_with_the_logs_tf_static(good_log)
             expected = nearest_sweep(written, sensor, t)
             xyz, table = frame_points(points, frame, index)
             assert xyz.dtype == np.float32
-            np.testing.assert_allclose(xyz, to_base_link(sensor, expected), rtol=1e-6, atol=2e-5)
+            steps = xyz.astype(np.float64) / IngestConfig().position_quantum_m
+            np.testing.assert_array_equal(steps, np.rint(steps))  # on the storage grid, exactly
+            np.testing.assert_allclose(xyz, to_base_link(sensor, expected), rtol=1e-6, atol=ON_GRID_M)
             np.testing.assert_array_equal(table["intensity"].to_numpy(), expected["intensity"])
             np.testing.assert_array_equal(table["ring"].to_numpy(), expected["ring"])
     assert stats["points"] == points.num_rows == 6 * 3 * 300
@@ -335,7 +339,7 @@ def test_point_cloud2_with_any_declared_layout_is_decoded(tmp_path):
         for index, sensor in enumerate(SENSORS):
             expected = nearest_sweep(written, sensor, frame_time(frame))
             xyz, table = frame_points(points, frame, index)
-            np.testing.assert_allclose(xyz, to_base_link(sensor, expected), rtol=1e-6, atol=2e-5)
+            np.testing.assert_allclose(xyz, to_base_link(sensor, expected), rtol=1e-6, atol=ON_GRID_M)
             np.testing.assert_array_equal(table["intensity"].to_numpy(), expected["intensity"])
             np.testing.assert_array_equal(table["ring"].to_numpy(), expected["ring"])
     assert stats["points"] == 3 * 3 * 40
@@ -377,7 +381,7 @@ def test_foxglove_point_cloud_is_decoded_with_its_pose(tmp_path):
             xyz, table = frame_points(points, frame, index)
             local = np.stack([expected[c].astype(np.float64) for c in "xyz"], axis=1)
             m = EXTRINSICS[sensor] @ pose
-            np.testing.assert_allclose(xyz, local @ m[:3, :3].T + m[:3, 3], rtol=1e-6, atol=2e-5)
+            np.testing.assert_allclose(xyz, local @ m[:3, :3].T + m[:3, 3], rtol=1e-6, atol=ON_GRID_M)
             assert (table["ring"].to_numpy() == 0).all()  # no ring field: documented 0
 
 
@@ -477,7 +481,7 @@ def test_nonfinite_points_are_dropped_and_counted(tmp_path):
     finite = np.ones(50, bool)
     finite[[3, 10, 20, 30, 40]] = False
     xyz, table = frame_points(points, 3, 0)
-    np.testing.assert_allclose(xyz, to_base_link("front_left", bad[finite]), rtol=1e-6, atol=2e-5)
+    np.testing.assert_allclose(xyz, to_base_link("front_left", bad[finite]), rtol=1e-6, atol=ON_GRID_M)
     assert np.isfinite(np.stack([points[c].to_numpy() for c in ("x", "y", "z", "intensity")])).all()
     assert stats["points"] == 6 * 3 * 50 - 5 and written["sweeps"][("front_left", 2)][1] is bad
 
@@ -497,7 +501,7 @@ def test_messages_written_out_of_order_are_ingested_in_time_order(tmp_path):
     for frame in range(1, 7):
         expected = written["sweeps"][("front_left", frame - 1)][1]
         np.testing.assert_allclose(frame_points(points, frame, 0)[0],
-                                   to_base_link("front_left", expected), rtol=1e-6, atol=2e-5)
+                                   to_base_link("front_left", expected), rtol=1e-6, atol=ON_GRID_M)
 
 
 def test_duplicated_and_backward_stamps_are_dropped_and_counted(tmp_path):
@@ -520,7 +524,7 @@ def test_duplicated_and_backward_stamps_are_dropped_and_counted(tmp_path):
     assert stats["duplicate_messages"] == 1 and stats["out_of_order_messages"] == 1
     np.testing.assert_allclose(frame_points(points, 2, 0)[0],
                                to_base_link("front_left", written["sweeps"][("front_left", 1)][1]),
-                               rtol=1e-6, atol=2e-5)
+                               rtol=1e-6, atol=ON_GRID_M)
 
 
 def test_nan_ins_values_mark_the_frame_incomplete_and_are_counted(tmp_path, monkeypatch):

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 class IngestConfig:
     """Frame assembly parameters (REFERENCE §3)."""
 
-    version: str = "3"
+    version: str = "4"
     """Bumped whenever the ingest's output for the same log changes."""
     max_sensor_offset_s: float = 0.05
     """s; largest |stamp difference| between a frame's front-left sweep and the front-right /
@@ -27,6 +27,12 @@ class IngestConfig:
     Off (an ablation): points stay where they were relative to the ego when captured; their
     ``capture_dt_us`` is kept, but the tracker's capture-time model assumes compensated points
     (``bench/bench_motion.py`` shows both)."""
+    position_quantum_m: float = 2.0 ** -10
+    """m; point coordinates are stored on this grid (about 1 mm; a binary fraction, so float32
+    holds it exactly and its low mantissa bytes are zeros that zstd removes: 180 instead of 328 KB
+    per 33,000-point frame). Velodyne packets give ranges in 2 mm units (VLP-16 user manual,
+    data packet format), so the rounding (at most half the grid, 0.49 mm per axis) is a quarter
+    of the sensor's own resolution step and far below its 3 cm accuracy."""
     sweep_duration_s: float = 0.1
     """s; longest capture span of one sweep (a VLP-16 turns once in 100 ms at 10 Hz): with
     compensation the INS must be buffered until ``max_sensor_offset_s + sweep_duration_s`` after
@@ -34,7 +40,7 @@ class IngestConfig:
 
     def __post_init__(self) -> None:
         for name in ("max_sensor_offset_s", "max_ins_gap_s", "max_message_delay_s",
-                     "sweep_duration_s"):
+                     "sweep_duration_s", "position_quantum_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"IngestConfig.{name} must be > 0, got {getattr(self, name)}")
         span = self.max_sensor_offset_s + self.sweep_duration_s

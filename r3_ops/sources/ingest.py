@@ -483,6 +483,12 @@ def compensate_sweep(sweep: Sweep, t_ref_ns: int, heading: tuple[np.ndarray, np.
                           y=(ty + s * x + c * y).astype(np.float32))
 
 
+def on_grid(values: np.ndarray, per_m: float) -> np.ndarray:
+    """Coordinates (m) rounded to the grid of ``1 / per_m`` m (``IngestConfig.position_quantum_m``),
+    float32."""
+    return (np.rint(values.astype(np.float64) * per_m) / per_m).astype(np.float32)
+
+
 def capture_dt_us(sweep: Sweep, t_ref_ns: int) -> np.ndarray:
     """Each point's capture time in whole us after ``t_ref_ns`` (int32; a VLP-16 fires a laser
     every 2.3 us): the sweep's stamp plus the point's ``time`` (a non-finite time counts as 0, as
@@ -531,6 +537,7 @@ class FrameAssembler:
         self._delay_ns = round(config.max_message_delay_s * 1e9)
         self._gap_ns = round(config.max_ins_gap_s * 1e9)
         self._compensate = config.motion_compensation
+        self._grid = 1.0 / config.position_quantum_m
         self._reference_topic = LIDAR_TOPICS[SENSORS[0]]
         self._other_topics = [LIDAR_TOPICS[s] for s in SENSORS[1:]]
         self._pending: deque[Sweep] = deque()
@@ -726,8 +733,10 @@ class FrameAssembler:
             pa.array(np.full(n, self._frame, dtype=np.int32)),
             pa.array(np.repeat(np.array([i for i, _ in parts], np.uint8),
                                [len(s.intensity) for _, s in parts])),
+            *(pa.array(on_grid(np.concatenate([getattr(s, c) for _, s in parts]), self._grid))
+              for c in ("x", "y", "z")),
             *(pa.array(np.concatenate([getattr(s, c) for _, s in parts]))
-              for c in ("x", "y", "z", "intensity", "ring")),
+              for c in ("intensity", "ring")),
             pa.array(np.concatenate([capture_dt_us(s, t) for _, s in parts])),
         ]
         return pa.Table.from_arrays(columns, schema=POINT_CLOUDS)
