@@ -47,9 +47,11 @@ def tiny_pipeline(tmp_path_factory, release_archive):
 
 def test_every_partition_materializes_with_a_progress_line(tiny_pipeline):
     assert tiny_pipeline["ok"], "\n".join(tiny_pipeline["lines"])
-    lines = tiny_pipeline["lines"]
-    assert len(lines) == len(PARTITION_KEYS) + 1
-    assert all(" ... ok " in line for line in lines)
+    progress = [line for line in tiny_pipeline["lines"] if line.startswith("[")]
+    assert len(progress) == len(PARTITION_KEYS) + 1
+    assert all(" ... ok " in line for line in progress)
+    # anything after the progress lines names a check that warned
+    assert all(line.endswith(" warned") for line in tiny_pipeline["lines"][len(progress):])
 
 
 def test_point_clouds_hold_every_frame_of_every_log(tiny_pipeline):

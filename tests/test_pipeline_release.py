@@ -28,7 +28,12 @@ def test_release_chain_materializes_to_a_metric_table(tmp_path, release_archive,
     lines: list[str] = []
     assert materialize(defs, dagster_instance, selection="release/*", partitions=PARTITIONS,
                        echo=lines.append), "\n".join(lines)
-    assert len(lines) == len(PARTITIONS) + 1  # a progress line per partition, then the fan-in
+    progress = [line for line in lines if line.startswith("[")]
+    assert len(progress) == len(PARTITIONS) + 1  # a progress line per partition, then the fan-in
+    # the release's crossroad unstable-driving scenarios list no tracked object: its non_empty
+    # check warns (severity WARN for tables that may be empty) and says so at the end
+    assert lines[len(progress):] == [
+        "fmtc/crossroad/unstable_driving: check release/tracks:non_empty warned"]
 
     ego = scan_table(DataRoot(str(tmp_path / "data")), "release", "ego_states")
     frames = ego.group_by("hazards").agg(pl.len()).collect()
