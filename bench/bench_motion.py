@@ -9,8 +9,8 @@ starting 0, 20 and 40 ms after the frame time), run through the production chain
   was when its points were seen: what a single sweep can show), and against the truth at the frame
   time;
 - track centre error against the truth at the frame time, over the frames after the track's
-  first :data:`SETTLED_FRAMES` (its speed has settled), with the tracker's capture-time measurement model and, for
-  comparison, with every ``capture_dt_s`` set to 0 (a tracker that takes a box to be at the frame
+  first :data:`SETTLED_FRAMES` (its speed has settled), with the tracker's capture-time
+  measurement model and, for comparison, with every ``capture_dt_s`` set to 0 (a tracker that takes a box to be at the frame
   time).
 
 Nothing here is timed; the seeds and cases are fixed, so the table is the same on every machine.

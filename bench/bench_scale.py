@@ -5,8 +5,8 @@ Sizes: the ``tiny`` and ``small`` presets, and the ``paper`` preset with every s
 scaled by ``R3_BENCH_PAPER_FRACTION`` (default 0.1; at least the presets' shortest scenario,
 :data:`~r3_ops.sim.presets.MIN_FRAMES`): all 382 scenarios and 13 partitions, a tenth of the
 frames. The whole preset does not fit this machine's disk with everything the pipeline stores
-(about 60 GB; the bench reports the projection). Each size runs in a fresh data root and Dagster
-instance, stage by stage, each stage one ``r3 materialize --select ...`` in a fresh interpreter
+(the projection below: about 53 GB, more than the 47 GB free here). Each size runs in a fresh
+data root and Dagster instance, stage by stage, each stage one ``r3 materialize --select ...`` in a fresh interpreter
 (the local deployment: every run in that process, one after another, so one core), with the
 simulated logs as a user's folder (``R3_RAW``) so that simulation is timed on its own. Per stage:
 CPU seconds of the process (user + system, the cost on a dedicated core; wall time is also
@@ -208,7 +208,8 @@ def main() -> str:
         *_size_rows(sizes), "",
         f"Everything the pipeline stores besides the raw logs: "
         f"{stored / largest['frames'] / 1e6:.2f} MB per frame at `{largest['name']}` "
-        f"(target 0.5); with the raw logs {sum(largest['bytes'].values()) / largest['frames'] / 1e6:.2f} MB.",
+        f"(target 0.5); with the raw logs "
+        f"{sum(largest['bytes'].values()) / largest['frames'] / 1e6:.2f} MB.",
     ])
 
 

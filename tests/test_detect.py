@@ -121,8 +121,9 @@ def test_quality_counts_known_cases():
     det = pl.DataFrame({"scenario": ["s"] * 3, "frame": [1] * 3, "object_index": [0, 1, 2],
                         "cx": [10.0, 22.0, -12.0], "cy": [0.0, 0.0, 0.7], "yaw": [0.02, 0.0, 0.0],
                         "length": [4.2, 4.0, 4.0], "width": [2.0, 2.0, 2.0], "z_min": [0.0] * 3,
-                        "z_max": [1.5] * 3, "capture_dt_s": [0.0] * 3, "point_count": [30] * 3, "final_loss": [0.0] * 3,
-                        "iterations": [1] * 3}, schema=pl.Schema(OBJECT_LISTS))
+                        "z_max": [1.5] * 3, "capture_dt_s": [0.0] * 3, "point_count": [30] * 3,
+                        "final_loss": [0.0] * 3, "iterations": [1] * 3},
+                       schema=pl.Schema(OBJECT_LISTS))
     counts = detection_counts(det, gt, _point_table(pts), QualityConfig())
     total = counts.group_by("matching").agg(pl.col("tp", "fp", "fn").sum()).sort("matching")
     assert total.rows() == [("centre", 2, 1, 1), ("iou", 1, 2, 2)]

@@ -23,8 +23,8 @@ class IngestConfig:
     is assembled, i.e. the longest header-stamp-to-log-time delay a message may have and still be
     used. Bounds the buffered frames to about ``10 Hz x (offset + delay)``."""
     motion_compensation: bool = True
-    """Move every point from its capture time to the frame time with the INS (:mod:`r3_ops.sources.ingest` docs).
-    Off (an ablation): points stay where they were relative to the ego when captured; their
+    """Move every point from its capture time to the frame time with the INS
+    (:mod:`r3_ops.sources.ingest` docs). Off (an ablation): points stay where they were relative to the ego when captured; their
     ``capture_dt_us`` is kept, but the tracker's capture-time model assumes compensated points
     (``bench/bench_motion.py`` shows both)."""
     position_quantum_m: float = 2.0 ** -10

@@ -86,7 +86,8 @@ def noisy_detections(ground_truth: pa.Table | pl.DataFrame, noise: NoiseConfig =
         "object_index": pa.array(index, pa.int32()),
         "cx": cx[keep], "cy": cy[keep], "yaw": heading[keep], "length": length[keep],
         "width": width[keep], "z_min": (z - h / 2)[keep], "z_max": (z + h / 2)[keep],
-        "capture_dt_s": np.zeros(k), "point_count": pa.array(np.zeros(k, np.int32)), "final_loss": np.full(k, np.nan),
+        "capture_dt_s": np.zeros(k), "point_count": pa.array(np.zeros(k, np.int32)),
+        "final_loss": np.full(k, np.nan),
         "iterations": pa.array(np.zeros(k, np.int32)),
     }, schema=OBJECT_LISTS)
 
