@@ -81,21 +81,25 @@ def _ego_pose(drive: DriveBy, t_s: float) -> np.ndarray:
     return pose
 
 
-def _scene(drive: DriveBy, t_s: float) -> Scene:
-    """The road and the vehicle at ``t_s`` (s since the first frame), with its velocity."""
+def _road(drive: DriveBy):
+    """A flat asphalt heightmap (0.5 m cells) reaching 110 m beyond where either car goes."""
+    span = 0.1 * drive.n_frames
+    x0 = min(0.0, drive.gap_m + min(0.0, drive.other_speed_mps) * span) - 110.0
+    x1 = max(drive.ego_speed_mps * span, drive.gap_m + max(0.0, drive.other_speed_mps) * span) + 110.0
+    return heightmap_from_function(x0, -110.0, int((x1 - x0) / 0.5) + 1, 441, 0.5,
+                                   lambda x, y: np.zeros_like(x),
+                                   lambda x, y: np.full(x.shape, MATERIAL["asphalt"]))
+
+
+def _scene(drive: DriveBy, t_s: float, road) -> Scene:
+    """The ``road`` and the vehicle at ``t_s`` (s since the first frame), with its velocity."""
     length, width, height = drive.size_m
     heading = math.pi if drive.other_speed_mps < 0 else 0.0
     envelope = np.array([[drive.gap_m + drive.other_speed_mps * t_s, drive.lateral_m, 0.0,
                           length, width, height, heading]])
     layout = part_layout(envelope, np.array([VEHICLE_CLASSES.index(drive.vehicle_class)]))
-    x_end = drive.ego_speed_mps * 0.1 * drive.n_frames
-    x0 = min(0.0, drive.gap_m + min(0.0, drive.other_speed_mps) * 0.1 * drive.n_frames) - 110.0
-    nx = int((max(x_end, drive.gap_m + max(0.0, drive.other_speed_mps) * 0.1 * drive.n_frames)
-              + 110.0 - x0) / 0.5) + 1
-    ground = heightmap_from_function(x0, -110.0, nx, 441, 0.5, lambda x, y: np.zeros_like(x),
-                                     lambda x, y: np.full(x.shape, MATERIAL["asphalt"]))
     velocity = np.array([[abs(drive.other_speed_mps) * math.cos(heading), 0.0]])
-    return Scene(ground, place_parts(layout, envelope), layout.material, empty_cylinders(),
+    return Scene(road, place_parts(layout, envelope), layout.material, empty_cylinders(),
                  np.zeros(0, np.uint8), box_group=np.zeros(len(layout.owner), np.int64),
                  groups=envelope, box_velocity=velocity[layout.owner], group_velocity=velocity)
 
@@ -107,6 +111,7 @@ def write_drive_by(path: str | Path, drive: DriveBy = DriveBy(), seed: int = 0) 
     phases = SimulatorConfig().lidar_phase_s
     sweep_s = 1.0 / VLP16_HIRES.rate_hz
     rng = np.random.default_rng(seed)
+    road = _road(drive)  # one heightmap for every sweep
     summary = {"data_name": "expert_scenario_001", "data_type": "expert", "n_frames": drive.n_frames,
                "location": {"highway": True, "urban": False, "FMTC": False}}
     with LogWriter(path, summary) as log:
@@ -123,7 +128,7 @@ def write_drive_by(path: str | Path, drive: DriveBy = DriveBy(), seed: int = 0) 
             start = (stamp - START_NS) / 1e9
             base = _ego_pose(drive, start)
             motion = SweepMotion((drive.ego_speed_mps, 0.0, 0.0), 0.0, 0.0)
-            points = cast_sweep(_scene(drive, start), base @ DEFAULT_RIG.mounts[sensor], VLP16_HIRES,
+            points = cast_sweep(_scene(drive, start, road), base @ DEFAULT_RIG.mounts[sensor], VLP16_HIRES,
                                 rng, ego_body_box(base, DEFAULT_RIG), motion)
             log.point_cloud(sensor, stamp, points)
     return path

@@ -485,8 +485,11 @@ def compensate_sweep(sweep: Sweep, t_ref_ns: int, heading: tuple[np.ndarray, np.
 
 def on_grid(values: np.ndarray, per_m: float) -> np.ndarray:
     """Coordinates (m) rounded to the grid of ``1 / per_m`` m (``IngestConfig.position_quantum_m``),
-    float32."""
-    return (np.rint(values.astype(np.float64) * per_m) / per_m).astype(np.float32)
+    float32. In float32 throughout, with no float64 copy of the frame: for a power-of-two grid
+    (the default) scaling and rounding are exact there below 2^24 grid steps (16 km); another grid
+    may round a value lying within a float32 ulp of a half step to the other neighbour."""
+    scaled = np.asarray(values, dtype=np.float32) * np.float32(per_m)
+    return np.rint(scaled, out=scaled) / np.float32(per_m)
 
 
 def capture_dt_us(sweep: Sweep, t_ref_ns: int) -> np.ndarray:
