@@ -11,7 +11,7 @@ scikit-learn ``DBSCAN(eps=d, min_samples=1)``, and scipy's ``cKDTree.query_pairs
 ``scipy.sparse.csgraph.connected_components`` (the strongest reference: the fastest in every run
 so far); shapely's ``minimum_rotated_rectangle`` per cluster for the boxes. The reference
 detection step is ground removal (ours, shared) + the faster clustering reference of the run +
-the boxes. Targets: >= 30 frames/s and >= 5x the reference.
+the boxes. Targets: >= 30 frames/s (issue 4), >= 100 frames/s (issue 12) and >= 5x the reference.
 """
 
 from __future__ import annotations
@@ -134,7 +134,8 @@ def _report(n: int, source: str, points: float, non_ground: float, objects: int,
         "",
         *rows,
         "",
-        f"- Ours: **{fps:.1f} frames/s** (target >= 30: {'met' if fps >= 30 else 'NOT met'}).",
+        f"- Ours: **{fps:.1f} frames/s** (issue 4's target >= 30: {'met' if fps >= 30 else 'NOT met'}; "
+        f"issue 12's >= 100: {'met' if fps >= 100 else 'NOT met'}).",
         f"- Strongest reference: {names[strongest]} (clustering {max(ref['DBSCAN'], ref['cKDTree']) / ref[strongest]:.1f}x "
         f"faster than the other) + minimum_rotated_rectangle: {n / reference:.1f} frames/s; ours is "
         f"**{ratio:.1f}x** faster (target >= 5x: {'met' if ratio >= 5 else 'NOT met'}); our "

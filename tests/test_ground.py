@@ -62,3 +62,27 @@ def test_sensor_frame_input_uses_ground_height_parameter(frame):
     moved = segment_ground(shifted, GroundConfig(ground_z_m=-1.73))
     assert (base.is_ground == moved.is_ground).mean() > 0.999
     assert np.allclose(moved.height_above_ground_m, base.height_above_ground_m, atol=1e-6)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_azimuth_cells_equal_the_atan2_formula_also_on_cell_boundaries(seed):
+    """The polar grid's sector (and the shadow bins') come from a polynomial atan2 with an exact
+    fallback near a boundary: every cell index equals the plain atan2 formula, including points
+    placed on and a hair beside the boundaries, on the axes and at the origin."""
+    from r3_ops.perception.ground import _sector, azimuth_bin
+
+    rng = np.random.default_rng(seed)
+    n_sectors = max(1, int(round(360.0 / GroundConfig().sector_deg)))
+    sector_rad = 2.0 * np.pi / n_sectors
+    edges = -np.pi + sector_rad * np.arange(n_sectors + 1)
+    angles = np.concatenate([rng.uniform(-np.pi, np.pi, 20_000), edges,
+                             np.nextafter(edges, np.inf), np.nextafter(edges, -np.inf),
+                             edges + 1e-9, edges - 1e-9, [0.0, np.pi / 2, np.pi, -np.pi / 2]])
+    radius = rng.uniform(0.5, 120.0, angles.size)
+    points = [(r * np.cos(a), r * np.sin(a)) for r, a in zip(radius, angles)]
+    points += [(0.0, 0.0), (-1.0, 0.0), (-1.0, -0.0), (0.0, -2.0), (3.0, 0.0)]
+    for x, y in points:
+        assert _sector(x, y, sector_rad) == int((np.arctan2(y, x) + np.pi) / sector_rad), (x, y)
+        for n_bins in (360, 720):
+            expected = int((np.arctan2(y, x) + np.pi) / (2 * np.pi) * n_bins) % n_bins
+            assert azimuth_bin(x, y, n_bins) == expected, (x, y, n_bins)

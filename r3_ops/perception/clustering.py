@@ -178,6 +178,18 @@ def _euclidean_kernel(pts, order, sorted_keys, tolerance):
     return _relabel(point_parent, n)
 
 
+@njit(cache=True)
+def _voxel_keys(xyz, size):
+    """Key of each point's voxel (edge ``size``): (ix * _AXIS + iy) * _AXIS + iz."""
+    keys = np.empty(xyz.shape[0], np.int64)
+    for i in range(xyz.shape[0]):
+        ix = np.int64(math.floor(xyz[i, 0] / size)) + _OFFSET
+        iy = np.int64(math.floor(xyz[i, 1] / size)) + _OFFSET
+        iz = np.int64(math.floor(xyz[i, 2] / size)) + _OFFSET
+        keys[i] = (ix * _AXIS + iy) * _AXIS + iz
+    return keys
+
+
 def euclidean_clusters(xyz: np.ndarray, tolerance_m: float) -> np.ndarray:
     """Cluster labels (N,) int64, 0..K-1, of exact Euclidean clustering at ``tolerance_m``.
 
@@ -191,9 +203,7 @@ def euclidean_clusters(xyz: np.ndarray, tolerance_m: float) -> np.ndarray:
         raise ValueError(f"euclidean_clusters: tolerance_m must be positive, got {tolerance_m}")
     if xyz.shape[0] == 0:
         return np.empty(0, np.int64)
-    size = tolerance_m / math.sqrt(3.0) * (1.0 - 1e-9)
-    ijk = np.floor(xyz / size).astype(np.int64) + _OFFSET
-    keys = (ijk[:, 0] * _AXIS + ijk[:, 1]) * _AXIS + ijk[:, 2]
+    keys = _voxel_keys(xyz, tolerance_m / math.sqrt(3.0) * (1.0 - 1e-9))
     order = np.argsort(keys, kind="stable")
     labels, _ = _euclidean_kernel(np.ascontiguousarray(xyz[order]), order, keys[order],
                                   float(tolerance_m))

@@ -75,7 +75,7 @@ from numba import njit
 
 from r3_ops.perception.boxfit import BoxFit, fit_boxes
 from r3_ops.perception.clustering import Hulls, cluster_points
-from r3_ops.perception.ground import segment_ground
+from r3_ops.perception.ground import azimuth_bin, segment_ground
 from r3_ops.core.schemas import OBJECT_LISTS
 from r3_ops.config.perception import DEFAULT_DETECTION as DEFAULT
 from r3_ops.config.perception import VLP16_ELEVATIONS_DEG, DetectionConfig, VehicleFilter
@@ -238,7 +238,7 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
         return _empty_objects()
     bottom, top = _cluster_extremes(labels, height, k)
     ground_z, _ = _cluster_extremes(labels, obstacles[:, 2] - height, k)
-    tall, top = _tall_clusters(xyz, ground, obstacles, height, labels, top, config)
+    tall, top = _tall_clusters(xyz, ground, obstacles, height, labels, top, ground_z, config)
     vf = config.vehicle
     ext = _hull_diameter_bound(hulls)
     candidate = np.flatnonzero((hulls.point_count >= vf.min_points) & (top >= vf.min_top_m)
@@ -285,38 +285,46 @@ def _add_timings(timings: dict[str, float] | None, **seconds: float) -> None:
 def _usable_points(xyz: np.ndarray, config: DetectionConfig) -> tuple[np.ndarray, np.ndarray | None]:
     """The frame's finite points outside the ego body box, float64 (N, 3), and the input rows
     they came from (None when every row is kept)."""
-    xyz = np.asarray(xyz, dtype=np.float64)
+    xyz = np.ascontiguousarray(xyz, dtype=np.float64)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise ValueError(f"detect_frame: expected an (N, 3) array of points, got shape {xyz.shape}")
-    keep = np.isfinite(xyz).all(axis=1)
-    if config.ego_body is not None:
-        x0, x1, y0, y1, z0, z1 = config.ego_body
-        keep &= ~((xyz[:, 0] > x0) & (xyz[:, 0] < x1) & (xyz[:, 1] > y0) & (xyz[:, 1] < y1)
-                  & (xyz[:, 2] > z0) & (xyz[:, 2] < z1))
+    body = np.asarray(config.ego_body if config.ego_body is not None else _NO_BODY, dtype=np.float64)
+    keep = _usable_mask(xyz, body)
     if keep.all():
         return xyz, None
     return xyz[keep], np.flatnonzero(keep)
 
 
+_NO_BODY = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+"""An empty ego body box (no point lies strictly inside it)."""
+
+
+@njit(cache=True)
+def _usable_mask(xyz, body):
+    """Finite and not strictly inside the box ``body`` = (x0, x1, y0, y1, z0, z1)."""
+    keep = np.empty(xyz.shape[0], np.bool_)
+    for i in range(xyz.shape[0]):
+        x, y, z = xyz[i, 0], xyz[i, 1], xyz[i, 2]
+        inside = (body[0] < x < body[1]) and (body[2] < y < body[3]) and (body[4] < z < body[5])
+        keep[i] = math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and not inside
+    return keep
+
+
 def _tall_clusters(xyz: np.ndarray, ground, obstacles: np.ndarray, height: np.ndarray,
-                   labels: np.ndarray, top: np.ndarray, config: DetectionConfig
-                   ) -> tuple[np.ndarray, np.ndarray]:
+                   labels: np.ndarray, top: np.ndarray, ground_z: np.ndarray,
+                   config: DetectionConfig) -> tuple[np.ndarray, np.ndarray]:
     """Which clusters are taller than the clustering ceiling, and their tops raised to the
-    returns above it that continue their surface."""
-    k = top.size
-    above = np.isfinite(ground.height_above_ground_m) & ~ground.keep & ~ground.is_ground
+    returns above it that continue their surface (``ground_z``: each cluster's lowest local
+    ground height, m)."""
     ceiling = config.ground.max_height_m
-    sensor_h = config.sensor_z_m - (obstacles[:, 2] - height)
-    gap = config.vehicle.tall_gap_m + _ring_spacing_at(
-        np.hypot(obstacles[:, 0] - config.origin_xy[0], obstacles[:, 1] - config.origin_xy[1]),
-        ceiling - sensor_h, config.elevations_deg)
-    covered, high_top = _above_ceiling(obstacles, labels, k, xyz[above],
-                                       ground.height_above_ground_m[above], config.vehicle.tall_cell_m,
-                                       height, gap)
+    tangents = np.tan(np.radians(np.sort(np.asarray(config.elevations_deg, dtype=np.float64))))
+    covered, high_top, near_all = _above_ceiling(
+        obstacles, height, labels, top.size, xyz, ground.height_above_ground_m,
+        ~ground.keep & ~ground.is_ground, config.vehicle.tall_cell_m, config.sensor_z_m,
+        float(config.origin_xy[0]), float(config.origin_xy[1]), ceiling, config.vehicle.tall_gap_m,
+        tangents)
     # at the ceiling with no laser able to see above it there: tall (a truck at close range)
-    near_all = _cluster_extremes(labels, np.hypot(obstacles[:, 0] - config.origin_xy[0],
-                                                  obstacles[:, 1] - config.origin_xy[1]), k)[0]
-    sensor_k = config.sensor_z_m - _cluster_extremes(labels, obstacles[:, 2] - height, k)[0]
+    sensor_k = config.sensor_z_m - ground_z
     highest_ray = sensor_k + near_all * math.tan(math.radians(max(config.elevations_deg)))
     blind_above = highest_ray <= ceiling + config.vehicle.tall_gap_m
     tall = ((top >= ceiling - 0.05) & blind_above) | (covered >= config.vehicle.tall_fraction)
@@ -385,62 +393,124 @@ def _occluder_shadow(points: np.ndarray, height: np.ndarray, labels: np.ndarray,
                      candidate: np.ndarray, near: np.ndarray, config: DetectionConfig) -> np.ndarray:
     """Lowest height each candidate can be seen at above nearer obstacles (median barriers, cars
     in front), m above ground."""
-    dx = points[:, 0] - config.origin_xy[0]
-    dy = points[:, 1] - config.origin_xy[1]
-    ranges = np.hypot(dx, dy)
     n_bins = int(round(360.0 / config.vehicle.shadow_bin_deg))
-    bins = ((np.arctan2(dy, dx) + np.pi) / (2 * np.pi) * n_bins).astype(np.int64) % n_bins
-    sensor_h = config.sensor_z_m - (points[:, 2] - height)
-    slopes = (height - sensor_h) / np.maximum(ranges, 0.1)
-    order = np.argsort(bins * 1.0e4 + np.minimum(ranges, 9.0e3))  # by bin, then range
+    bins, ranges, sensor_h, slopes, key = _shadow_inputs(
+        points, height, float(config.origin_xy[0]), float(config.origin_xy[1]), config.sensor_z_m,
+        n_bins)
+    order = np.argsort(key)  # by bin, then range
     return _shadow_heights(order, bins, ranges, slopes, labels, sensor_h, near, candidate, n_bins,
                            config.vehicle.shadow_gap_m)
 
 
-def _cell_keys(xy: np.ndarray, cell_m: float) -> np.ndarray:
-    ij = np.floor(xy / cell_m).astype(np.int64) + (1 << 20)
-    return ij[:, 0] * (1 << 21) + ij[:, 1]
+@njit(cache=True)
+def _shadow_inputs(points, height, ox, oy, sensor_z, n_bins):
+    """Per obstacle point: azimuth bin, horizontal range (m), sensor height above the local
+    ground (m), slope of the line from the sensor to the point, and a sort key (bin, range)."""
+    n = points.shape[0]
+    bins = np.empty(n, np.int64)
+    ranges = np.empty(n)
+    sensor_h = np.empty(n)
+    slopes = np.empty(n)
+    key = np.empty(n)
+    for i in range(n):
+        dx = points[i, 0] - ox
+        dy = points[i, 1] - oy
+        ranges[i] = math.hypot(dx, dy)
+        bins[i] = azimuth_bin(dx, dy, n_bins)
+        sensor_h[i] = sensor_z - (points[i, 2] - height[i])
+        slopes[i] = (height[i] - sensor_h[i]) / max(ranges[i], 0.1)
+        key[i] = bins[i] * 1.0e4 + min(ranges[i], 9.0e3)
+    return bins, ranges, sensor_h, slopes, key
 
 
-def _ring_spacing_at(range_m: np.ndarray, rise_m: np.ndarray,
-                     elevations_deg: tuple[float, ...]) -> np.ndarray:
-    """Vertical distance between the two laser rings bracketing a height ``rise_m`` above the
-    sensor at horizontal range ``range_m``, m (the largest gap a surface's returns can show)."""
-    tangents = np.tan(np.radians(np.sort(np.asarray(elevations_deg, dtype=np.float64))))
+@njit(cache=True)
+def _cell_key(x, y, cell_m):
+    return ((np.int64(math.floor(x / cell_m)) + (1 << 20)) * (1 << 21)
+            + np.int64(math.floor(y / cell_m)) + (1 << 20))
+
+
+@njit(cache=True)
+def _ring_spacing(range_m, rise_m, tangents):
+    """Vertical distance between the two laser rings (elevation ``tangents``, sorted) bracketing
+    a height ``rise_m`` above the sensor at horizontal range ``range_m``, m (the largest gap a
+    surface's returns can show)."""
     if tangents.size < 2:
-        return np.zeros_like(range_m)
-    r = np.maximum(range_m, 0.1)
-    i = np.clip(np.searchsorted(tangents, rise_m / r), 1, tangents.size - 1)
+        return 0.0
+    r = max(range_m, 0.1)
+    i = min(max(np.searchsorted(tangents, rise_m / r), 1), tangents.size - 1)
     return r * (tangents[i] - tangents[i - 1])
 
 
-def _above_ceiling(points: np.ndarray, labels: np.ndarray, k: int, high: np.ndarray,
-                   high_height: np.ndarray, cell_m: float, point_height: np.ndarray,
-                   gap_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per cluster: the fraction of its points whose bird's-eye-view cell also holds points above
-    the clustering ceiling that start at most ``gap_m`` (per point) above the cell's highest
-    obstacle point (a surface continuing upwards, not a crown floating over a roof), and the
-    highest of those points (m above ground, -inf if none)."""
-    if high.shape[0] == 0 or k == 0:
-        return np.zeros(k), np.full(k, -np.inf)
-    keys = _cell_keys(high[:, :2], cell_m)
-    order = np.argsort(keys, kind="stable")
-    keys = keys[order]
-    first = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
-    cell_top = np.maximum.reduceat(high_height[order], first)
-    cell_bottom = np.minimum.reduceat(high_height[order], first)
-    cell_key = keys[first]
-    point_keys = _cell_keys(points[:, :2], cell_m)
-    j = np.minimum(np.searchsorted(cell_key, point_keys), cell_key.size - 1)
-    found = cell_key[j] == point_keys
-    # the highest obstacle point of each cell holding high returns
-    obstacle_top = np.full(cell_key.size, -np.inf)
-    np.maximum.at(obstacle_top, j[found], point_height[found])
-    found &= cell_bottom[j] - obstacle_top[j] <= gap_m
-    values = np.where(found, cell_top[j], -np.inf)
-    fraction = np.bincount(labels, weights=found, minlength=k) / np.maximum(
-        np.bincount(labels, minlength=k), 1)
-    return fraction, _cluster_extremes(labels, values, k)[1]
+@njit(cache=True)
+def _above_ceiling(points, point_height, labels, k, xyz, xyz_height, high_mask, cell_m, sensor_z,
+                   ox, oy, ceiling, tall_gap, tangents):
+    """Per cluster: the fraction of its points whose bird's-eye-view cell (``cell_m``) also holds
+    points above the clustering ceiling (the finite rows of ``xyz`` in ``high_mask``, heights
+    ``xyz_height``) that start at most a gap above the cell's highest
+    obstacle point (a surface continuing upwards, not a crown floating over a roof), the highest
+    of those points (m above ground, -inf if none) and the cluster's nearest horizontal range
+    from (``ox``, ``oy``), m. The gap is ``tall_gap`` plus the ring spacing at the point."""
+    n = points.shape[0]
+    high = np.empty(xyz.shape[0], np.int64)
+    m = 0
+    for i in range(xyz.shape[0]):
+        if high_mask[i] and math.isfinite(xyz_height[i]):
+            high[m] = i
+            m += 1
+    near = np.full(k, np.inf)
+    ranges = np.empty(n)
+    for i in range(n):
+        ranges[i] = math.hypot(points[i, 0] - ox, points[i, 1] - oy)
+        if ranges[i] < near[labels[i]]:
+            near[labels[i]] = ranges[i]
+    fraction = np.zeros(k)
+    high_top = np.full(k, -np.inf)
+    if m == 0 or k == 0:
+        return fraction, high_top, near
+    # cells holding high returns, with their lowest and highest return
+    keys = np.empty(m, np.int64)
+    for t in range(m):
+        keys[t] = _cell_key(xyz[high[t], 0], xyz[high[t], 1], cell_m)
+    order = np.argsort(keys)
+    cell_key = np.empty(m, np.int64)
+    cell_top = np.empty(m)
+    cell_bottom = np.empty(m)
+    cells = 0
+    for t in range(m):
+        i = order[t]
+        h = xyz_height[high[i]]
+        if cells == 0 or keys[i] != cell_key[cells - 1]:
+            cell_key[cells] = keys[i]
+            cell_top[cells] = h
+            cell_bottom[cells] = h
+            cells += 1
+        else:
+            cell_top[cells - 1] = max(cell_top[cells - 1], h)
+            cell_bottom[cells - 1] = min(cell_bottom[cells - 1], h)
+    cell_key = cell_key[:cells]
+    # the highest obstacle point of each such cell
+    cell_of = np.full(n, -1, np.int64)
+    obstacle_top = np.full(cells, -np.inf)
+    for i in range(n):
+        key = _cell_key(points[i, 0], points[i, 1], cell_m)
+        j = np.searchsorted(cell_key, key)
+        if j < cells and cell_key[j] == key:
+            cell_of[i] = j
+            obstacle_top[j] = max(obstacle_top[j], point_height[i])
+    count = np.zeros(k)
+    for i in range(n):
+        count[labels[i]] += 1.0
+        j = cell_of[i]
+        if j < 0:
+            continue
+        sensor_h = sensor_z - (points[i, 2] - point_height[i])
+        gap = tall_gap + _ring_spacing(ranges[i], ceiling - sensor_h, tangents)
+        if cell_bottom[j] - obstacle_top[j] <= gap:
+            fraction[labels[i]] += 1.0
+            high_top[labels[i]] = max(high_top[labels[i]], cell_top[j])
+    for c in range(k):
+        fraction[c] /= max(count[c], 1.0)
+    return fraction, high_top, near
 
 
 @njit(cache=True)

@@ -47,6 +47,62 @@ class GroundSegmentation(NamedTuple):
     """(N,) float64, z minus the local ground estimate."""
 
 
+_ATAN_COEFFICIENTS = (-0.3333314528, 0.1999355085, -0.1420889944, 0.1065626393, -0.0752896400,
+                      0.0429096138, -0.0161657367, 0.0028662257)
+"""atan(z) = z (1 + sum_i a_i z^(2i)) on 0 <= z <= 1, error at most 2e-8 rad (Abramowitz and
+Stegun, Handbook of Mathematical Functions, 4.4.49)."""
+
+_SECTOR_GUARD_RAD = 1e-6
+"""Points whose approximate azimuth lies this close to a sector boundary take the exact atan2
+(50 times the approximation's error bound)."""
+
+
+@njit(cache=True)
+def _atan2_approx(y, x):
+    """atan2(y, x) within 2e-8 rad (x, y not both 0)."""
+    ax = abs(x)
+    ay = abs(y)
+    swap = ay > ax
+    z = ax / ay if swap else ay / ax
+    z2 = z * z
+    c = _ATAN_COEFFICIENTS
+    p = z * (1.0 + z2 * (c[0] + z2 * (c[1] + z2 * (c[2] + z2 * (c[3] + z2 * (
+        c[4] + z2 * (c[5] + z2 * (c[6] + z2 * c[7]))))))))
+    if swap:
+        p = 0.5 * math.pi - p
+    if x < 0.0:
+        p = math.pi - p
+    return -p if y < 0.0 else p
+
+
+@njit(cache=True)
+def _near_boundary(t, guard):
+    """Whether ``t`` lies within ``guard`` of an integer."""
+    f = t - math.floor(t)
+    return not guard < f < 1.0 - guard
+
+
+@njit(cache=True)
+def _sector(x, y, sector_rad):
+    """``int((atan2(y, x) + pi) / sector_rad)``, exactly, calling atan2 only near a boundary
+    (atan2 was half the ground step's time)."""
+    if x != 0.0 or y != 0.0:
+        t = (_atan2_approx(y, x) + math.pi) / sector_rad
+        if not _near_boundary(t, _SECTOR_GUARD_RAD / sector_rad):
+            return int(t)
+    return int((math.atan2(y, x) + math.pi) / sector_rad)
+
+
+@njit(cache=True)
+def azimuth_bin(x, y, n_bins):
+    """``int((atan2(y, x) + pi) / (2 pi) * n_bins) % n_bins``, exactly (as :func:`_sector`)."""
+    if x != 0.0 or y != 0.0:
+        t = (_atan2_approx(y, x) + math.pi) / (2.0 * math.pi) * n_bins
+        if not _near_boundary(t, _SECTOR_GUARD_RAD / (2.0 * math.pi) * n_bins):
+            return int(t) % n_bins
+    return int((math.atan2(y, x) + math.pi) / (2.0 * math.pi) * n_bins) % n_bins
+
+
 @njit(cache=True)
 def _ground_kernel(xyz, n_sectors, n_bins, sector_rad, bin_m, ground_z, max_slope, tolerance, max_drop):
     n = xyz.shape[0]
@@ -61,7 +117,7 @@ def _ground_kernel(xyz, n_sectors, n_bins, sector_rad, bin_m, ground_z, max_slop
         if b >= n_bins:
             cell[i] = -1
             continue
-        s = int((math.atan2(y, x) + math.pi) / sector_rad)
+        s = _sector(x, y, sector_rad)
         if s >= n_sectors:
             s = n_sectors - 1
         c = s * n_bins + b
