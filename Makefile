@@ -15,7 +15,8 @@ $(VENV)/.installed: pyproject.toml
 
 install: $(VENV)/.installed
 
-demo: install  ## simulate the small preset, materialize everything, print the metric tables
+demo: export R3_PRESET ?= tiny
+demo: install  ## simulate the tiny preset, materialize everything (full training), print the metric tables
 	$(BIN)/r3 materialize
 	$(BIN)/r3 metrics --source logs
 	$(BIN)/r3 metrics --source release

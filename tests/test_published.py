@@ -171,10 +171,13 @@ def test_split_is_one_seeded_permutation_of_all_expert_windows() -> None:
 
 
 def test_published_training_is_reproducible_and_scores_every_test_window(subset) -> None:
+    """Trained twice, once network after network in this process and once on two worker
+    processes side by side: the same weights bit for bit, the same scores."""
     config = published.PublishedConfig(epochs=2)
-    first = published.train_published(subset, config)
+    first = published.train_published(subset, config, workers=1)
     second = published.PublishedModels.from_bytes(
-        published.train_published(subset, config).to_bytes())
+        published.train_published(subset, config, workers=2).to_bytes())
+    assert list(first.networks) == list(second.networks) == ["mdn_1f", "vae_1f", "mdn_5f", "vae_5f"]
     for name, network in first.networks.items():
         for key, value in network.state_dict().items():
             assert torch.equal(value, second.networks[name].state_dict()[key]), (name, key)
@@ -250,3 +253,21 @@ def test_reproduce_cache_names_the_training_code(tmp_path, monkeypatch):
     monkeypatch.setattr(published, "__file__", str(changed))
     assert reproduce._cache_path(tmp_path, config) != before
     assert reproduce._cache_path(None, config) is None
+
+
+@pytest.mark.parametrize("kind", ["mdn", "vae"])
+def test_multi_tensor_adam_and_clipping_give_the_authors_loop_bit_for_bit(kind, monkeypatch) -> None:
+    """The variant trains with ``foreach=True`` Adam and clipping; the authors' code uses the
+    default per-parameter loops. Same weights after 3 epochs on the same samples."""
+    rng = np.random.default_rng(7)
+    x = rng.normal(size=(600, 173)).astype(np.float32)
+    y = rng.normal(size=(600, 2)).astype(np.float32)
+    config = published.PublishedConfig(epochs=3)
+    ours, _ = published.train_network(kind, 5, x, y, config)
+    adam, clip = torch.optim.Adam, torch.nn.utils.clip_grad_norm_
+    monkeypatch.setattr(torch.optim, "Adam", lambda params, **kw: adam(params, **{**kw, "foreach": False}))
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_",
+                        lambda params, norm, **kw: clip(params, norm, foreach=False))
+    theirs, _ = published.train_network(kind, 5, x, y, config)
+    for key, value in ours.state_dict().items():
+        assert torch.equal(value, theirs.state_dict()[key]), key

@@ -68,16 +68,16 @@ def _cache_path(cache: Path | None, config: published.PublishedConfig) -> Path |
 
 
 def _run_seed(features_ipc: bytes, config: published.PublishedConfig,
-              cache: Path | None = None) -> bytes:
-    """One seed: train (or load the models trained with the same configuration from ``cache``),
-    score; the scores table as IPC bytes."""
+              cache: Path | None = None, network_workers: int | None = None) -> bytes:
+    """One seed: train (on ``network_workers`` cores; default all) or load the models trained
+    with the same configuration from ``cache``, score; the scores table as IPC bytes."""
     table = pl.read_ipc(io.BytesIO(features_ipc))
     started = time.perf_counter()
     path = _cache_path(cache, config)
     if path is not None and path.exists():
         models = published.PublishedModels.from_bytes(path.read_bytes())
     else:
-        models = published.train_published(table, config)
+        models = published.train_published(table, config, workers=network_workers)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             path.with_suffix(".tmp").write_bytes(models.to_bytes())
@@ -133,7 +133,7 @@ def reproduce(release_path: str, paper_path: str, out: Path, seeds: list[int],
         context = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             results = list(pool.map(_run_seed, [payload] * len(configs), configs,
-                                    [cache] * len(configs)))
+                                    [cache] * len(configs), [1] * len(configs)))
     out.mkdir(parents=True, exist_ok=True)
     comparisons, summaries, tables, first_scores, seconds = [], {}, {}, None, {}
     for config, result in zip(configs, results):

@@ -55,11 +55,8 @@ import contextlib
 import dataclasses
 import io
 import math
-import multiprocessing
-import os
 import time
 import zipfile
-from concurrent.futures import ProcessPoolExecutor
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
@@ -71,6 +68,7 @@ from torch import nn
 from r3_ops.learning import features as feature_stage
 from r3_ops.learning import uncertainty
 from r3_ops.learning.classical import ClassicalDetectors
+from r3_ops.learning.parallel import run_on_cores
 from r3_ops.config.learning import TrainingConfig
 
 ACTION_DIM = 2
@@ -671,22 +669,18 @@ def _train_protocol(features_ipc: bytes, protocol: str,
 
 def train_protocols(table: pl.DataFrame, training: TrainingConfig,
                     log=print) -> dict[str, ModelSet]:
-    """Both protocols' models, trained side by side on up to one core each (the protocols are
-    independent; results equal sequential training with one torch thread). One after another
-    on one core, or inside a daemonic process (a Celery worker's pool process may not start
-    children; a worker slot is one core anyway)."""
-    workers = min(len(feature_stage.PROTOCOLS), os.cpu_count() or 1)
+    """Both protocols' models, trained side by side on up to one core each
+    (:func:`r3_ops.learning.parallel.run_on_cores`; results equal sequential training with one
+    torch thread)."""
     single = dataclasses.replace(training, threads=1)
-    if workers < 2 or multiprocessing.current_process().daemon:
-        return {p: train_models(table, p, single, progress=log) for p in feature_stage.PROTOCOLS}
     buffer = io.BytesIO()
     table.write_ipc(buffer)
     payload = buffer.getvalue()
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        futures = {p: pool.submit(_train_protocol, payload, p, single) for p in feature_stage.PROTOCOLS}
-        sets = {}
-        for protocol, future in futures.items():
-            sets[protocol] = ModelSet.from_bytes(future.result())
-            log(f"{protocol}: trained in {sum(sets[protocol].training_seconds.values()):.0f} s")
-    return sets
+    protocols = list(feature_stage.PROTOCOLS)
+
+    def done(index: int, data: bytes) -> None:
+        seconds = sum(ModelSet.from_bytes(data).training_seconds.values())
+        log(f"{protocols[index]}: trained in {seconds:.0f} s")
+
+    results = run_on_cores(_train_protocol, [(payload, p, single) for p in protocols], done=done)
+    return {p: ModelSet.from_bytes(data) for p, data in zip(protocols, results)}

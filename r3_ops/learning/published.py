@@ -83,6 +83,7 @@ from torch import nn
 
 from r3_ops.core.categories import CATEGORY_NAMES
 from r3_ops.learning.models import payload_bytes, read_payload, torch_settings
+from r3_ops.learning.parallel import run_on_cores
 from r3_ops.config.learning import PUBLISHED_FEATURES as FEATURES
 from r3_ops.config.learning import PublishedConfig
 
@@ -298,7 +299,7 @@ def optimiser_step(network: nn.Module, optimiser: torch.optim.Optimizer, loss: t
     optimiser.zero_grad()
     loss.backward()
     if clip is not None:
-        nn.utils.clip_grad_norm_(network.parameters(), clip)
+        nn.utils.clip_grad_norm_(network.parameters(), clip, foreach=True)
     optimiser.step()
 
 
@@ -311,8 +312,11 @@ def train_network(kind: str, n_frames: int, x: np.ndarray, y: np.ndarray,
     with torch_settings(config.threads):
         torch.manual_seed(seed)            # initialisation and dropout masks
         network = _network(kind, n_frames, x.shape[1], config)
+        # foreach: the multi-tensor form of the same update (the authors' default loop over the
+        # parameters gives the same bits; tests/test_published.py), 8-10 % faster here
         optimiser = torch.optim.Adam(network.parameters(), lr=config.learning_rate,
-                                     weight_decay=config.weight_decay, eps=config.adam_eps)
+                                     weight_decay=config.weight_decay, eps=config.adam_eps,
+                                     foreach=True)
         scheduler = torch.optim.lr_scheduler.StepLR(optimiser, step_size=config.lr_step,
                                                     gamma=config.lr_gamma)
         clip = config.mdn_gradient_clip_norm if kind == "mdn" else config.vae_gradient_clip_norm
@@ -413,15 +417,32 @@ def _prepared(features: pl.DataFrame, n_frames: int, config: PublishedConfig
     return samples, stats, expert_rows[train], expert_rows[test]
 
 
+def _train_job(kind: str, n_frames: int, x: np.ndarray, y: np.ndarray, config: PublishedConfig
+               ) -> tuple[nn.Module, list[float], float]:
+    """One network of :func:`train_published` (a worker process's job): network, curve, s."""
+    started = time.perf_counter()
+    network, curve = train_network(kind, n_frames, x, y, config)
+    return network, curve, time.perf_counter() - started
+
+
+_LONGEST_FIRST: tuple[str, ...] = ("vae_5f", "mdn_5f", "mdn_1f", "vae_1f")
+"""The order the networks start in, longest first (on the release, one core: vae_5f 101 s, mdn_5f
+66 s, mdn_1f 62 s, vae_1f 44 s): two cores then finish {vae_5f, vae_1f} and {mdn_5f, mdn_1f}
+together."""
+
+
 def train_published(features: pl.DataFrame, config: PublishedConfig = PublishedConfig(),
-                    progress: Callable[[str], None] | None = None) -> PublishedModels:
+                    progress: Callable[[str], None] | None = None,
+                    workers: int | None = None) -> PublishedModels:
     """MDN and VAE per window length, trained the authors' way on ``features`` (built with
-    :data:`FEATURES`, the whole release: the normalisation covers every window)."""
-    networks: dict[str, nn.Module] = {}
+    :data:`FEATURES`, the whole release: the normalisation covers every window).
+
+    The networks train side by side on ``workers`` cores (default: all;
+    :func:`r3_ops.learning.parallel.run_on_cores`) in :data:`_LONGEST_FIRST` order; the result
+    does not depend on it."""
     normalisation: dict[int, dict[str, np.ndarray]] = {}
     test_rows: dict[int, np.ndarray] = {}
-    curves: dict[str, list[float]] = {}
-    seconds: dict[str, float] = {}
+    jobs: dict[str, tuple] = {}
     for n_frames in config.frames:
         samples, stats, train, test = _prepared(features, n_frames, config)
         if len(train) < 2:
@@ -430,15 +451,23 @@ def train_published(features: pl.DataFrame, config: PublishedConfig = PublishedC
         x = _normalise(samples.inputs[train], stats["input_mean"], stats["input_std"])
         y = _normalise(samples.targets[train], stats["target_mean"], stats["target_std"])
         for kind in ("mdn", "vae"):
-            name = f"{kind}_{n_frames}f"
-            if progress is not None:
-                progress(f"published: training {name} on {len(x)} windows")
-            started = time.perf_counter()
-            networks[name], curves[name] = train_network(kind, n_frames, x, y, config, progress)
-            seconds[name] = time.perf_counter() - started
-    return PublishedModels(config=config, networks=networks, normalisation=normalisation,
-                           test_expert_rows=test_rows, training_curves=curves,
-                           training_seconds=seconds)
+            jobs[f"{kind}_{n_frames}f"] = (kind, n_frames, x, y, config)
+    names = list(jobs)                                   # the models' order: 1f, then 5f
+    started = sorted(names, key=lambda n: _LONGEST_FIRST.index(n) if n in _LONGEST_FIRST else -1)
+    if progress is not None:
+        progress(f"published: training {', '.join(started)} ({config.epochs} epochs)")
+
+    def done(index: int, result: tuple) -> None:
+        if progress is not None:
+            progress(f"published {started[index]}: trained in {result[2]:.0f} s, "
+                     f"final loss {result[1][-1]:.4f}")
+
+    results = dict(zip(started, run_on_cores(_train_job, [jobs[n] for n in started],
+                                             workers=workers, done=done)))
+    return PublishedModels(config=config, networks={n: results[n][0] for n in names},
+                           normalisation=normalisation, test_expert_rows=test_rows,
+                           training_curves={n: results[n][1] for n in names},
+                           training_seconds={n: results[n][2] for n in names})
 
 
 def score_published(models: PublishedModels, features: pl.DataFrame) -> pl.DataFrame:
