@@ -9,6 +9,10 @@ Per network, in the same run and interleaved (the machine is shared; ``REPEATS``
 - seconds per epoch of :func:`r3_ops.learning.models.train_network` (wall and process CPU time);
 - the same for main's old training step (``reference_training.py``, commit 4910e51), and the
   speed-up;
+- for the MDNs and VAEs, the authors' training loop on the same samples: the published variant
+  (:func:`r3_ops.learning.published.train_network`: their networks, autograd, ``torch.optim.Adam``
+  in its multi-tensor form, their clipping), one torch thread; target: ours >= 3x faster per
+  epoch;
 - the floor: every matrix product of one training step (forward ``x W``; backward ``x^T g`` for
   the weights and ``g W^T`` for the layer input, except the first layer's, whose input needs no
   gradient) timed as a plain ``torch.mm`` of the same shape (contiguous operands, median of many
@@ -34,7 +38,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 import reference_training  # noqa: E402  (bench/ is on sys.path: run.py and direct runs)
-from r3_ops.learning import models  # noqa: E402
+from r3_ops.learning import models, published  # noqa: E402
 
 N_TRAIN = 33_900
 N_TEST = 8_500 + 20_355
@@ -43,6 +47,9 @@ EPOCHS = 1
 REPEATS = 3
 """Interleaved rounds (new, old) per network; the tables show medians."""
 NETWORKS = [(kind, n_frames) for n_frames in models.FRAMES for kind in ("mdn", "vae", "ensemble")]
+AUTHORS_KINDS = ("mdn", "vae")
+"""Networks the authors' code has (no ensemble)."""
+AUTHORS = published.PublishedConfig(epochs=EPOCHS, threads=1)
 
 
 def _samples(n: int, n_frames: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -115,7 +122,7 @@ def _training(config: models.TrainingConfig) -> tuple[list[dict], dict, dict]:
         normalised[n_frames] = (norm, norm.inputs(inputs), norm.targets(targets))
     for kind, n_frames in NETWORKS:
         _, x, y = normalised[n_frames]
-        new, old, floors, loads = [], [], [], []
+        new, old, authors, floors, loads = [], [], [], [], []
         for _ in range(REPEATS):
             loads.append(os.getloadavg()[0])
             floors.append(_floor(kind, n_frames, config))
@@ -123,6 +130,9 @@ def _training(config: models.TrainingConfig) -> tuple[list[dict], dict, dict]:
             new.append(seconds)
             *seconds, _ = _timed(reference_training.train_network, kind, n_frames, x, y, config)
             old.append(seconds)
+            if kind in AUTHORS_KINDS:
+                *seconds, _ = _timed(published.train_network, kind, n_frames, x, y, AUTHORS)
+                authors.append(seconds)
             loads.append(os.getloadavg()[0])
         rows.append({
             "name": f"{kind}_{n_frames}f", "n": len(x),
@@ -131,6 +141,7 @@ def _training(config: models.TrainingConfig) -> tuple[list[dict], dict, dict]:
             "floor_wall": statistics.median(f[0] for f in floors),
             "floor_cpu": statistics.median(f[1] for f in floors), "gflop": floors[0][2],
             "load": statistics.median(loads), "load_range": (min(loads), max(loads)),
+            "authors_cpu": statistics.median(s[1] for s in authors) if authors else None,
         })
     return rows, networks, normalised
 
@@ -179,6 +190,20 @@ def _training_lines(rows: list[dict], config: models.TrainingConfig) -> list[str
             f"| {r['old_wall']:.2f} / {r['old_cpu']:.2f} "
             f"| {r['old_wall'] / r['new_wall']:.2f}x / {r['old_cpu'] / r['new_cpu']:.2f}x "
             f"| {100 * r['new_wall']:.0f} | {r['load']:.1f} ({r['load_range'][0]:.1f}-{r['load_range'][1]:.1f}) |")
+    authors = [r for r in rows if r["authors_cpu"] is not None]
+    lines += [
+        "",
+        "The authors' training loop on the same samples (the published variant: their networks, "
+        "MDN 2 x 128 with dropout, VAE one hidden layer of 128 (1 frame) or 256 (5 frames), "
+        "autograd and `torch.optim.Adam`), CPU seconds per epoch, same rounds; target >= 3x:",
+        "",
+        "| network | ours | authors' loop | speed-up | target met |",
+        "|---|---:|---:|---:|---|",
+    ]
+    for r in authors:
+        speed_up = r["authors_cpu"] / r["new_cpu"]
+        lines.append(f"| {r['name']} | {r['new_cpu']:.2f} | {r['authors_cpu']:.2f} | {speed_up:.2f}x "
+                     f"| {'yes' if speed_up >= 3 else 'no'} |")
     return lines
 
 
@@ -189,6 +214,8 @@ def main() -> str:
     for kind in ("mdn", "ensemble", "vae"):                     # numba's compilation (or cache load)
         models.train_network(kind, 1, warm_inputs, warm_targets, config)
         reference_training.train_network(kind, 1, warm_inputs, warm_targets, config)
+        if kind in AUTHORS_KINDS:
+            published.train_network(kind, 1, warm_inputs, warm_targets, AUTHORS)
     rows, networks, normalised = _training(config)
     per_epoch = {r["name"]: r["new_wall"] for r in rows}
 
