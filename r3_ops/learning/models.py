@@ -68,7 +68,7 @@ from torch import nn
 from r3_ops.learning import features as feature_stage
 from r3_ops.learning import uncertainty
 from r3_ops.learning.classical import ClassicalDetectors
-from r3_ops.learning.parallel import run_on_cores
+from r3_ops.learning.parallel import run_on_cores, worker_count
 from r3_ops.config.learning import TrainingConfig
 
 ACTION_DIM = 2
@@ -673,6 +673,8 @@ def train_protocols(table: pl.DataFrame, training: TrainingConfig,
     (:func:`r3_ops.learning.parallel.run_on_cores`; results equal sequential training with one
     torch thread)."""
     single = dataclasses.replace(training, threads=1)
+    if worker_count(len(feature_stage.PROTOCOLS)) < 2:   # here, with per-epoch progress lines
+        return {p: train_models(table, p, single, progress=log) for p in feature_stage.PROTOCOLS}
     buffer = io.BytesIO()
     table.write_ipc(buffer)
     payload = buffer.getvalue()

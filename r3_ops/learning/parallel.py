@@ -14,19 +14,26 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
 
+def worker_count(n_jobs: int, workers: int | None = None) -> int:
+    """How many processes :func:`run_on_cores` uses for ``n_jobs`` jobs: ``workers`` (default
+    one per core), at most one per job; 1 inside a daemonic process (a Celery worker's pool
+    process may not start children; a worker slot is one core anyway)."""
+    if multiprocessing.current_process().daemon:
+        return 1
+    return max(1, min(n_jobs, workers or os.cpu_count() or 1))
+
+
 def run_on_cores(function: Callable[..., Any], jobs: Sequence[tuple], workers: int | None = None,
                  done: Callable[[int, Any], None] | None = None) -> list[Any]:
     """``function(*job)`` for every job, results in job order.
 
-    ``workers`` processes (default: one per core, at most one per job), started with ``spawn``
-    and given the jobs in the order listed (put the longest first). One after another in this
-    process when there is one worker, or inside a daemonic process (a Celery worker's pool
-    process may not start children; a worker slot is one core anyway). ``done(index, result)``
-    is called as each job finishes (progress lines). ``function`` must be importable by name
-    (module level) and its arguments picklable.
+    :func:`worker_count` processes, started with ``spawn`` and given the jobs in the order listed
+    (put the longest first); one after another in this process when that is 1.
+    ``done(index, result)`` is called as each job finishes (progress lines). ``function`` must
+    be importable by name (module level) and its arguments picklable.
     """
-    workers = min(len(jobs), workers or os.cpu_count() or 1)
-    if workers < 2 or multiprocessing.current_process().daemon:
+    workers = worker_count(len(jobs), workers)
+    if workers < 2:
         results = []
         for index, job in enumerate(jobs):
             results.append(function(*job))

@@ -83,7 +83,7 @@ from torch import nn
 
 from r3_ops.core.categories import CATEGORY_NAMES
 from r3_ops.learning.models import payload_bytes, read_payload, torch_settings
-from r3_ops.learning.parallel import run_on_cores
+from r3_ops.learning.parallel import run_on_cores, worker_count
 from r3_ops.config.learning import PUBLISHED_FEATURES as FEATURES
 from r3_ops.config.learning import PublishedConfig
 
@@ -417,11 +417,12 @@ def _prepared(features: pl.DataFrame, n_frames: int, config: PublishedConfig
     return samples, stats, expert_rows[train], expert_rows[test]
 
 
-def _train_job(kind: str, n_frames: int, x: np.ndarray, y: np.ndarray, config: PublishedConfig
+def _train_job(kind: str, n_frames: int, x: np.ndarray, y: np.ndarray, config: PublishedConfig,
+               progress: Callable[[str], None] | None = None
                ) -> tuple[nn.Module, list[float], float]:
     """One network of :func:`train_published` (a worker process's job): network, curve, s."""
     started = time.perf_counter()
-    network, curve = train_network(kind, n_frames, x, y, config)
+    network, curve = train_network(kind, n_frames, x, y, config, progress)
     return network, curve, time.perf_counter() - started
 
 
@@ -462,6 +463,8 @@ def train_published(features: pl.DataFrame, config: PublishedConfig = PublishedC
             progress(f"published {started[index]}: trained in {result[2]:.0f} s, "
                      f"final loss {result[1][-1]:.4f}")
 
+    if worker_count(len(jobs), workers) < 2:               # here, with per-epoch progress lines
+        jobs = {n: (*job, progress) for n, job in jobs.items()}
     results = dict(zip(started, run_on_cores(_train_job, [jobs[n] for n in started],
                                              workers=workers, done=done)))
     return PublishedModels(config=config, networks={n: results[n][0] for n in names},
