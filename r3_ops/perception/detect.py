@@ -446,10 +446,10 @@ def _above_ceiling(points, point_height, labels, k, xyz, xyz_height, high_mask, 
                    ox, oy, ceiling, tall_gap, tangents):
     """Per cluster: the fraction of its points whose bird's-eye-view cell (``cell_m``) also holds
     points above the clustering ceiling (the finite rows of ``xyz`` in ``high_mask``, heights
-    ``xyz_height``) that start at most a gap above the cell's highest
-    obstacle point (a surface continuing upwards, not a crown floating over a roof), the highest
-    of those points (m above ground, -inf if none) and the cluster's nearest horizontal range
-    from (``ox``, ``oy``), m. The gap is ``tall_gap`` plus the ring spacing at the point."""
+    ``xyz_height``) that start at most a gap above the cell's highest obstacle point (a surface
+    continuing upwards, not a crown floating over a roof), the highest of those points (m above
+    ground, -inf if none) and the cluster's nearest horizontal range from (``ox``, ``oy``), m.
+    The gap is ``tall_gap`` plus the ring spacing at the point (:func:`_ring_spacing`)."""
     n = points.shape[0]
     high = np.empty(xyz.shape[0], np.int64)
     m = 0
