@@ -14,10 +14,11 @@ from pathlib import Path
 
 import dagster as dg
 import pyarrow as pa
+import pytest
 
 from r3_assets.checks import table_checks
 from r3_assets.runtime.materialize import materialize
-from r3_assets.runtime.runs import root_cause
+from r3_assets.runtime.runs import CLI_PID_TAG, PID_TAG, root_cause
 from r3_ops.core.categories import PARTITION_KEYS
 
 REPO = Path(__file__).resolve().parents[1]
@@ -46,10 +47,13 @@ def _defs() -> dg.Definitions:
     return dg.Definitions(assets=[frames, fan_in, unrelated])
 
 
+@pytest.mark.parametrize("parallel", [1, 2])
 def test_every_partition_runs_the_dependent_fan_in_is_skipped_and_the_cause_comes_last(
-        dagster_instance, capfd):
+        dagster_instance, capfd, parallel):
+    """One partition run after another here, or two at a time in forked processes: the same
+    lines in plan order, the same runs."""
     lines: list[str] = []
-    ok = materialize(_defs(), dagster_instance, echo=lines.append)
+    ok = materialize(_defs(), dagster_instance, echo=lines.append, parallel=parallel)
     assert not ok
     assert [line.split(" ... ")[1].split(" ")[0] for line in lines[:4]] == [
         "ok", "FAILED", "ok", "SKIPPED"]
@@ -61,6 +65,10 @@ def test_every_partition_runs_the_dependent_fan_in_is_skipped_and_the_cause_come
     runs = {r.tags.get("dagster/partition"): r.status for r in dagster_instance.get_runs()}
     assert runs == {"a": dg.DagsterRunStatus.SUCCESS, "b": dg.DagsterRunStatus.FAILURE,
                     "c": dg.DagsterRunStatus.SUCCESS}
+    for run in dagster_instance.get_runs():                  # launched by this process
+        assert run.tags[CLI_PID_TAG] == str(os.getpid())
+        executed_here = run.tags[PID_TAG] == str(os.getpid())
+        assert executed_here == (parallel == 1 or "dagster/partition" not in run.tags), run.tags
     console = capfd.readouterr()
     assert "DagsterExecutionStepExecutionError" not in console.out + console.err
     assert "Traceback" not in console.out + console.err

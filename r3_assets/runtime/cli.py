@@ -48,10 +48,6 @@ def _materialize(args: argparse.Namespace) -> int:
     except ValueError as error:  # a bad environment variable, named by the message
         print(error, file=sys.stderr)
         return 2
-    if args.parallel is not None and settings.deployment != "cluster":
-        print("--parallel needs R3_DEPLOYMENT=cluster (local runs go one after another)",
-              file=sys.stderr)
-        return 2
     instance = _instance()
     try:
         return _materialize_plan(args, settings, instance)
@@ -116,7 +112,8 @@ def _materialize_plan(args: argparse.Namespace, settings, instance) -> int:
             print(error, file=sys.stderr)
             return 1
         return 0 if len(outcomes) == len(plan) and all(o.success for o in outcomes) else 1
-    ok = materialize(defs, instance, plan=plan, echo=print)
+    ok = materialize(defs, instance, plan=plan, echo=print,
+                     parallel=args.parallel or os.cpu_count() or 1)
     return 0 if ok else 1
 
 
@@ -234,9 +231,10 @@ def _add_materialize(commands) -> None:
                              help="only the asset partitions Dagster reports stale or missing, "
                                   "in dependency order")
     materialize.add_argument("--parallel", type=_at_least_one, default=None, metavar="N",
-                             help="R3_DEPLOYMENT=cluster only: partition runs in flight at once, "
-                                  "so their steps spread over the workers (an integer >= 1). "
-                                  "Default: two per worker that answers a ping")
+                             help="partition runs in flight at once (an integer >= 1): locally "
+                                  "each in a process of its own, default one per core; in "
+                                  "cluster mode their steps spread over the workers, default "
+                                  "two per worker that answers a ping")
     materialize.add_argument("--allow-shrink", action="store_true",
                              help="let a partition be replaced by an empty one or one with "
                                   "under half its rows (refused otherwise; R3_ALLOW_SHRINK=1)")

@@ -1,12 +1,18 @@
-"""In-process runs of a plan (:mod:`r3_assets.planning`): one run after another in this
-process, one progress line per run, every run that can run (a run reading from a failed one is
-skipped), then the root cause of each failure."""
+"""In-process runs of a plan (:mod:`r3_assets.planning`): the partition runs up to ``parallel``
+at once, each in a process forked from this one (they share nothing: every partition's chain
+is its own), then the unpartitioned run here; one progress line per run in plan order, every
+run that can run (a run reading from a failed one is skipped), then the root cause of each
+failure."""
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 
 import dagster as dg
 
@@ -37,34 +43,98 @@ def _in_thread(function: Callable[[], dg.ExecuteInProcessResult]) -> dg.ExecuteI
     return done["result"]
 
 
-def run_step(job: dg.JobDefinition, instance: dg.DagsterInstance, step: Step) -> RunOutcome:
-    """One run of ``step`` in-process, tagged with its owner (:func:`owner_tags`)."""
+def run_step(job: dg.JobDefinition, instance: dg.DagsterInstance, step: Step,
+             cli_pid: int | None = None) -> RunOutcome:
+    """One run of ``step`` in-process, tagged with its owner (:func:`owner_tags`; ``cli_pid``:
+    the ``r3`` process that launched it, default this one)."""
     started = time.perf_counter()
     result = _in_thread(lambda: job.execute_in_process(
         instance=instance, asset_selection=list(step.asset_keys),
         partition_key=step.partition_key, raise_on_error=False, run_config=CONSOLE_RUN_CONFIG,
-        tags={"r3/cli": "materialize", **owner_tags()}))
+        tags={"r3/cli": "materialize", **owner_tags(cli_pid)}))
     errors = tuple(failure_lines(result.all_events)) or (() if result.success else ("failed",))
     return RunOutcome(step.partition_key, tuple(k.to_user_string() for k in step.asset_keys),
                       result.run_id, not errors, time.perf_counter() - started, errors,
                       warnings=tuple(warning_lines(result.all_events)))
 
 
+_FORKED: dict = {}
+"""What the forked run processes read (set before they are forked: a job definition does not
+pickle): the job, the instance's ref, the plan and the launching process's pid."""
+
+
+def _run_forked(index: int) -> RunOutcome:
+    """Plan step ``index`` in a forked process, against its own connection to the instance."""
+    with dg.DagsterInstance.from_ref(_FORKED["instance_ref"]) as instance:
+        return run_step(_FORKED["job"], instance, _FORKED["plan"][index], _FORKED["cli_pid"])
+
+
+STOP_GRACE_S = 10.0
+"""Seconds a forked run process gets to end its run after Ctrl-C before it is killed."""
+
+
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """After Ctrl-C: interrupt the run processes, kill those still there after
+    ``STOP_GRACE_S``, drop the queued runs (the caller marks the runs canceled)."""
+    children = multiprocessing.active_children()
+    for child in children:
+        os.kill(child.pid, signal.SIGINT)
+    deadline = time.time() + STOP_GRACE_S
+    for child in children:
+        child.join(max(0.0, deadline - time.time()))
+        if child.is_alive():
+            child.kill()
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _partition_outcomes(job: dg.JobDefinition, instance: dg.DagsterInstance, plan: list[Step],
+                        indices: list[int], parallel: int):
+    """Outcomes of the partition runs ``plan[i]`` for ``i`` in ``indices``, in that order, as
+    they become available: one after another here (``parallel`` 1), else up to ``parallel`` at
+    once in forked processes."""
+    if parallel < 2 or len(indices) < 2:
+        for i in indices:
+            yield run_step(job, instance, plan[i])
+        return
+    _FORKED.update(job=job, instance_ref=instance.get_ref(), plan=plan, cli_pid=os.getpid())
+    pool = ProcessPoolExecutor(max_workers=min(parallel, len(indices)),
+                               mp_context=multiprocessing.get_context("fork"))
+    try:
+        futures = [pool.submit(_run_forked, i) for i in indices]
+        for future in futures:
+            yield future.result()
+    except BaseException:
+        _stop(pool)
+        raise
+    finally:
+        _FORKED.clear()
+    pool.shutdown(wait=True)
+
+
 def materialize(defs: dg.Definitions, instance: dg.DagsterInstance,
                 selection: str | None = None, partitions: Sequence[str] | None = None,
                 plan: list[Step] | None = None,
-                echo: Callable[[str], None] = print) -> bool:
-    """Run a selection (or a ready plan) in-process; one progress line per run, a run that
-    reads from a failed run skipped, then :func:`~r3_assets.runtime.runs.summary_lines`.
+                echo: Callable[[str], None] = print, parallel: int = 1) -> bool:
+    """Run a selection (or a ready plan) in-process: the partition runs ``parallel`` at a time
+    (forked processes when above 1), then the unpartitioned run; one progress line per run, a
+    run that reads from a failed run skipped, then :func:`~r3_assets.runtime.runs.summary_lines`.
     True when every run succeeded."""
     if plan is None:
         plan = plan_runs(defs, resolve_selection(defs, selection), partitions)
     job = with_console_logger(defs.resolve_implicit_global_asset_job_def())
     outcomes: list[RunOutcome] = []
     failed: list[Step] = []
+    # partition runs read only from their own partition (planning: one run per partition, then
+    # the fan-in run), so they can go side by side
+    independent = [i for i, step in enumerate(plan) if step.partition_key is not None
+                   and not failed_dependencies(defs, step, [s for s in plan if s is not step])]
+    ready = _partition_outcomes(job, instance, plan, independent, parallel)
     for number, step in enumerate(plan, start=1):
-        needed = failed_dependencies(defs, step, failed)
-        outcome = skipped(step, needed) if needed else run_step(job, instance, step)
+        if number - 1 in independent:
+            outcome = next(ready)
+        else:
+            needed = failed_dependencies(defs, step, failed)
+            outcome = skipped(step, needed) if needed else run_step(job, instance, step)
         if not outcome.success:
             failed.append(step)
         outcomes.append(outcome)
