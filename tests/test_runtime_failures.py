@@ -7,6 +7,7 @@ and a non-zero exit code."""
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import subprocess
 import sys
@@ -17,6 +18,7 @@ import pyarrow as pa
 import pytest
 
 from r3_assets.checks import table_checks
+from r3_assets.runtime import materialize as materialize_module
 from r3_assets.runtime.materialize import materialize
 from r3_assets.runtime.runs import CLI_PID_TAG, PID_TAG, root_cause
 from r3_ops.core.categories import PARTITION_KEYS
@@ -49,11 +51,15 @@ def _defs() -> dg.Definitions:
 
 @pytest.mark.parametrize("parallel", [1, 2])
 def test_every_partition_runs_the_dependent_fan_in_is_skipped_and_the_cause_comes_last(
-        dagster_instance, capfd, parallel):
+        dagster_instance, capfd, monkeypatch, parallel):
     """One partition run after another here, or two at a time in forked processes: the same
-    lines in plan order, the same runs."""
+    lines in plan order, the same runs; the run processes end on their own (nothing has to
+    interrupt them, which would print their tracebacks)."""
+    stops: list[object] = []
+    monkeypatch.setattr(materialize_module, "_stop", stops.append)
     lines: list[str] = []
     ok = materialize(_defs(), dagster_instance, echo=lines.append, parallel=parallel)
+    assert stops == [] and multiprocessing.active_children() == []
     assert not ok
     assert [line.split(" ... ")[1].split(" ")[0] for line in lines[:4]] == [
         "ok", "FAILED", "ok", "SKIPPED"]

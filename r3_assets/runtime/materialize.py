@@ -99,16 +99,21 @@ def _partition_outcomes(job: dg.JobDefinition, instance: dg.DagsterInstance, pla
     _FORKED.update(job=job, instance_ref=instance.get_ref(), plan=plan, cli_pid=os.getpid())
     pool = ProcessPoolExecutor(max_workers=min(parallel, len(indices)),
                                mp_context=multiprocessing.get_context("fork"))
+    finished = False
     try:
         futures = [pool.submit(_run_forked, i) for i in indices]
-        for future in futures:
-            yield future.result()
-    except BaseException:
-        _stop(pool)
+        for count, future in enumerate(futures, start=1):
+            outcome = future.result()
+            if count == len(futures):  # before the last yield: the caller may not come back
+                pool.shutdown(wait=True)
+                finished = True
+            yield outcome
+    except BaseException:  # Ctrl-C, or the caller gave up early: no run process outlives it
+        if not finished:
+            _stop(pool)
         raise
     finally:
         _FORKED.clear()
-    pool.shutdown(wait=True)
 
 
 def materialize(defs: dg.Definitions, instance: dg.DagsterInstance,
