@@ -56,7 +56,7 @@ def test_every_partition_runs_the_dependent_fan_in_is_skipped_and_the_cause_come
     lines in plan order, the same runs; the run processes end on their own (nothing has to
     interrupt them, which would print their tracebacks)."""
     stops: list[object] = []
-    monkeypatch.setattr(materialize_module, "_stop", stops.append)
+    monkeypatch.setattr(materialize_module, "stop_run_processes", lambda *args: stops.append(args))
     lines: list[str] = []
     ok = materialize(_defs(), dagster_instance, echo=lines.append, parallel=parallel)
     assert stops == [] and multiprocessing.active_children() == []

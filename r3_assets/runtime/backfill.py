@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import os
-import signal
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -23,7 +22,7 @@ from r3_assets.definitions import build_definitions
 from r3_assets.deployment import CELERY_QUEUE, CONSOLE_RUN_CONFIG, console_logger
 from r3_assets.planning import Step, failed_dependencies, plan_runs, resolve_selection
 from r3_assets.runtime.runs import (RunOutcome, failure_lines, outcome_line, owner_tags, skipped,
-                                    summary_lines, warning_lines)
+                                    stop_run_processes, summary_lines, warning_lines)
 from r3_assets.settings import Settings
 
 
@@ -92,20 +91,6 @@ def _execute(settings: Settings, instance_ref, step, tags: dict) -> RunOutcome:
                           warnings=tuple(warning_lines(result.all_events)))
 
 
-def _stop(pool: ProcessPoolExecutor) -> None:
-    """After Ctrl-C: interrupt the run processes (each cancels its Celery steps and ends its
-    run), kill those still there after ``STOP_GRACE_S``, drop the queued runs."""
-    children = multiprocessing.active_children()
-    for child in children:
-        os.kill(child.pid, signal.SIGINT)
-    deadline = time.time() + STOP_GRACE_S
-    for child in children:
-        child.join(max(0.0, deadline - time.time()))
-        if child.is_alive():
-            child.kill()
-    pool.shutdown(wait=False, cancel_futures=True)
-
-
 STOP_GRACE_S = 10.0
 """Seconds a run process gets to end its run after Ctrl-C (Dagster's Celery executor revokes
 the run's tasks and reports the run canceled; a few broker round trips)."""
@@ -167,7 +152,7 @@ def run_backfill(settings: Settings, instance: dg.DagsterInstance, selection: st
             if not outcome.success:
                 failed.append(step)
     except KeyboardInterrupt:
-        _stop(pool)
+        stop_run_processes(pool, STOP_GRACE_S)
         raise
     pool.shutdown(wait=True)
     for line in summary_lines(outcomes):

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -19,7 +18,7 @@ import dagster as dg
 from r3_assets.deployment import CONSOLE_RUN_CONFIG, with_console_logger
 from r3_assets.planning import Step, failed_dependencies, plan_runs, resolve_selection
 from r3_assets.runtime.runs import (RunOutcome, failure_lines, outcome_line, owner_tags, skipped,
-                                    summary_lines, warning_lines)
+                                    stop_run_processes, summary_lines, warning_lines)
 
 
 def _in_thread(function: Callable[[], dg.ExecuteInProcessResult]) -> dg.ExecuteInProcessResult:
@@ -73,20 +72,6 @@ STOP_GRACE_S = 10.0
 """Seconds a forked run process gets to end its run after Ctrl-C before it is killed."""
 
 
-def _stop(pool: ProcessPoolExecutor) -> None:
-    """After Ctrl-C: interrupt the run processes, kill those still there after
-    ``STOP_GRACE_S``, drop the queued runs (the caller marks the runs canceled)."""
-    children = multiprocessing.active_children()
-    for child in children:
-        os.kill(child.pid, signal.SIGINT)
-    deadline = time.time() + STOP_GRACE_S
-    for child in children:
-        child.join(max(0.0, deadline - time.time()))
-        if child.is_alive():
-            child.kill()
-    pool.shutdown(wait=False, cancel_futures=True)
-
-
 def _partition_outcomes(job: dg.JobDefinition, instance: dg.DagsterInstance, plan: list[Step],
                         indices: list[int], parallel: int):
     """Outcomes of the partition runs ``plan[i]`` for ``i`` in ``indices``, in that order, as
@@ -110,7 +95,7 @@ def _partition_outcomes(job: dg.JobDefinition, instance: dg.DagsterInstance, pla
             yield outcome
     except BaseException:  # Ctrl-C, or the caller gave up early: no run process outlives it
         if not finished:
-            _stop(pool)
+            stop_run_processes(pool, STOP_GRACE_S)
         raise
     finally:
         _FORKED.clear()

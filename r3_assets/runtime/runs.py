@@ -15,9 +15,13 @@ slots after ``free_slots_after_run_end_seconds``.
 
 from __future__ import annotations
 
+import multiprocessing
 import os
+import signal
 import socket
+import time
 from collections.abc import Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import dagster as dg
@@ -286,3 +290,17 @@ def summary_lines(outcomes: Sequence[RunOutcome]) -> list[str]:
         lines += [f"  {_name(o.partition_key)}: {' | '.join(o.errors) or 'failed'}"
                   for o in failed]
     return lines
+
+
+def stop_run_processes(pool: ProcessPoolExecutor, grace_s: float) -> None:
+    """After Ctrl-C: interrupt this process's run processes (SIGINT; each ends its run), kill
+    those still there after ``grace_s`` seconds, drop the queued runs of ``pool``."""
+    children = multiprocessing.active_children()
+    for child in children:
+        os.kill(child.pid, signal.SIGINT)
+    deadline = time.time() + grace_s
+    for child in children:
+        child.join(max(0.0, deadline - time.time()))
+        if child.is_alive():
+            child.kill()
+    pool.shutdown(wait=False, cancel_futures=True)
