@@ -23,10 +23,8 @@ import argparse
 import dataclasses
 import io
 import json
-import multiprocessing
 import platform
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import polars as pl
@@ -38,6 +36,7 @@ from r3_ops.learning import metrics
 from r3_ops.learning import paper_report
 
 from r3_ops.learning import published
+from r3_ops.learning.parallel import run_on_cores, worker_count
 
 
 def release_features(release_path: str, config=published.FEATURES) -> pl.DataFrame:
@@ -127,13 +126,10 @@ def reproduce(release_path: str, paper_path: str, out: Path, seeds: list[int],
         epochs=epochs)
     configs = [dataclasses.replace(base, seed=s) for s in seeds]
     log(f"reproduce: {len(table)} frames, seeds {seeds}, {workers} worker(s)")
-    if workers < 2:
-        results = [_run_seed(payload, c, cache) for c in configs]
-    else:
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            results = list(pool.map(_run_seed, [payload] * len(configs), configs,
-                                    [cache] * len(configs), [1] * len(configs)))
+    # seeds side by side train their networks on one core each; one seed at a time, on all
+    network_workers = 1 if worker_count(len(configs), workers) > 1 else None
+    results = run_on_cores(_run_seed, [(payload, c, cache, network_workers) for c in configs],
+                           workers=workers)
     out.mkdir(parents=True, exist_ok=True)
     comparisons, summaries, tables, first_scores, seconds = [], {}, {}, None, {}
     for config, result in zip(configs, results):

@@ -238,7 +238,7 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
         return _empty_objects()
     bottom, top = _cluster_extremes(labels, height, k)
     ground_z, _ = _cluster_extremes(labels, obstacles[:, 2] - height, k)
-    tall, top = _tall_clusters(xyz, ground, obstacles, height, labels, top, ground_z, config)
+    tall, top, ranges = _tall_clusters(xyz, ground, obstacles, height, labels, top, ground_z, config)
     vf = config.vehicle
     ext = _hull_diameter_bound(hulls)
     candidate = np.flatnonzero((hulls.point_count >= vf.min_points) & (top >= vf.min_top_m)
@@ -254,7 +254,8 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     lowest = lowest_visible_height(near, config.sensor_z_m - ground_z[candidate], config.elevations_deg,
                                    config.ground.height_threshold_m)
     if candidate.size:
-        lowest = np.maximum(lowest, _occluder_shadow(obstacles, height, labels, candidate, near, config))
+        lowest = np.maximum(lowest, _occluder_shadow(obstacles, height, ranges, labels, candidate,
+                                                     near, config))
     keep = filter_vehicles(fit, chosen, bottom[candidate], top[candidate], lowest, tall_chosen, vf)
     below = height < vf.interior_below_m
     interior = _interior_fraction(obstacles[below], labels[below], k, candidate, fit, vf.interior_depth_m)
@@ -312,13 +313,13 @@ def _usable_mask(xyz, body):
 
 def _tall_clusters(xyz: np.ndarray, ground, obstacles: np.ndarray, height: np.ndarray,
                    labels: np.ndarray, top: np.ndarray, ground_z: np.ndarray,
-                   config: DetectionConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Which clusters are taller than the clustering ceiling, and their tops raised to the
-    returns above it that continue their surface (``ground_z``: each cluster's lowest local
-    ground height, m)."""
+                   config: DetectionConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Which clusters are taller than the clustering ceiling, their tops raised to the returns
+    above it that continue their surface (``ground_z``: each cluster's lowest local ground
+    height, m), and every obstacle point's horizontal range from the origin, m."""
     ceiling = config.ground.max_height_m
     tangents = np.tan(np.radians(np.sort(np.asarray(config.elevations_deg, dtype=np.float64))))
-    covered, high_top, near_all = _above_ceiling(
+    covered, high_top, near_all, ranges = _above_ceiling(
         obstacles, height, labels, top.size, xyz, ground.height_above_ground_m,
         ~ground.keep & ~ground.is_ground, config.vehicle.tall_cell_m, config.sensor_z_m,
         float(config.origin_xy[0]), float(config.origin_xy[1]), ceiling, config.vehicle.tall_gap_m,
@@ -332,7 +333,7 @@ def _tall_clusters(xyz: np.ndarray, ground, obstacles: np.ndarray, height: np.nd
     # a tall cluster whose top was within the lasers' reach and is no higher than a vehicle
     # (max_top_m) has a known height: a truck, bus or van, judged by the vehicle sizes
     tall = tall & ~((highest_ray >= config.vehicle.max_top_m) & (top <= config.vehicle.max_top_m))
-    return tall, top
+    return tall, top, ranges
 
 
 def _fit_candidate_boxes(start: np.ndarray, xy: np.ndarray, tall: np.ndarray,
@@ -389,38 +390,38 @@ def _put(values: np.ndarray, rows: np.ndarray, replacement: np.ndarray) -> np.nd
     return out
 
 
-def _occluder_shadow(points: np.ndarray, height: np.ndarray, labels: np.ndarray,
-                     candidate: np.ndarray, near: np.ndarray, config: DetectionConfig) -> np.ndarray:
+def _occluder_shadow(points: np.ndarray, height: np.ndarray, ranges: np.ndarray,
+                     labels: np.ndarray, candidate: np.ndarray, near: np.ndarray,
+                     config: DetectionConfig) -> np.ndarray:
     """Lowest height each candidate can be seen at above nearer obstacles (median barriers, cars
-    in front), m above ground."""
+    in front), m above ground (``ranges``: each point's horizontal range from the origin, m)."""
     n_bins = int(round(360.0 / config.vehicle.shadow_bin_deg))
-    bins, ranges, sensor_h, slopes, key = _shadow_inputs(
-        points, height, float(config.origin_xy[0]), float(config.origin_xy[1]), config.sensor_z_m,
-        n_bins)
+    bins, sensor_h, slopes, key = _shadow_inputs(
+        points, height, ranges, float(config.origin_xy[0]), float(config.origin_xy[1]),
+        config.sensor_z_m, n_bins)
     order = np.argsort(key)  # by bin, then range
     return _shadow_heights(order, bins, ranges, slopes, labels, sensor_h, near, candidate, n_bins,
                            config.vehicle.shadow_gap_m)
 
 
 @njit(cache=True)
-def _shadow_inputs(points, height, ox, oy, sensor_z, n_bins):
-    """Per obstacle point: azimuth bin, horizontal range (m), sensor height above the local
-    ground (m), slope of the line from the sensor to the point, and a sort key (bin, range)."""
+def _shadow_inputs(points, height, ranges, ox, oy, sensor_z, n_bins):
+    """Per obstacle point (horizontal ``ranges`` given, m): azimuth bin, sensor height above the
+    local ground (m), slope of the line from the sensor to the point, and a sort key (bin,
+    range)."""
     n = points.shape[0]
     bins = np.empty(n, np.int64)
-    ranges = np.empty(n)
     sensor_h = np.empty(n)
     slopes = np.empty(n)
     key = np.empty(n)
     for i in range(n):
         dx = points[i, 0] - ox
         dy = points[i, 1] - oy
-        ranges[i] = math.hypot(dx, dy)
         bins[i] = azimuth_bin(dx, dy, n_bins)
         sensor_h[i] = sensor_z - (points[i, 2] - height[i])
         slopes[i] = (height[i] - sensor_h[i]) / max(ranges[i], 0.1)
         key[i] = bins[i] * 1.0e4 + min(ranges[i], 9.0e3)
-    return bins, ranges, sensor_h, slopes, key
+    return bins, sensor_h, slopes, key
 
 
 @njit(cache=True)
@@ -448,8 +449,9 @@ def _above_ceiling(points, point_height, labels, k, xyz, xyz_height, high_mask, 
     points above the clustering ceiling (the finite rows of ``xyz`` in ``high_mask``, heights
     ``xyz_height``) that start at most a gap above the cell's highest obstacle point (a surface
     continuing upwards, not a crown floating over a roof), the highest of those points (m above
-    ground, -inf if none) and the cluster's nearest horizontal range from (``ox``, ``oy``), m.
-    The gap is ``tall_gap`` plus the ring spacing at the point (:func:`_ring_spacing`)."""
+    ground, -inf if none), the cluster's nearest horizontal range from (``ox``, ``oy``), m,
+    and every point's horizontal range from there, m. The gap is ``tall_gap`` plus the ring
+    spacing at the point (:func:`_ring_spacing`)."""
     n = points.shape[0]
     high = np.empty(xyz.shape[0], np.int64)
     m = 0
@@ -466,7 +468,7 @@ def _above_ceiling(points, point_height, labels, k, xyz, xyz_height, high_mask, 
     fraction = np.zeros(k)
     high_top = np.full(k, -np.inf)
     if m == 0 or k == 0:
-        return fraction, high_top, near
+        return fraction, high_top, near, ranges
     # cells holding high returns, with their lowest and highest return
     keys = np.empty(m, np.int64)
     for t in range(m):
@@ -510,7 +512,7 @@ def _above_ceiling(points, point_height, labels, k, xyz, xyz_height, high_mask, 
             high_top[labels[i]] = max(high_top[labels[i]], cell_top[j])
     for c in range(k):
         fraction[c] /= max(count[c], 1.0)
-    return fraction, high_top, near
+    return fraction, high_top, near, ranges
 
 
 @njit(cache=True)
