@@ -263,11 +263,93 @@ def test_multi_tensor_adam_and_clipping_give_the_authors_loop_bit_for_bit(kind, 
     x = rng.normal(size=(600, 173)).astype(np.float32)
     y = rng.normal(size=(600, 2)).astype(np.float32)
     config = published.PublishedConfig(epochs=3)
-    ours, _ = published.train_network(kind, 5, x, y, config)
+    ours, _, _ = published.train_network(kind, 5, x, y, config)
     adam, clip = torch.optim.Adam, torch.nn.utils.clip_grad_norm_
     monkeypatch.setattr(torch.optim, "Adam", lambda params, **kw: adam(params, **{**kw, "foreach": False}))
     monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_",
                         lambda params, norm, **kw: clip(params, norm, foreach=False))
-    theirs, _ = published.train_network(kind, 5, x, y, config)
+    theirs, _, _ = published.train_network(kind, 5, x, y, config)
     for key, value in ours.state_dict().items():
         assert torch.equal(value, theirs.state_dict()[key]), key
+
+
+def _authors_cpu_run(kind: str, expert: np.ndarray, targets: np.ndarray, abnormal: np.ndarray,
+                     config: published.PublishedConfig) -> tuple[torch.nn.Module, np.ndarray]:
+    """``main.py`` + ``solver.py`` on a CPU, written out with torch's own ``DataLoader``: seed,
+    three loaders (each ``randperm``, reseeded before the second and third; ``shuffle=False``),
+    the network built and initialised, per epoch the training pass then ``test_eval`` over the
+    three loaders, then ``eval_func`` over the expert test and abnormal loaders. Returns the
+    network and the VAE's final reconstructions (expert test rows first)."""
+    from torch.utils.data import DataLoader, TensorDataset
+
+    torch.manual_seed(config.seed)
+    cut = int(len(expert) * config.train_fraction)
+    datasets = []
+    for split in ("train", "test_e", "test_n"):
+        if split != "train":
+            torch.manual_seed(config.seed)
+        order = torch.randperm(len(expert))
+        rows = order[:cut] if split == "train" else order[cut:]
+        x = torch.from_numpy(abnormal) if split == "test_n" else torch.from_numpy(expert)[rows]
+        y = torch.zeros(len(x), 2) if split == "test_n" else torch.from_numpy(targets)[rows]
+        datasets.append(TensorDataset(x, y))
+    train, test_e, test_n = (DataLoader(d, batch_size=config.batch_size, shuffle=False)
+                             for d in datasets)
+    network = published._network(kind, 5, expert.shape[1], config)
+    optimiser = torch.optim.Adam(network.parameters(), lr=config.learning_rate,
+                                 weight_decay=config.weight_decay, eps=config.adam_eps)
+    scheduler = torch.optim.lr_scheduler.StepLR(optimiser, step_size=config.lr_step,
+                                                gamma=config.lr_gamma)
+    network.train()
+    for _ in range(config.epochs):
+        for batch_in, batch_out in train:
+            if kind == "mdn":
+                pi, mu, sigma = network(batch_in)
+                loss = published._mdn_nll(pi, mu, sigma, batch_out, config.likelihood_floor).mean()
+            else:
+                loss = ((network(batch_in) - batch_in) ** 2).sum(dim=1).mean()
+            optimiser.zero_grad()
+            loss.backward()
+            if kind == "vae":
+                torch.nn.utils.clip_grad_norm_(network.parameters(), config.vae_gradient_clip_norm)
+            optimiser.step()
+        scheduler.step()
+        network.eval()
+        with torch.no_grad():
+            for loader in (train, test_e, test_n):
+                for batch_in, _ in loader:
+                    network(batch_in)
+        network.train()
+    network.eval()
+    reconstructions = []
+    if kind == "vae":
+        with torch.no_grad():
+            for loader in (test_e, test_n):
+                reconstructions += [network(batch_in).numpy() for batch_in, _ in loader]
+    return network, (np.concatenate(reconstructions) if reconstructions else np.zeros(0))
+
+
+@pytest.mark.parametrize("kind,seed", [("mdn", 0), ("vae", 0), ("mdn", 4), ("vae", 9)])
+def test_training_and_scoring_make_the_authors_random_draws_in_their_order(kind, seed) -> None:
+    """Seed s trains like their CPU run with SEED = s: the same weights bit for bit, and the VAE's
+    scores draw the same z (the generator continues from training). 300 expert-test and abnormal
+    windows give the evaluation passes several minibatches, the last one short."""
+    rng = np.random.default_rng(seed)
+    expert = rng.normal(size=(1500, 173)).astype(np.float32)
+    targets = rng.normal(size=(1500, 2)).astype(np.float32)
+    abnormal = rng.normal(size=(330, 173)).astype(np.float32)
+    config = published.PublishedConfig(epochs=2, seed=seed)
+    with published.torch_settings(config.threads):
+        theirs, their_reconstructions = _authors_cpu_run(kind, expert, targets, abnormal, config)
+    torch.manual_seed(12345)                        # ours reseeds: nothing carries over
+    train, test = published.split_expert(len(expert), config)
+    ours, _, state = published.train_network(kind, 5, expert[train], targets[train], config,
+                                             held_out=(len(test), len(abnormal)))
+    for key, value in ours.state_dict().items():
+        assert torch.equal(value, theirs.state_dict()[key]), key
+    if kind == "vae":
+        with published.torch_settings(config.threads):
+            mine = published.vae_reconstructions(
+                ours, (torch.from_numpy(expert[test]), torch.from_numpy(abnormal)), state,
+                config.batch_size)
+        np.testing.assert_array_equal(mine, their_reconstructions)

@@ -129,9 +129,13 @@ headings."""
 class PublishedConfig:
     """The authors' configuration (sources per field)."""
 
-    version: str = "1"
+    version: str = "2"
+    """2: every network draws its random numbers from ``SEED`` in the authors' order (split,
+    construction, initialisation, loader iterators, dropout / z, per-epoch evaluations), the VAE's
+    scores continuing its training's stream (was: seeds derived per network)."""
     seed: int = 0
-    """``main.py``: ``SEED = 0`` (split permutation; network seeds are derived from it)."""
+    """``main.py``: ``SEED = 0``, the seed of torch's generator at the start of every network's
+    run (the split permutation, initialisation, dropout masks and sampled z follow from it)."""
     train_fraction: float = 0.8
     """``tools/mixquality.py MixQuality.load``: ``rand_e_idx[:int(self.e_size*0.8)]``."""
     epochs: int = 100

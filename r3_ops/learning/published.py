@@ -61,10 +61,25 @@ sigma_j)`` (sigma, not sigma squared), then the maximum over the two dimensions;
 ``forward``), score ``mean_d (sigmoid(x_d / 10) - sigmoid(x_hat_d / 10))^2`` (checked against the
 golden file of the authors' scoring functions).
 
-Reproducibility: every random draw (split, initialisation, dropout, sampled z) comes from seeds
-derived from :attr:`PublishedConfig.seed`; torch runs with deterministic algorithms and a fixed
-thread count. Results equal across reruns on the same machine and torch build (bit-identical
-here); they are not bit-identical to the authors' CUDA runs (different generators).
+**Random draws, in the authors' order** (``main.py``: ``torch.manual_seed(SEED)``, one process
+per network). Every draw comes from torch's default CPU generator, seeded with
+:attr:`PublishedConfig.seed` (``SEED``) at the start of each network's training, and follows the
+sequence a CPU run of their code makes: the loader's ``randperm`` over the expert windows (made
+three times, reseeded before the second and third: one net permutation); the network's
+construction (``nn.Linear``'s default initialisation, layer by layer) and ``init_param``
+(Kaiming-normal weights, the means' bias); then per epoch one draw for the training
+``DataLoader``'s new iterator (``_BaseDataLoaderIter`` draws its base seed, one int64, even without
+shuffling), the dropout masks (MDN) or sampled z (VAE) of every minibatch, and the per-epoch
+evaluations over the training, expert-test and abnormal loaders (``test_eval_mdn`` /
+``test_eval_VAE``: an iterator each; the VAE samples z there too, one ``(batch, z)`` normal draw per
+minibatch). The VAE's scores continue that stream (``eval_func(test_e_iter)``, then
+``test_n_iter``): the generator's state after training is stored with the model. So seed ``s``
+starts, splits and drops out like their CPU run with ``SEED = s``
+(``tests/test_published.py`` trains their loop with torch's own ``DataLoader`` beside
+:func:`train_network`: the same weights bit for bit). Their published runs were on CUDA, where the
+initialisation (made after ``.to('cuda')``) and the dropout masks come from the GPU's generator:
+not reproducible on a CPU. torch runs with deterministic algorithms and a fixed thread count;
+reruns on the same machine and torch build are bit-identical.
 """
 
 from __future__ import annotations
@@ -103,8 +118,7 @@ _AUTHOR_STATE_ORDER: tuple[int, ...] = (0, 2, 1, *range(3, 33))
 """The project's state columns (s00 speed, s01 deviation, s02 decision, vehicles) in the loader's
 order ``v, decision, deviation, vehicles`` (``tools/mixquality.py``, ``data.append`` sequence)."""
 
-_SEED_OFFSETS: dict[str, int] = {"mdn": 11, "vae": 23, "vae_score": 29}
-_FORMAT = "r3-published-1"
+_FORMAT = "r3-published-2"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -245,11 +259,14 @@ class PublishedMDN(nn.Module):
         return pi, mu, sigma
 
 
+_ONE_OVER_SQRT_2PI = 1.0 / math.sqrt(2 * math.pi)
+"""``MDN/loss.py``: ``ONEOVERSQRT2PI`` (the density is computed in their operation order)."""
+
+
 def _mdn_nll(pi: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, y: torch.Tensor,
              floor: float) -> torch.Tensor:
     """``MDN/loss.py mdn_loss``: per-sample NLL in probability space with the 1e-8 clamp."""
-    z = (y.unsqueeze(1) - mu) / sigma
-    density = torch.exp(-0.5 * z ** 2) / sigma / math.sqrt(2 * math.pi)
+    density = _ONE_OVER_SQRT_2PI * torch.exp(-0.5 * ((y.unsqueeze(1) - mu) / sigma) ** 2) / sigma
     prob = torch.sum(torch.prod(density, dim=2) * pi, dim=1)
     return -torch.log(torch.clamp(prob, min=floor))
 
@@ -277,8 +294,20 @@ class PublishedVAE(nn.Module):
         return self.decoder(mean + eps * torch.exp(log_var / 2))
 
 
-def _seed(kind: str, n_frames: int, config: PublishedConfig) -> int:
-    return config.seed * 1000 + _SEED_OFFSETS[kind] + n_frames
+def loader_iterator_draw(generator: torch.Generator | None = None) -> None:
+    """The draw a new ``torch.utils.data.DataLoader`` iterator makes (its base seed, one int64 from
+    the default generator, ``_BaseDataLoaderIter.__init__``), shuffling or not."""
+    torch.empty((), dtype=torch.int64).random_(generator=generator)
+
+
+def _evaluation_draws(kind: str, n_samples: int, latent: int, batch_size: int) -> None:
+    """The draws of one evaluation pass of ``solver.py`` over ``n_samples`` in eval mode: the
+    loader's iterator, and for the VAE (which samples z in eval mode too) one ``(batch, z)`` normal
+    draw per minibatch; the MDN draws nothing else without dropout."""
+    loader_iterator_draw()
+    if kind == "vae":
+        for start in range(0, n_samples, batch_size):
+            torch.randn(min(batch_size, n_samples - start), latent)
 
 
 def _network(kind: str, n_frames: int, n_in: int, config: PublishedConfig) -> nn.Module:
@@ -304,13 +333,20 @@ def optimiser_step(network: nn.Module, optimiser: torch.optim.Optimizer, loss: t
 
 
 def train_network(kind: str, n_frames: int, x: np.ndarray, y: np.ndarray,
-                  config: PublishedConfig, progress: Callable[[str], None] | None = None
-                  ) -> tuple[nn.Module, list[float]]:
+                  config: PublishedConfig, progress: Callable[[str], None] | None = None,
+                  held_out: tuple[int, int] = (0, 0)
+                  ) -> tuple[nn.Module, list[float], torch.Tensor]:
     """One published network (``mdn`` or ``vae``) on normalised training samples in their fixed
-    order; returns it in eval mode and the mean minibatch loss per epoch."""
-    seed = _seed(kind, n_frames, config)
+    order, with the authors' random draws (module docstring); ``held_out``: the numbers of
+    expert-test and abnormal windows their per-epoch evaluations pass over.
+
+    Returns the network in eval mode, the mean minibatch loss per epoch, and the generator's state
+    after training (where the authors' scoring of this network continues)."""
+    n_test, n_abnormal = held_out
+    latent = config.vae_size(n_frames)[1] if kind == "vae" else 0
     with torch_settings(config.threads):
-        torch.manual_seed(seed)            # initialisation and dropout masks
+        torch.manual_seed(config.seed)          # main.py: torch.manual_seed(SEED)
+        torch.randperm(len(x) + n_test)         # the loader's split (MixQuality.load)
         network = _network(kind, n_frames, x.shape[1], config)
         # foreach: the multi-tensor form of the same update (the authors' default loop over the
         # parameters gives the same bits; tests/test_published.py), 8-10 % faster here
@@ -326,6 +362,7 @@ def train_network(kind: str, n_frames: int, x: np.ndarray, y: np.ndarray,
         network.train()
         for epoch in range(config.epochs):
             total, batches = 0.0, 0
+            loader_iterator_draw()                              # for batch in self.train_iter
             for start in range(0, len(inputs), config.batch_size):
                 batch = inputs[start:start + config.batch_size]
                 if kind == "mdn":
@@ -338,6 +375,8 @@ def train_network(kind: str, n_frames: int, x: np.ndarray, y: np.ndarray,
                 total += float(loss.item())
                 batches += 1
             scheduler.step()
+            for n_samples in (len(inputs), n_test, n_abnormal):   # test_eval_* after each epoch
+                _evaluation_draws(kind, n_samples, latent, config.batch_size)
             curve.append(total / batches)
             if not math.isfinite(curve[-1]):
                 raise ValueError(f"published {kind}_{n_frames}f: loss {curve[-1]} at epoch {epoch}")
@@ -345,7 +384,8 @@ def train_network(kind: str, n_frames: int, x: np.ndarray, y: np.ndarray,
                 progress(f"published {kind}_{n_frames}f: epoch {epoch + 1}/{config.epochs} "
                          f"loss {curve[-1]:.4f}")
         network.eval()
-    return network, curve
+        state = torch.get_rng_state()
+    return network, curve, state
 
 
 # ---------------------------------------------------------------------------------------------
@@ -361,6 +401,9 @@ class PublishedModels:
     """Per frames: ``input_mean``, ``input_std``, ``target_mean``, ``target_std``."""
     test_expert_rows: dict[int, np.ndarray]
     """Per frames: rows of the expert windows held out for testing (into :func:`windows`)."""
+    generator_states: dict[str, torch.Tensor]
+    """Per network: torch's generator state after its training (the VAE's scores draw z from it,
+    as the authors' scoring continues their training's stream)."""
     training_curves: dict[str, list[float]] = field(default_factory=dict)
     training_seconds: dict[str, float] = field(default_factory=dict)
 
@@ -373,6 +416,7 @@ class PublishedModels:
                               for n, s in self.normalisation.items()},
             "test_expert_rows": {str(n): torch.from_numpy(r) for n, r in
                                  self.test_expert_rows.items()},
+            "generator_states": self.generator_states,
             "training_curves": self.training_curves,
             "training_seconds": self.training_seconds,
         }
@@ -401,6 +445,7 @@ class PublishedModels:
         return cls(config=config, networks=networks, normalisation=normalisation,
                    test_expert_rows={int(n): r.numpy() for n, r in
                                      payload["test_expert_rows"].items()},
+                   generator_states=dict(payload["generator_states"]),
                    training_curves={k: list(v) for k, v in payload["training_curves"].items()},
                    training_seconds=dict(payload["training_seconds"]))
 
@@ -418,12 +463,13 @@ def _prepared(features: pl.DataFrame, n_frames: int, config: PublishedConfig
 
 
 def _train_job(kind: str, n_frames: int, x: np.ndarray, y: np.ndarray, config: PublishedConfig,
-               progress: Callable[[str], None] | None = None
-               ) -> tuple[nn.Module, list[float], float]:
-    """One network of :func:`train_published` (a worker process's job): network, curve, s."""
+               held_out: tuple[int, int], progress: Callable[[str], None] | None = None
+               ) -> tuple[nn.Module, list[float], float, torch.Tensor]:
+    """One network of :func:`train_published` (a worker process's job): network, curve, seconds,
+    generator state."""
     started = time.perf_counter()
-    network, curve = train_network(kind, n_frames, x, y, config, progress)
-    return network, curve, time.perf_counter() - started
+    network, curve, state = train_network(kind, n_frames, x, y, config, progress, held_out)
+    return network, curve, time.perf_counter() - started, state
 
 
 _LONGEST_FIRST: tuple[str, ...] = ("vae_5f", "mdn_5f", "mdn_1f", "vae_1f")
@@ -451,8 +497,9 @@ def train_published(features: pl.DataFrame, config: PublishedConfig = PublishedC
         normalisation[n_frames], test_rows[n_frames] = stats, test
         x = _normalise(samples.inputs[train], stats["input_mean"], stats["input_std"])
         y = _normalise(samples.targets[train], stats["target_mean"], stats["target_std"])
+        held_out = (len(test), int((~samples.index["is_expert"]).sum()))
         for kind in ("mdn", "vae"):
-            jobs[f"{kind}_{n_frames}f"] = (kind, n_frames, x, y, config)
+            jobs[f"{kind}_{n_frames}f"] = (kind, n_frames, x, y, config, held_out)
     names = list(jobs)                                   # the models' order: 1f, then 5f
     started = sorted(names, key=lambda n: _LONGEST_FIRST.index(n) if n in _LONGEST_FIRST else -1)
     if progress is not None:
@@ -469,15 +516,34 @@ def train_published(features: pl.DataFrame, config: PublishedConfig = PublishedC
                                              workers=workers, done=done)))
     return PublishedModels(config=config, networks={n: results[n][0] for n in names},
                            normalisation=normalisation, test_expert_rows=test_rows,
+                           generator_states={n: results[n][3] for n in names},
                            training_curves={n: results[n][1] for n in names},
                            training_seconds={n: results[n][2] for n in names})
+
+
+def vae_reconstructions(vae: nn.Module, loaders: tuple[torch.Tensor, ...], state: torch.Tensor,
+                        batch_size: int) -> np.ndarray:
+    """Reconstructions of the rows of ``loaders`` (each a loader's samples, in order) as the
+    authors' scoring makes them: a generator in ``state`` (after training), per loader one iterator
+    draw, then one sampled z per minibatch of ``batch_size``. (n, d) float32."""
+    generator = torch.Generator()
+    generator.set_state(state)
+    out = []
+    with torch.no_grad():
+        for samples in loaders:
+            loader_iterator_draw(generator)
+            out += [vae(samples[start:start + batch_size], generator).numpy()
+                    for start in range(0, len(samples), batch_size)]
+    return np.concatenate(out) if out else np.zeros((0, 0), np.float32)
 
 
 def score_published(models: PublishedModels, features: pl.DataFrame) -> pl.DataFrame:
     """Scores of the test windows (held-out expert and every abnormal window) per window length.
 
     Rows: :data:`INDEX_COLUMNS`, ``frames`` (window length), then :data:`SCORE_NAMES` (float64).
-    One-frame and five-frame rows cover different expert frames (separate permutations).
+    One-frame and five-frame rows cover different expert frames (separate permutations). The
+    VAE's z is drawn per minibatch of ``batch_size`` from its generator state after training,
+    expert test windows first (``main.py``: ``eval_func(test_e_iter)``, then ``test_n_iter``).
     """
     config = models.config
     tables = []
@@ -492,9 +558,11 @@ def score_published(models: PublishedModels, features: pl.DataFrame) -> pl.DataF
             tensor = torch.from_numpy(x)
             pi, mu, sigma = (t.double().numpy() for t in mdn(tensor))
             result = mixture_uncertainties(pi, mu, sigma, config)
-            generator = torch.Generator().manual_seed(_seed("vae_score", n_frames, config))
-            result["vae_reconstruction"] = reconstruction_score(
-                x, vae(tensor, generator).numpy(), config)
+            n_test = len(models.test_expert_rows[n_frames])
+            reconstructed = vae_reconstructions(
+                vae, (tensor[:n_test], tensor[n_test:]),
+                models.generator_states[f"vae_{n_frames}f"], config.batch_size)
+            result["vae_reconstruction"] = reconstruction_score(x, reconstructed, config)
         tables.append(samples.index[rows].with_columns(
             pl.lit(n_frames, dtype=pl.Int32).alias("frames"),
             *[pl.Series(name, result[name], dtype=pl.Float64) for name in SCORE_NAMES]))
