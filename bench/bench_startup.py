@@ -180,7 +180,11 @@ def main() -> str:
         "The definitions import no stage library (torch, numba, scikit-learn, scipy.stats, the "
         "simulator: `tests/test_startup.py`); a step imports what it runs, and the "
         "multiprocess executor's fork server preloads them once per run "
-        "(`r3_assets.deployment.STEP_MODULES`).",
+        "(`r3_assets.deployment.STEP_MODULES`). The first training call sets torch's "
+        "deterministic mode without `torch.use_deterministic_algorithms`, which imports the "
+        "compiler (`torch._inductor`, `torch._dynamo`: about 2 s of that call until 2026-12-18) "
+        "to set a flag only `torch.compile` reads (`r3_ops.learning.models."
+        "_use_deterministic_algorithms`; `tests/test_startup.py`).",
     ])
 
 

@@ -119,3 +119,36 @@ def test_step_processes_preload_every_stage_module_the_assets_import(definitions
     preloaded = set(STEP_MODULES).union(*(graph.find_upstream_modules(m) for m in STEP_MODULES))
     missing = sorted(used - preloaded - set(definitions_modules))
     assert missing == []
+
+
+
+TRAIN_ONCE = """
+import json, sys
+import numpy as np
+import torch
+from r3_ops.config.learning import TrainingConfig
+from r3_ops.learning import models
+seen = []
+with models.torch_settings(1):
+    seen.append(torch.are_deterministic_algorithms_enabled())
+seen.append(torch.are_deterministic_algorithms_enabled())
+x = np.zeros((64, models.INPUT_DIMS[1]), np.float32)
+models.train_network("mdn", 1, x, np.zeros((64, 2), np.float32), TrainingConfig(epochs=1))
+models.train_network("vae", 1, x, np.zeros((64, 2), np.float32), TrainingConfig(epochs=1))
+modules = sorted(sys.modules)
+import torch._inductor.config as compiler                # loaded now: the public setter is used
+with models.torch_settings(1):
+    seen.append([torch.are_deterministic_algorithms_enabled(), compiler.deterministic])
+seen.append([torch.are_deterministic_algorithms_enabled(), compiler.deterministic])
+print(json.dumps({"seen": seen, "modules": modules}))
+"""
+
+
+def test_training_sets_deterministic_algorithms_without_importing_the_compiler(tmp_path):
+    """torch's public setter imports torch._inductor (and torch._dynamo, 1.3-1.9 s) to set a flag
+    only torch.compile reads: the project's training sets the eager flag alone, and both flags
+    once the compiler's configuration is loaded anyway. (The published variant trains with
+    ``torch.optim.Adam`` as the authors do, whose constructor imports torch._dynamo.)"""
+    result = _fresh(TRAIN_ONCE, tmp_path)
+    assert result["seen"] == [True, False, [True, True], [False, False]]
+    assert not [m for m in result["modules"] if m.startswith(("torch._dynamo", "torch._inductor"))]

@@ -55,6 +55,7 @@ import contextlib
 import dataclasses
 import io
 import math
+import sys
 import time
 import zipfile
 from collections.abc import Callable, Iterator
@@ -344,18 +345,32 @@ class VariationalAutoEncoder(nn.Module):
         return loss.item()
 
 
+def _use_deterministic_algorithms(mode: bool) -> None:
+    """``torch.use_deterministic_algorithms(mode)`` without the compiler import it makes.
+
+    The public function first imports ``torch._inductor.config`` (with ``torch._dynamo``: 1.3-1.9 s
+    on a 2-core machine, once per process) to set the flag ``torch.compile`` reads, then sets
+    the eager flag with ``torch._C._set_deterministic_algorithms``. Nothing in the project
+    compiles, so the eager flag is set alone; where the compiler configuration is loaded anyway,
+    the public function sets both. (torch is pinned to one version, whose setter this follows.)"""
+    if "torch._inductor.config" in sys.modules:
+        torch.use_deterministic_algorithms(mode)
+    else:
+        torch._C._set_deterministic_algorithms(mode, warn_only=False)
+
+
 @contextlib.contextmanager
 def torch_settings(threads: int | None) -> Iterator[None]:
     """Deterministic algorithms (and a thread count) for the duration of a block."""
     deterministic = torch.are_deterministic_algorithms_enabled()
     previous_threads = torch.get_num_threads()
-    torch.use_deterministic_algorithms(True)
+    _use_deterministic_algorithms(True)
     if threads is not None:
         torch.set_num_threads(threads)
     try:
         yield
     finally:
-        torch.use_deterministic_algorithms(deterministic)
+        _use_deterministic_algorithms(deterministic)
         if threads is not None:
             torch.set_num_threads(previous_threads)
 
