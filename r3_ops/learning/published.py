@@ -103,8 +103,8 @@ from r3_ops.config.learning import PUBLISHED_FEATURES as FEATURES
 from r3_ops.config.learning import PublishedConfig
 
 __all__ = ["PublishedConfig", "FEATURES", "Windows", "windows", "mixture_uncertainties",
-           "reconstruction_score", "train_published", "PublishedModels", "score_published",
-           "published_metric_table", "paper_comparison", "SCORE_NAMES"]
+           "reconstruction_score", "train_published", "PublishedModels", "vae_reconstructions",
+           "score_published", "published_metric_table", "paper_comparison", "SCORE_NAMES"]
 
 
 SCORE_NAMES: tuple[str, ...] = ("mdn_epistemic", "mdn_aleatoric", "mdn_pi_entropy",
@@ -294,7 +294,7 @@ class PublishedVAE(nn.Module):
         return self.decoder(mean + eps * torch.exp(log_var / 2))
 
 
-def loader_iterator_draw(generator: torch.Generator | None = None) -> None:
+def _loader_iterator_draw(generator: torch.Generator | None = None) -> None:
     """The draw a new ``torch.utils.data.DataLoader`` iterator makes (its base seed, one int64 from
     the default generator, ``_BaseDataLoaderIter.__init__``), shuffling or not."""
     torch.empty((), dtype=torch.int64).random_(generator=generator)
@@ -304,7 +304,7 @@ def _evaluation_draws(kind: str, n_samples: int, latent: int, batch_size: int) -
     """The draws of one evaluation pass of ``solver.py`` over ``n_samples`` in eval mode: the
     loader's iterator, and for the VAE (which samples z in eval mode too) one ``(batch, z)`` normal
     draw per minibatch; the MDN draws nothing else without dropout."""
-    loader_iterator_draw()
+    _loader_iterator_draw()
     if kind == "vae":
         for start in range(0, n_samples, batch_size):
             torch.randn(min(batch_size, n_samples - start), latent)
@@ -362,7 +362,7 @@ def train_network(kind: str, n_frames: int, x: np.ndarray, y: np.ndarray,
         network.train()
         for epoch in range(config.epochs):
             total, batches = 0.0, 0
-            loader_iterator_draw()                              # for batch in self.train_iter
+            _loader_iterator_draw()                              # for batch in self.train_iter
             for start in range(0, len(inputs), config.batch_size):
                 batch = inputs[start:start + config.batch_size]
                 if kind == "mdn":
@@ -531,7 +531,7 @@ def vae_reconstructions(vae: nn.Module, loaders: tuple[torch.Tensor, ...], state
     out = []
     with torch.no_grad():
         for samples in loaders:
-            loader_iterator_draw(generator)
+            _loader_iterator_draw(generator)
             out += [vae(samples[start:start + batch_size], generator).numpy()
                     for start in range(0, len(samples), batch_size)]
     return np.concatenate(out) if out else np.zeros((0, 0), np.float32)
