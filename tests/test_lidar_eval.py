@@ -19,8 +19,8 @@ from r3_ops.perception.rigs import RIG_DIR, SENSOR_MODELS, load_rig, rig_for_sou
 ACHIEVED = {
     "kitti_000008_fov": (1.0, 0.55),
     "kitti_object_000000-000005": (1.0, 0.25),
-    "pandaset_seq002_pandar64": (0.8, 0.85),
-    "sustech_pandar40": (0.75, 0.24),
+    "pandaset_seq002_pandar64": (0.8, 0.9),
+    "sustech_pandar40": (0.75, 0.26),
 }
 
 

@@ -135,11 +135,14 @@ def log_detection_config(logs: Mapping[str, "LogFile"], scenario: str, base: Det
 
 def object_lists_asset(stages: Stages, rig_file: str | Path) -> dg.AssetsDefinition:
     """``logs/object_lists``; its code version covers the detection stage and the content of
-    the recording car's rig file (another car or an edited one reruns detection)."""
+    the recording car's rig file (another car or an edited one reruns detection) and of the
+    vehicle classifier's trees (retrained trees rerun it too)."""
     rig_digest = hashlib.sha256(Path(rig_file).read_bytes()).hexdigest()[:12]
+    trees_digest = hashlib.sha256(stages.detection.vehicle.classifier_file.read_bytes()).hexdigest()[:12]
 
     @dg.asset(key=["logs", "object_lists"], partitions_def=categories, group_name="logs",
-              code_version=code_version(stages.detection, extra=f"rig:{rig_digest}"),
+              code_version=code_version(stages.detection,
+                                       extra=f"rig:{rig_digest} trees:{trees_digest}"),
               kinds={"parquet"}, pool="heavy",
               ins={"point_clouds": dg.AssetIn(["logs", "point_clouds"]),
                    "ego_states": dg.AssetIn(["logs", "ego_states"])},

@@ -159,6 +159,35 @@ def _evaluate_lidar(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_vehicle_classifier(args: argparse.Namespace) -> int:
+    from r3_ops.perception import vehicle_classifier
+    from r3_ops.sim import vehicle_training
+
+    out = Path(args.out) if args.out else vehicle_classifier.SHIPPED
+    started = time.perf_counter()
+    ensemble = vehicle_training.train(progress=lambda line: print(line, flush=True))
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.partial")
+    tmp.write_text(ensemble.to_json())
+    os.replace(tmp, out)
+    t = ensemble.training
+    print(f"{out}: {ensemble.roots.size} trees from {t['samples']:,} candidates ({t['vehicles']:,} "
+          f"vehicles) of {t['frames']:,} simulated frames, {time.perf_counter() - started:.0f} s")
+    return 0
+
+
+def _add_train_vehicle_classifier(commands) -> None:
+    train = commands.add_parser(
+        "train-vehicle-classifier", help="retrain the detector's vehicle classifier on simulated streets",
+        description="Cast the small preset's streets (seed r3_ops.sim.vehicle_training."
+                    "TRAINING_SEED) from the project's rig and from roof-mounted sensors of the rig "
+                    "catalogue, collect every candidate the detector fits, and fit the gradient-"
+                    "boosted trees the detector uses (written as JSON; default: the shipped file "
+                    "r3_ops/perception/vehicle_classifier.json). Takes a few minutes.")
+    train.add_argument("--out", metavar="FILE", default=None,
+                       help="write the trees here instead of the shipped file")
+    train.set_defaults(run=_train_vehicle_classifier)
+
+
 def _at_least_one(text: str) -> int:
     if not text.isdigit() or int(text) < 1:
         raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 1")
@@ -187,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
     commands.add_parser("drive-out", add_help=False,
                         help="leave-one-expert-drive-out evaluation of the project's models on "
                              "the release, into docs/results/drive_out (r3 drive-out --help)")
-    for add in (_add_simulate, _add_materialize, _add_metrics, _add_evaluate_lidar):
+    for add in (_add_simulate, _add_materialize, _add_metrics, _add_evaluate_lidar,
+                _add_train_vehicle_classifier):
         add(commands)
     args = parser.parse_args(argv)
     return args.run(args)

@@ -11,7 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-RIG_DIR = Path(__file__).resolve().parents[1] / "perception" / "rigs"
+PERCEPTION_DIR = Path(__file__).resolve().parents[1] / "perception"
+"""The perception package's folder (rig files, the vehicle classifier's trees)."""
+
+RIG_DIR = PERCEPTION_DIR / "rigs"
 """The rig files shipped with the project (public datasets' sensors and the simulator's rig,
 read by :mod:`r3_ops.perception.rigs`)."""
 
@@ -164,6 +167,20 @@ class VehicleFilter:
     bushes and hedges 0.1-0.9."""
     max_rms_m: float = 0.3
     """Largest RMS distance of the valid hull vertices to the box outline, m."""
+    min_vehicle_probability: float | None = None
+    """Lowest vehicle probability the learned classifier (:mod:`r3_ops.perception.vehicle_classifier`,
+    trained on simulated streets only) may give an object the rules keep. None: the threshold
+    stored with the trees, chosen on simulated streets they were not trained on (the largest that
+    loses at most ``max_vehicle_loss`` of those streets' vehicles, :mod:`r3_ops.sim.vehicle_training`);
+    0 switches the classifier off."""
+    classifier: str = "vehicle_classifier.json"
+    """The classifier's tree file: a name in ``r3_ops/perception/`` or a path."""
+
+    @property
+    def classifier_file(self) -> Path:
+        """The file :attr:`classifier` names."""
+        path = Path(self.classifier)
+        return path if path.is_absolute() or len(path.parts) > 1 else PERCEPTION_DIR / path
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,10 @@ Pipeline, each step a function of its own module, its parameters one nested froz
 3. :func:`r3_ops.perception.clustering.cluster_hulls` gives each cluster's 2-D hull and height range;
 4. :func:`r3_ops.perception.clustering.merge_hulls` joins clusters whose hulls are closer than a threshold (GJK);
 5. :func:`r3_ops.perception.boxfit.fit_boxes` fits a box per merged cluster (batched gradient descent);
-6. :func:`filter_vehicles` keeps the boxes that look like vehicles.
+6. :func:`filter_vehicles` keeps the boxes that look like vehicles;
+7. :mod:`r3_ops.perception.vehicle_classifier` drops those of them a tree ensemble, trained on
+   simulated streets seen by several rigs, gives a low vehicle probability (bushes, tree bases,
+   wall corners the rules cannot tell from a car).
 
 **Non-vehicle filter** (step 6, :class:`VehicleFilter`). A merged cluster is reported when all of
 these hold (heights are above the local ground estimate of step 1, so slopes do not matter):
@@ -73,6 +76,7 @@ import polars as pl
 import pyarrow as pa
 from numba import njit
 
+from r3_ops.perception import vehicle_classifier
 from r3_ops.perception.boxfit import BoxFit, fit_boxes
 from r3_ops.perception.clustering import Hulls, cluster_points
 from r3_ops.perception.ground import azimuth_bin, segment_ground
@@ -260,13 +264,16 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     below = height < vf.interior_below_m
     interior = _interior_fraction(obstacles[below], labels[below], k, candidate, fit, vf.interior_depth_m)
     keep &= interior <= vf.max_interior_fraction
+    along, across = _observed_extents(start, xy, fit.yaw)
+    measured = dict(
+        cx=fit.cx, cy=fit.cy, yaw=fit.yaw, length=fit.length, width=fit.width, rms_m=fit.rms_m,
+        point_count=chosen.point_count, bottom_m=bottom[candidate], top_m=top[candidate],
+        lowest_visible_m=lowest, range_m=near, observed_along_m=along,
+        observed_across_m=across, tall=tall_chosen, interior_fraction=interior)
+    probability = _vehicle_probability(measured, keep, config)
+    keep &= probability >= _probability_threshold(vf)
     if diagnostics is not None:
-        along, across = _observed_extents(start, xy, fit.yaw)
-        diagnostics.update(
-            cx=fit.cx, cy=fit.cy, yaw=fit.yaw, length=fit.length, width=fit.width, rms_m=fit.rms_m,
-            point_count=chosen.point_count, bottom_m=bottom[candidate], top_m=top[candidate],
-            lowest_visible_m=lowest, range_m=near, observed_along_m=along,
-            observed_across_m=across, tall=tall_chosen, interior_fraction=interior, kept=keep)
+        diagnostics.update(**measured, vehicle_probability=probability, kept=keep)
     when = np.zeros(candidate.size)
     if capture_dt_s is not None:
         counts = np.bincount(labels, minlength=k)
@@ -275,6 +282,28 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     result = _objects(fit, chosen, keep, config.origin_xy, when)
     _add_timings(timings, ground=t1 - t0, cluster=t2 - t1, boxfit=t3 - t2, filter=clock() - t3)
     return result
+
+
+def _vehicle_probability(measured: dict[str, np.ndarray], keep: np.ndarray,
+                         config: DetectionConfig) -> np.ndarray:
+    """The classifier's vehicle probability of the candidates the rules ``keep`` (1 for the
+    others, and for all when the classifier is off)."""
+    probability = np.ones(keep.size)
+    if config.vehicle.min_vehicle_probability == 0 or not keep.any():
+        return probability
+    rows = np.flatnonzero(keep)
+    features = vehicle_classifier.candidate_features(
+        {name: np.asarray(values)[rows] for name, values in measured.items()},
+        config.sensor_z_m - config.ground.ground_z_m)
+    probability[rows] = vehicle_classifier.load(config.vehicle.classifier_file).probability(features)
+    return probability
+
+
+def _probability_threshold(config: VehicleFilter) -> float:
+    """``config.min_vehicle_probability``, or the trees' own threshold when it is None."""
+    if config.min_vehicle_probability is None:
+        return vehicle_classifier.load(config.classifier_file).min_probability
+    return config.min_vehicle_probability
 
 
 def _add_timings(timings: dict[str, float] | None, **seconds: float) -> None:

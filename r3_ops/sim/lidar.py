@@ -56,7 +56,8 @@ _LASER_FIRING_S = 2.304e-6
 """VLP-16 time between two consecutive lasers of one firing cycle, s."""
 
 
-def _pose(x: float, y: float, z: float, yaw_deg: float) -> np.ndarray:
+def mount_pose(x: float, y: float, z: float, yaw_deg: float) -> np.ndarray:
+    """Read-only 4x4 pose at (x, y, z), m, turned ``yaw_deg`` about z (a sensor mount)."""
     c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
     pose = np.eye(4)
     pose[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
@@ -122,9 +123,9 @@ class SensorRig:
 DEFAULT_RIG = SensorRig(
     body=(-0.80, 3.67, -0.91, 0.91, -0.20, 1.45),
     mounts=MappingProxyType({
-        "front_left": _pose(3.72, 0.96, 0.62, 45.0),
-        "front_right": _pose(3.72, -0.96, 0.62, -45.0),
-        "rear": _pose(-0.86, 0.0, 0.58, 180.0),
+        "front_left": mount_pose(3.72, 0.96, 0.62, 45.0),
+        "front_right": mount_pose(3.72, -0.96, 0.62, -45.0),
+        "rear": mount_pose(-0.86, 0.0, 0.58, 180.0),
     }),
 )
 

@@ -339,8 +339,30 @@ class _FrameWriter:
         """The frame's three LiDAR sweeps, each starting at its sensor's phase offset, against one
         scene at the middle of the three sweeps; every ray is cast from the sensor pose at its own
         firing time against the objects moved on at their velocities to that time (issue 12)."""
-        config, net, times = self.config, self.network, self.times
+        times = self.times
         t1 = time.perf_counter()
+        sweep_s = 1.0 / self.lidar.rate_hz
+        starts = [steps * self.dt_ins for steps in self.phase_steps]
+        at = float(np.mean(starts)) + 0.5 * sweep_s  # the scene's time after the frame time, s
+        scene = self.scene(fs, at)
+        base = self._ego_pose_at(fs, at)
+        body = ego_body_box(base, self.rig)
+        times.scene += time.perf_counter() - t1
+        for si, sensor in enumerate(SENSORS):
+            t3 = time.perf_counter()
+            mount, start = self.rig.mounts[sensor], starts[si]
+            motion = SweepMotion.between(self._ego_pose_at(fs, start) @ mount,
+                                         self._ego_pose_at(fs, start + sweep_s) @ mount, sweep_s, at - start)
+            points = cast_sweep(scene, base @ mount, self.lidar, self.lidar_rngs[si], body, motion)
+            t4 = time.perf_counter()
+            times.casting += t4 - t3
+            self.log.point_cloud(sensor, self.ns(fs.time_s + start), points)
+            times.writing += time.perf_counter() - t4
+
+    def scene(self, fs, at: float) -> Scene:
+        """The scene around the ego ``at`` s after the frame time: ground window, street clutter,
+        traffic moved on to then (with its velocities), pedestrians and cyclists."""
+        config, net = self.config, self.network
         e0 = fs.ego[0]
         if math.hypot(e0.x - self.window_centre[0], e0.y - self.window_centre[1]) > config.window_recentre_m:
             lead = 0.5 * config.window_recentre_m
@@ -348,9 +370,6 @@ class _FrameWriter:
             self.window = net.ground_window(cx, cy, previous=self.window)
             self.window_centre = (cx, cy)
         sb, sbm, sc, scm, sbg = net.clutter_near(e0.x, e0.y, config.scene_range_m)
-        sweep_s = 1.0 / self.lidar.rate_hz
-        starts = [steps * self.dt_ins for steps in self.phase_steps]
-        at = float(np.mean(starts)) + 0.5 * sweep_s  # the scene's time after the frame time, s
         boxes = fs.traffic["boxes"]
         vsel = np.nonzero(np.hypot(boxes[:, 0] - e0.x, boxes[:, 1] - e0.y) < config.scene_range_m)[0]
         envelopes = _traffic_at(boxes[vsel], fs.traffic, vsel, at)
@@ -366,27 +385,14 @@ class _FrameWriter:
         wb[:, 2] = net.ground_height(wb[:, 0], wb[:, 1])
         cyclist = walkers.cyclist[wsel]
         pb, pbm, pc, pcm = walker_scene(wb, cyclist)
-        scene = Scene(self.window, np.vstack([sb, place_parts(layout, envelopes), pb]),
-                      np.concatenate([sbm, layout.material, pbm]), np.vstack([sc, pc]), np.concatenate([scm, pcm]),
-                      np.concatenate([sbg, layout.owner + len(net.parked), np.full(len(pb), -1, np.int64)]),
-                      np.vstack([net.parked, envelopes]),
-                      box_velocity=np.vstack([np.zeros((len(sb), 2)), v_velocity[layout.owner],
-                                              np.vstack([w_velocity[cyclist]] * 2)]),
-                      cylinder_velocity=np.vstack([np.zeros((len(sc), 2)), w_velocity[~cyclist]]),
-                      group_velocity=np.vstack([np.zeros((len(net.parked), 2)), v_velocity]))
-        base = self._ego_pose_at(fs, at)
-        body = ego_body_box(base, self.rig)
-        times.scene += time.perf_counter() - t1
-        for si, sensor in enumerate(SENSORS):
-            t3 = time.perf_counter()
-            mount, start = self.rig.mounts[sensor], starts[si]
-            motion = SweepMotion.between(self._ego_pose_at(fs, start) @ mount,
-                                         self._ego_pose_at(fs, start + sweep_s) @ mount, sweep_s, at - start)
-            points = cast_sweep(scene, base @ mount, self.lidar, self.lidar_rngs[si], body, motion)
-            t4 = time.perf_counter()
-            times.casting += t4 - t3
-            self.log.point_cloud(sensor, self.ns(fs.time_s + start), points)
-            times.writing += time.perf_counter() - t4
+        return Scene(self.window, np.vstack([sb, place_parts(layout, envelopes), pb]),
+                     np.concatenate([sbm, layout.material, pbm]), np.vstack([sc, pc]), np.concatenate([scm, pcm]),
+                     np.concatenate([sbg, layout.owner + len(net.parked), np.full(len(pb), -1, np.int64)]),
+                     np.vstack([net.parked, envelopes]),
+                     box_velocity=np.vstack([np.zeros((len(sb), 2)), v_velocity[layout.owner],
+                                             np.vstack([w_velocity[cyclist]] * 2)]),
+                     cylinder_velocity=np.vstack([np.zeros((len(sc), 2)), w_velocity[~cyclist]]),
+                     group_velocity=np.vstack([np.zeros((len(net.parked), 2)), v_velocity]))
 
     def _ego_pose_at(self, fs, tau: float) -> np.ndarray:
         """4x4 world <- base_link ``tau`` s after the frame time: the latest INS tick's state moved
