@@ -18,9 +18,9 @@ from r3_ops.perception.rigs import RIG_DIR, SENSOR_MODELS, load_rig, rig_for_sou
 # source -> (recall, precision) at least, vehicles >= 20 points within 30 m, centre <= 2 m
 ACHIEVED = {
     "kitti_000008_fov": (1.0, 0.55),
-    "kitti_object_000000-000005": (1.0, 0.25),
-    "pandaset_seq002_pandar64": (0.8, 0.9),
-    "sustech_pandar40": (0.75, 0.26),
+    "kitti_object_000000-000005": (1.0, 0.33),
+    "pandaset_seq002_pandar64": (0.85, 0.9),
+    "sustech_pandar40": (1.0, 0.3),
 }
 
 
@@ -116,3 +116,23 @@ def test_cli_evaluate_lidar_prints_the_table_and_writes_views(real_lidar_dir, tm
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert pl.read_csv(tmp_path / "summary.csv").height > 0
     assert main(["evaluate-lidar", str(tmp_path)]) == 1  # not a source: a message, exit 1
+
+
+def _detected_near(results, source: str, frame: str, x: float, y: float, within_m: float = 2.0) -> bool:
+    objects = results[source].detections[frame]
+    return bool(np.any(np.hypot(objects["cx"] - x, objects["cy"] - y) <= within_m))
+
+
+def test_cars_beside_a_roof_sensor_are_reported_though_it_sees_their_seats(results):
+    """A roof sensor 3.9-4.3 m from a car looks down through its windows: most of the car's low
+    returns lie inside its outline, as a bush's do (the interior test is off when the sensor looks
+    down onto the cluster's top)."""
+    assert _detected_near(results, "sustech_pandar40", "000975", 0.44, 4.30)
+    assert _detected_near(results, "pandaset_seq002_pandar64", "00", 2.16, -3.24)
+
+
+def test_a_box_truck_seen_side_on_is_reported_once_a_laser_passes_over_its_top(results):
+    """SUSTech's 5.1 x 1.7 x 2.3 m box truck, 21-25 m away on the slope: its top (2.3 m) is
+    below the highest laser there, so it is judged by vehicle sizes, not by the facade rules."""
+    for frame, x, y in (("000965", 15.62, -23.09), ("000970", 13.11, -22.71), ("000975", 10.31, -22.64)):
+        assert _detected_near(results, "sustech_pandar40", frame, x, y), frame

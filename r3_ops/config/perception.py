@@ -99,7 +99,7 @@ VLP16_ELEVATIONS_DEG: tuple[float, ...] = tuple(float(e) for e in np.linspace(-1
 class VehicleFilter:
     """What a vehicle looks like (:mod:`r3_ops.perception.detect` docstring, step 6)."""
 
-    version: str = "1"
+    version: str = "2"
     min_points: int = 8
     """Fewest points of a reported object."""
     min_top_m: float = 0.85
@@ -165,6 +165,14 @@ class VehicleFilter:
     """Largest fraction of interior returns (below ``interior_below_m``) of a vehicle. Measured
     on the real sources (within 30 m): vehicles 0-0.3 (a few partly seen ones to 0.77),
     bushes and hedges 0.1-0.9."""
+    interior_max_depression_deg: float = 3.0
+    """The interior test applies only to clusters whose top the sensor sees at most this far below
+    the horizontal, deg. Looking down onto a car (a roof sensor near it) the rays pass its
+    windscreen, side windows and sunroof onto seats and floor, all inside the outline and below
+    the bonnet; a low sensor never looks down on a car. Measured on the real sources (within
+    30 m): every non-vehicle with an interior fraction above 0.6 is seen at 3 deg or less, while
+    three cars next to the roof sensors (3.9-7.7 m away) are seen at 3.8-11 deg and hold 0.75-0.96
+    interior returns."""
     max_rms_m: float = 0.3
     """Largest RMS distance of the valid hull vertices to the box outline, m."""
     min_vehicle_probability: float | None = None

@@ -59,10 +59,12 @@ the ground height, sensor height, beam layout and ego body box from a :class:`r3
 (returns inside the body box are dropped first). Changes measured on the recorded sources
 (``r3 evaluate-lidar``): returns above the ceiling make a cluster tall only when they continue
 its surface (within ``tall_gap_m`` plus the ring spacing), so a crown over a parked car does not;
-reaching the ceiling makes it tall only where no laser could see above it; a tall cluster whose
-top the highest laser could reach and that is no higher than ``max_top_m`` is judged by the
-vehicle sizes (a van, truck or bus), not the facade rules; hulls longer than a car
-(``max_car_length_m``) must be as high as a van; bushes are told by their interior returns.
+reaching the ceiling makes it tall only where no laser could see above it; a tall cluster with a
+laser passing over its top (so the top seen is its top) and no higher than ``max_top_m`` is
+judged by the vehicle sizes (a van, truck or bus), not the facade rules; hulls longer than a car
+(``max_car_length_m``) must be as high as a van; bushes are told by their interior returns, where
+the sensor does not look down into the cluster (``interior_max_depression_deg``: a roof sensor
+sees a nearby car's seats through its windows).
 """
 
 from __future__ import annotations
@@ -263,7 +265,8 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     keep = filter_vehicles(fit, chosen, bottom[candidate], top[candidate], lowest, tall_chosen, vf)
     below = height < vf.interior_below_m
     interior = _interior_fraction(obstacles[below], labels[below], k, candidate, fit, vf.interior_depth_m)
-    keep &= interior <= vf.max_interior_fraction
+    looking_down = _depression_deg(config.sensor_z_m - ground_z[candidate], top[candidate], near)
+    keep &= (interior <= vf.max_interior_fraction) | (looking_down > vf.interior_max_depression_deg)
     along, across = _observed_extents(start, xy, fit.yaw)
     measured = dict(
         cx=fit.cx, cy=fit.cy, yaw=fit.yaw, length=fit.length, width=fit.width, rms_m=fit.rms_m,
@@ -282,6 +285,12 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     result = _objects(fit, chosen, keep, config.origin_xy, when)
     _add_timings(timings, ground=t1 - t0, cluster=t2 - t1, boxfit=t3 - t2, filter=clock() - t3)
     return result
+
+
+def _depression_deg(sensor_height_m: np.ndarray, top_m: np.ndarray, range_m: np.ndarray) -> np.ndarray:
+    """Angle below the horizontal of the line from the sensor to a cluster's top at its nearest
+    range, deg (negative when the top is above the sensor)."""
+    return np.degrees(np.arctan2(sensor_height_m - top_m, np.maximum(range_m, 0.1)))
 
 
 def _vehicle_probability(measured: dict[str, np.ndarray], keep: np.ndarray,
@@ -359,9 +368,11 @@ def _tall_clusters(xyz: np.ndarray, ground, obstacles: np.ndarray, height: np.nd
     blind_above = highest_ray <= ceiling + config.vehicle.tall_gap_m
     tall = ((top >= ceiling - 0.05) & blind_above) | (covered >= config.vehicle.tall_fraction)
     top = np.where(tall, np.maximum(top, high_top), top)
-    # a tall cluster whose top was within the lasers' reach and is no higher than a vehicle
-    # (max_top_m) has a known height: a truck, bus or van, judged by the vehicle sizes
-    tall = tall & ~((highest_ray >= config.vehicle.max_top_m) & (top <= config.vehicle.max_top_m))
+    # a tall cluster with a laser passing over its top (the top seen is its top, not the highest
+    # ring's reach) and no higher than a vehicle (max_top_m) has a known height: a truck, bus or
+    # van, judged by the vehicle sizes
+    known_top = highest_ray >= top + config.vehicle.tall_gap_m
+    tall = tall & ~(known_top & (top <= config.vehicle.max_top_m))
     return tall, top, ranges
 
 
