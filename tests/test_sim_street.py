@@ -152,13 +152,57 @@ def test_every_network_has_labelled_furniture_and_parked_vehicles_only_of_vehicl
     assert set(network.parked_class) <= set(VEHICLE_CLASSES)
     assert np.isfinite(network.props).all() and (network.props[:, 3:6] > 0).all()
     if kind == "urban":
-        assert {"bollard", "bike_rack", "sign", "wall", "tree"} <= set(network.props_class)
+        assert {"bollard", "bike_rack", "sign", "wall", "tree", "shrub"} <= set(network.props_class)
         assert len(network.walkers) > 0 and network.walkers.cyclist.any()
         # street trees overhang the parked cars: some crown covers some parked car's roof
         crowns = network.cylinders[network.cylinder_material == Material.FOLIAGE]
         near = np.hypot(network.parked[:, None, 0] - crowns[None, :, 0],
                         network.parked[:, None, 1] - crowns[None, :, 1]) < crowns[None, :, 3]
         assert near.any(axis=1).mean() > 0.1
+
+
+def test_a_shrub_returns_from_inside_its_crown_not_only_from_its_surface():
+    """Foliage is leaf clumps with gaps: rays go 0.3-1 m into a shrub before they return, as on
+    real sweeps (a bush fills its box), unlike a wall or a car body."""
+    from r3_ops.sim.lidar import VLP16_HIRES, cast_sweep, mount_pose
+    from r3_ops.sim.scene import Scene, heightmap_from_function
+    from r3_ops.sim.street import add_shrubs
+
+    class Straight:
+        def point(self, s, d):
+            return np.asarray(s, float), np.broadcast_to(np.asarray(d, float), np.shape(s))
+
+        def pose(self, s):
+            s = np.asarray(s, float)
+            return s, np.zeros_like(s), np.zeros_like(s)
+
+    class Collect:
+        boxes, props, classes = [], [], []
+
+        def add_boxes(self, boxes, material):
+            assert material == Material.FOLIAGE
+            self.boxes.append(boxes)
+
+        def add_props(self, name, envelopes):
+            self.classes.append(name)
+            self.props.append(envelopes)
+
+    net = Collect()
+    add_shrubs(net, Straight(), np.array([10.0]), np.array([0.0]), np.random.default_rng(4))
+    assert net.classes == ["shrub"]
+    radius = net.props[0][0, 3] / 2
+    clumps = np.vstack(net.boxes)
+    assert len(clumps) >= 5 and (clumps[:, 3:6] <= 0.5 + 1e-9).all()
+    flat = heightmap_from_function(-5.0, -15.0, 60, 60, 0.5, lambda x, y: np.zeros_like(x),
+                                   lambda x, y: np.zeros_like(x))
+    scene = Scene(flat, clumps, np.full(len(clumps), int(Material.FOLIAGE), np.uint8), np.zeros((0, 5)),
+                  np.zeros(0, np.uint8))
+    hits = cast_sweep(scene, mount_pose(0.0, 0.0, 0.6, 0.0), VLP16_HIRES, np.random.default_rng(1))
+    centre_distance = np.hypot(hits["x"] - 10.0, hits["y"])
+    on = (centre_distance < radius + 0.1) & (hits["z"] > 0.05)
+    inside = radius - centre_distance[on]          # how far inside the outline each return is, m
+    assert on.sum() > 20
+    assert np.percentile(inside, 90) > 0.3, np.percentile(inside, [10, 50, 90])
 
 
 def test_street_furniture_of_a_simulated_urban_drive_is_not_reported_as_vehicles(tmp_path):

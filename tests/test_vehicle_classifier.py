@@ -148,3 +148,19 @@ def test_an_empty_road_gives_no_objects_and_no_classifier_call():
     objects = detect_frame(np.column_stack([np.random.default_rng(1).uniform(-30, 30, (2000, 2)),
                                             np.zeros(2000)]), DEFAULT)
     assert objects["cx"].size == 0
+
+
+def test_training_picks_the_threshold_on_streets_of_another_seed():
+    config = replace(vehicle_training.TRAINING, preset="tiny", every=6, trees=20, max_vehicle_loss=0.05)
+    ensemble = vehicle_training.train(config, scenarios=SCENARIOS)
+    report = ensemble.training["validation"]
+    assert set(report) <= {r.name for r in vehicle_training.TRAINING_RIGS} and report
+    vehicles = sum(r["vehicles"] for r in report.values())
+    kept = sum(r["vehicles_kept"] for r in report.values())
+    assert vehicles > 0 and kept >= (1 - config.max_vehicle_loss) * vehicles - 1
+    assert 0 < ensemble.min_probability < 1
+    validation = vehicle_training.training_samples(replace(config, seed=config.validation_seed),
+                                                   scenarios=SCENARIOS)
+    again, _ = vehicle_training.choose_threshold(ensemble, validation, config.max_vehicle_loss)
+    assert again == ensemble.min_probability                      # seeded: the same streets, the same choice
+    assert TreeEnsemble.from_json(ensemble.to_json()).min_probability == ensemble.min_probability

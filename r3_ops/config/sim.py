@@ -16,7 +16,7 @@ from dataclasses import dataclass
 class SimulatorConfig:
     """Rates, sensor timing and noise of the simulated logs."""
 
-    version: str = "5"
+    version: str = "6"
     frame_rate_hz: float = 10.0
     """Frame (front-left sweep) rate, Hz; ground truth uses it too."""
     ins_rate_hz: float = 50.0

@@ -26,7 +26,7 @@ VEHICLE_CLASSES: tuple[str, ...] = ("car", "suv", "van", "pickup", "bus", "artic
 class-code order."""
 
 NON_VEHICLE_CLASSES: tuple[str, ...] = ("pedestrian", "cyclist", "bollard", "bike_rack", "barrier", "sign",
-                                        "wall", "pole", "tree")
+                                        "wall", "pole", "tree", "shrub")
 """Ground-truth classes of labelled objects that are not vehicles (the detector must not report
 them; false positives on them are counted by class)."""
 

@@ -26,7 +26,8 @@ from scipy.optimize import brentq
 from scipy.spatial import cKDTree
 
 from r3_ops.sim.scene import Heightmap, Material
-from r3_ops.sim.street import (Walkers, add_barriers, add_bike_racks, add_bollards, add_garden_wall, add_signs,
+from r3_ops.sim.street import (Walkers, add_barriers, add_bike_racks, add_bollards, add_garden_wall, add_hedge,
+                               add_shrubs, add_signs,
                                add_walkers)
 from r3_ops.core.categories import VEHICLE_CLASSES
 from r3_ops.sim.vehicles import draw_size, vehicle_parts
@@ -752,6 +753,11 @@ def _urban_furniture(net: RoadNetwork, path: Path, ks: Sequence[int], lo: float,
                 add_barriers(net, path, np.array([rng.uniform(s_start + 10, s_end - 20)]), side * (half + 1.0))
             if rng.random() < 0.4:
                 add_garden_wall(net, path, side * (setback - 0.6), s_start + 3.0, s_end - 3.0, rng)
+            elif rng.random() < 0.6:
+                add_hedge(net, path, rng.uniform(s_start + 3.0, s_end - 18.0), side * (setback - 0.5), rng)
+            n_shrubs = int(rng.integers(0, 4))
+            add_shrubs(net, path, rng.uniform(s_start + 3.0, s_end - 3.0, n_shrubs),
+                       np.full(n_shrubs, side * (setback - 0.5)), rng)
     add_walkers(net, path, (half + 0.7, half + sidewalk - 0.5), 40.0, 4.0, rng)
 
 

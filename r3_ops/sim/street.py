@@ -1,6 +1,7 @@
 """Street furniture, pedestrians and cyclists: the non-vehicles a detector must not report.
 
-Static objects (bollards, bike racks, construction barriers, signs, garden walls with gates) become
+Static objects (bollards, bike racks, construction barriers, signs, garden walls with gates,
+hedges and shrubs made of leaf clumps that rays pass between) become
 Scene geometry of the road network and, as envelope boxes, labelled ground truth
 (:meth:`~r3_ops.sim.roads.RoadNetwork.add_props`, classes
 :data:`r3_ops.core.categories.NON_VEHICLE_CLASSES`), so false positives on them can be counted by
@@ -111,6 +112,60 @@ def add_garden_wall(net, path, d: float, s_from: float, s_to: float, rng: np.ran
                              np.full(n, rng.uniform(1.5, 2.2)), yaw])
     net.add_boxes(boxes, int(Material.CONCRETE))
     net.add_props("wall", boxes)
+
+
+FOLIAGE_CLUMP_M = 0.5
+"""Edge of the cells a shrub's or hedge's foliage is drawn in, m: leaf clumps of privet, box or
+laurel hedging are 0.3-0.6 m across, with gaps between them that a laser beam passes."""
+FOLIAGE_FILL = 0.45
+"""Share of a shrub's cells that hold a clump: trimmed hedges and garden shrubs let a LiDAR see
+0.3-1 m into them (returns spread through the crown, not on one surface)."""
+HEDGE_SIZE_M = ((3.0, 15.0), (0.6, 1.2), (0.8, 1.8))
+"""Length, depth and height ranges of a garden hedge, m (clipped hedges along front gardens and
+car parks are about 1-1.8 m high and 0.5-1 m deep)."""
+SHRUB_SIZE_M = ((1.0, 2.6), (0.6, 1.9))
+"""Diameter and height ranges of a free-standing garden shrub, m."""
+
+
+def _foliage(net, cx: float, cy: float, yaw: float, length: float, width: float, height: float,
+             rng: np.random.Generator, round_plan: bool) -> None:
+    """Leaf clumps filling a box (or, ``round_plan``, the ellipse inside it) at a share
+    :data:`FOLIAGE_FILL` of its cells, as FOLIAGE boxes; one prop envelope ``shrub``."""
+    c = FOLIAGE_CLUMP_M
+    nu, nv, nw = (max(1, int(round(v / c))) for v in (length, width, height))
+    u = (np.arange(nu) + 0.5) / nu - 0.5
+    v = (np.arange(nv) + 0.5) / nv - 0.5
+    w = (np.arange(nw) + 0.5) / nw
+    uu, vv, ww = (a.ravel() for a in np.meshgrid(u, v, w, indexing="ij"))
+    inside = (uu ** 2 + vv ** 2 <= 0.25) if round_plan else np.ones(uu.size, bool)
+    take = inside & (rng.random(uu.size) < FOLIAGE_FILL)
+    k = int(take.sum())
+    if k == 0:
+        return
+    size = rng.uniform(0.6, 1.0, (k, 3)) * np.array([length / nu, width / nv, height / nw])
+    du, dv = uu[take] * length, vv[take] * width
+    cos, sin = math.cos(yaw), math.sin(yaw)
+    boxes = np.column_stack([cx + cos * du - sin * dv, cy + sin * du + cos * dv,
+                             ww[take] * height - size[:, 2] / 2, size, np.full(k, yaw)])
+    boxes[:, 2] = np.maximum(boxes[:, 2], 0.0)
+    net.add_boxes(boxes, int(Material.FOLIAGE))
+    net.add_props("shrub", np.array([[cx, cy, 0.0, length, width, height, yaw]]))
+
+
+def add_hedge(net, path, s: float, d: float, rng: np.random.Generator) -> None:
+    """A clipped hedge along ``path`` starting at arc length ``s``, centred at offset ``d`` (m)."""
+    length, depth, height = (rng.uniform(*r) for r in HEDGE_SIZE_M)
+    x, y, yaw = _place(path, np.array([s + length / 2]), d)
+    _foliage(net, float(x[0]), float(y[0]), float(yaw[0]), length, depth, height, rng, round_plan=False)
+
+
+def add_shrubs(net, path, s: np.ndarray, d: np.ndarray, rng: np.random.Generator) -> None:
+    """Free-standing shrubs at arc lengths ``s`` and offsets ``d`` (m) along ``path``."""
+    x, y, yaw = _place(path, s, d)
+    for i in range(len(x)):
+        diameter, height = (rng.uniform(*r) for r in SHRUB_SIZE_M)
+        _foliage(net, float(x[i]), float(y[i]), float(yaw[i]), diameter, diameter, height, rng,
+                 round_plan=True)
 
 
 @dataclass
