@@ -39,7 +39,7 @@ def samples():
 @pytest.mark.parametrize("model", ["HDL-64E", "Pandar40M", "VLP-16"])
 def test_a_roof_sensor_sees_the_street_from_its_height(model):
     rig = vehicle_training.TrainingRig(model, z_m=1.85)
-    sensors, body, detector_rig = vehicle_training._sensors(rig)
+    sensors, body, detector_rig = vehicle_training.rig_sensors(rig)
     frames = list(rig_sweeps(_spec("expert_scenario_002"), 3, sensors, body, every=10))
     again = list(rig_sweeps(_spec("expert_scenario_002"), 3, sensors, body, every=10))
     assert len(frames) >= 2 and [f.frame for f in frames] == [f.frame for f in again]
@@ -57,7 +57,7 @@ def test_a_roof_sensor_sees_the_street_from_its_height(model):
 
 
 def test_every_vehicle_near_a_roof_sensor_returns_points():
-    sensors, body, _ = vehicle_training._sensors(vehicle_training.TrainingRig("HDL-64E", z_m=1.73))
+    sensors, body, _ = vehicle_training.rig_sensors(vehicle_training.TrainingRig("HDL-64E", z_m=1.73))
     found = 0
     for frame in rig_sweeps(_spec("expert_scenario_002"), 0, sensors, body, every=5):
         t = frame.ground_truth
@@ -127,7 +127,7 @@ def test_the_shipped_trees_come_from_todays_training_recipe():
 
 @pytest.mark.parametrize("seed", [0, 5])
 def test_the_classifier_only_removes_objects_the_rules_keep(seed):
-    sensors, body, rig = vehicle_training._sensors(vehicle_training.TrainingRig("Pandar64", z_m=1.95))
+    sensors, body, rig = vehicle_training.rig_sensors(vehicle_training.TrainingRig("Pandar64", z_m=1.95))
     off = rig_config(rig, replace(DEFAULT, vehicle=replace(DEFAULT.vehicle, min_vehicle_probability=0.0)))
     on = rig_config(rig, DEFAULT)
     threshold = vehicle_classifier.load(SHIPPED).min_probability

@@ -70,7 +70,7 @@ by one roof rig (scenario i by roof rig i mod 9)."""
 
 
 @dataclass(frozen=True)
-class TrainingConfig:
+class ClassifierTraining:
     """What :func:`train` does."""
 
     version: str = "1"
@@ -92,11 +92,12 @@ class TrainingConfig:
     random_state: int = 0
 
 
-TRAINING = TrainingConfig()
+TRAINING = ClassifierTraining()
 
 
-def _sensors(rig: TrainingRig):
-    """The simulator's sensors and body box, and the detector's rig, for ``rig``."""
+def rig_sensors(rig: TrainingRig) -> tuple[list[SimulatedSensor], tuple[float, ...], rigs.Rig]:
+    """The simulator's sensors and ego body box for :func:`~r3_ops.sim.rig_sweeps.rig_sweeps`,
+    and the detector's rig (:func:`~r3_ops.perception.detect.rig_config`), of ``rig``."""
     body = DEFAULT_RIG.body
     if rig.model == "project":
         sensors = [SimulatedSensor(SIM_VLP16_HIRES, pose) for pose in DEFAULT_RIG.mounts.values()]
@@ -112,7 +113,7 @@ def _sensors(rig: TrainingRig):
                                    body=roof_body)
 
 
-def training_samples(config: TrainingConfig = TRAINING, detection: DetectionConfig = DEFAULT,
+def training_samples(config: ClassifierTraining = TRAINING, detection: DetectionConfig = DEFAULT,
                      progress: Callable[[str], None] | None = None,
                      scenarios: Sequence[str] | None = None) -> dict[str, np.ndarray]:
     """Features ``x`` (n, F), labels ``y`` (n,) bool, ``kept`` (n,) whether the rules keep the
@@ -127,7 +128,7 @@ def training_samples(config: TrainingConfig = TRAINING, detection: DetectionConf
     frames = 0
     for i, spec in enumerate(specs):
         for r in (0, 1 + i % (len(TRAINING_RIGS) - 1)):
-            sensors, body, rig = _sensors(TRAINING_RIGS[r])
+            sensors, body, rig = rig_sensors(TRAINING_RIGS[r])
             detector = rig_config(rig, detection)
             started, n_before = time.perf_counter(), len(ys)
             for rf in rig_sweeps(spec, config.seed, sensors, body, config.every):
@@ -157,7 +158,7 @@ def training_samples(config: TrainingConfig = TRAINING, detection: DetectionConf
             "frame": np.concatenate(frame_of)}
 
 
-def fit(samples: dict[str, np.ndarray], config: TrainingConfig = TRAINING) -> TreeEnsemble:
+def fit(samples: dict[str, np.ndarray], config: ClassifierTraining = TRAINING) -> TreeEnsemble:
     """Gradient-boosted trees on ``samples`` (:func:`training_samples`), exported."""
     import sklearn
     from sklearn.ensemble import GradientBoostingClassifier
@@ -219,7 +220,7 @@ def choose_threshold(ensemble: TreeEnsemble, validation: dict[str, np.ndarray],
     return threshold, report
 
 
-def train(config: TrainingConfig = TRAINING, detection: DetectionConfig = DEFAULT,
+def train(config: ClassifierTraining = TRAINING, detection: DetectionConfig = DEFAULT,
           progress: Callable[[str], None] | None = None,
           scenarios: Sequence[str] | None = None) -> TreeEnsemble:
     """:func:`training_samples` of the training seed, :func:`fit`, then the threshold chosen on
@@ -231,5 +232,5 @@ def train(config: TrainingConfig = TRAINING, detection: DetectionConfig = DEFAUL
                    training={**ensemble.training, "validation": report})
 
 
-__all__ = ["TRAINING_SEED", "VALIDATION_SEED", "TrainingRig", "choose_threshold", "TRAINING_RIGS", "TrainingConfig", "TRAINING",
-           "training_samples", "fit", "train"]
+__all__ = ["TRAINING_SEED", "VALIDATION_SEED", "TrainingRig", "TRAINING_RIGS", "ClassifierTraining",
+           "TRAINING", "rig_sensors", "training_samples", "fit", "choose_threshold", "train"]
