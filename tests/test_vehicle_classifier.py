@@ -17,6 +17,7 @@ import pytest
 from r3_ops.core.categories import VEHICLE_CLASSES
 from r3_ops.perception import vehicle_classifier
 from r3_ops.perception.detect import DEFAULT, detect_frame, rig_config
+from r3_ops.perception.rigs import sensor_model
 from r3_ops.perception.vehicle_classifier import FEATURES, SHIPPED, TreeEnsemble
 from r3_ops.sim import vehicle_training
 from r3_ops.sim.presets import preset_scenarios
@@ -51,7 +52,7 @@ def test_a_roof_sensor_sees_the_street_from_its_height(model):
         assert z.max() < 1.85 + 20.0 and np.isfinite(frame.points).all()
         r = np.hypot(frame.points[:, 0] - 1.35, frame.points[:, 1])
         # nothing from the roof itself: the nearest ground ring is where the lowest beam lands
-        lowest = min(vehicle_training.rigs.sensor_model(model).elevations_deg)
+        lowest = min(sensor_model(model).elevations_deg)
         assert np.percentile(r[ground], 0.5) > 0.8 * 1.85 / np.tan(np.radians(-lowest))
     assert detector_rig.sensor_height_m == pytest.approx(1.85)
 
@@ -144,7 +145,7 @@ def test_the_classifier_only_removes_objects_the_rules_keep(seed):
     assert removed >= 1          # the street's trees and walls give the rules objects the trees drop
 
 
-def test_an_empty_road_gives_no_objects_and_no_classifier_call():
+def test_an_empty_road_gives_no_objects():
     objects = detect_frame(np.column_stack([np.random.default_rng(1).uniform(-30, 30, (2000, 2)),
                                             np.zeros(2000)]), DEFAULT)
     assert objects["cx"].size == 0
