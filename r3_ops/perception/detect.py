@@ -324,14 +324,16 @@ def _add_timings(timings: dict[str, float] | None, **seconds: float) -> None:
 def _usable_points(xyz: np.ndarray, config: DetectionConfig) -> tuple[np.ndarray, np.ndarray | None]:
     """The frame's finite points outside the ego body box, float64 (N, 3), and the input rows
     they came from (None when every row is kept)."""
-    xyz = np.ascontiguousarray(xyz, dtype=np.float64)
+    xyz = np.asarray(xyz)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise ValueError(f"detect_frame: expected an (N, 3) array of points, got shape {xyz.shape}")
+    if xyz.dtype not in (np.float32, np.float64):
+        xyz = xyz.astype(np.float64)
     body = np.asarray(config.ego_body if config.ego_body is not None else _NO_BODY, dtype=np.float64)
-    keep = _usable_mask(xyz, body)
-    if keep.all():
-        return xyz, None
-    return xyz[keep], np.flatnonzero(keep)
+    out, rows = _usable_copy(xyz, body)
+    if rows.size == xyz.shape[0]:
+        return out, None
+    return out, rows
 
 
 _NO_BODY = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -339,14 +341,22 @@ _NO_BODY = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @njit(cache=True)
-def _usable_mask(xyz, body):
-    """Finite and not strictly inside the box ``body`` = (x0, x1, y0, y1, z0, z1)."""
-    keep = np.empty(xyz.shape[0], np.bool_)
-    for i in range(xyz.shape[0]):
-        x, y, z = xyz[i, 0], xyz[i, 1], xyz[i, 2]
+def _usable_copy(xyz, body):
+    """The rows of ``xyz`` that are finite and not strictly inside the box ``body`` = (x0, x1, y0,
+    y1, z0, z1), as a float64 copy, and their row numbers (one pass: the conversion, the test
+    and the compaction)."""
+    n = xyz.shape[0]
+    out = np.empty((n, 3))
+    rows = np.empty(n, np.int64)
+    m = 0
+    for i in range(n):
+        x, y, z = np.float64(xyz[i, 0]), np.float64(xyz[i, 1]), np.float64(xyz[i, 2])
         inside = (body[0] < x < body[1]) and (body[2] < y < body[3]) and (body[4] < z < body[5])
-        keep[i] = math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and not inside
-    return keep
+        if math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and not inside:
+            out[m, 0], out[m, 1], out[m, 2] = x, y, z
+            rows[m] = i
+            m += 1
+    return out[:m], rows[:m]
 
 
 def _tall_clusters(xyz: np.ndarray, ground, obstacles: np.ndarray, height: np.ndarray,
