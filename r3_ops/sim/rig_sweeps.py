@@ -24,7 +24,7 @@ import numpy as np
 from r3_ops.config.sim import SIMULATOR, LidarConfig, SimulatorConfig
 from r3_ops.sim.lidar import SensorRig, SweepMotion, cast_sweep, ego_body_box
 from r3_ops.sim.presets import ScenarioSpec
-from r3_ops.sim.simulate import StepTimes, _FrameWriter, _ground_truth, run_dynamics, scenario_seed
+from r3_ops.sim.simulate import SceneBuilder, _ground_truth, ego_pose_at, run_dynamics, scenario_seed
 from r3_ops.sim.world import EgoConfig
 
 SCENE_TIME_S = 0.05
@@ -73,12 +73,13 @@ def rig_sweeps(spec: ScenarioSpec, seed: int, sensors: Sequence[SimulatedSensor]
     rngs = [np.random.default_rng(s) for s in
             scenario_seed(seed, spec.name).spawn(3)[2].spawn(len(sensors))]
     body_rig = SensorRig(body=body)
-    builder = _FrameWriter(None, world.network, config, sensors[0].lidar, body_rig, 0, StepTimes(), [], rngs[0])
+    builder = SceneBuilder(world.network, config)
+    dt_ins = 1.0 / config.ins_rate_hz
     for fs in frames:
         if fs.frame % every:
             continue
         scene = builder.scene(fs, SCENE_TIME_S)
-        base = builder._ego_pose_at(fs, SCENE_TIME_S)
+        base = ego_pose_at(fs, SCENE_TIME_S, dt_ins)
         occluder = ego_body_box(base, body_rig)
         to_frame = np.linalg.inv(fs.ego_pose) @ base
         parts = []

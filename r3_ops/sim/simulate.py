@@ -315,49 +315,15 @@ def write_scenario(spec: ScenarioSpec, seed: int, path: Path, preset: str, confi
     return path
 
 
-class _FrameWriter:
-    """Writes one scenario's frames into its log: the three sweeps ray cast against the scene
-    around the ego, then INS, decisions, lanes and ground truth (random draws in a fixed order,
-    so a seed gives the same bytes)."""
+class SceneBuilder:
+    """The scenes around the ego along one scenario (the log writer's and
+    :func:`r3_ops.sim.rig_sweeps.rig_sweeps`'): the ground window is re-centred only when the
+    ego has moved ``window_recentre_m``, and built from the previous one."""
 
-    def __init__(self, log: LogWriter, network: RoadNetwork, config: SimulatorConfig,
-                 lidar: LidarConfig, rig: SensorRig, start_ns: int, times: StepTimes,
-                 lidar_rngs: list[np.random.Generator], noise: np.random.Generator) -> None:
-        self.log, self.network, self.config, self.lidar, self.rig = log, network, config, lidar, rig
-        self.start_ns, self.times, self.lidar_rngs, self.noise = start_ns, times, lidar_rngs, noise
-        self.dt_ins = 1.0 / config.ins_rate_hz
-        self.phase_steps = [int(round(p / self.dt_ins)) for p in config.lidar_phase_s]
+    def __init__(self, network: RoadNetwork, config: SimulatorConfig) -> None:
+        self.network, self.config = network, config
         self.window = None
         self.window_centre = (math.inf, math.inf)
-        self.last_decision, self.last_decision_t = None, -math.inf
-
-    def ns(self, t: float) -> int:
-        """Log stamp of scenario time ``t`` (s)."""
-        return self.start_ns + int(round(t * 1e9))
-
-    def sweeps(self, fs) -> None:
-        """The frame's three LiDAR sweeps, each starting at its sensor's phase offset, against one
-        scene at the middle of the three sweeps; every ray is cast from the sensor pose at its own
-        firing time against the objects moved on at their velocities to that time (issue 12)."""
-        times = self.times
-        t1 = time.perf_counter()
-        sweep_s = 1.0 / self.lidar.rate_hz
-        starts = [steps * self.dt_ins for steps in self.phase_steps]
-        at = float(np.mean(starts)) + 0.5 * sweep_s  # the scene's time after the frame time, s
-        scene = self.scene(fs, at)
-        base = self._ego_pose_at(fs, at)
-        body = ego_body_box(base, self.rig)
-        times.scene += time.perf_counter() - t1
-        for si, sensor in enumerate(SENSORS):
-            t3 = time.perf_counter()
-            mount, start = self.rig.mounts[sensor], starts[si]
-            motion = SweepMotion.between(self._ego_pose_at(fs, start) @ mount,
-                                         self._ego_pose_at(fs, start + sweep_s) @ mount, sweep_s, at - start)
-            points = cast_sweep(scene, base @ mount, self.lidar, self.lidar_rngs[si], body, motion)
-            t4 = time.perf_counter()
-            times.casting += t4 - t3
-            self.log.point_cloud(sensor, self.ns(fs.time_s + start), points)
-            times.writing += time.perf_counter() - t4
 
     def scene(self, fs, at: float) -> Scene:
         """The scene around the ego ``at`` s after the frame time: ground window, street clutter,
@@ -394,19 +360,64 @@ class _FrameWriter:
                      cylinder_velocity=np.vstack([np.zeros((len(sc), 2)), w_velocity[~cyclist]]),
                      group_velocity=np.vstack([np.zeros((len(net.parked), 2)), v_velocity]))
 
-    def _ego_pose_at(self, fs, tau: float) -> np.ndarray:
-        """4x4 world <- base_link ``tau`` s after the frame time: the latest INS tick's state moved
-        on at its speed and yaw rate (the frame time's ground attitude kept)."""
-        j = min(int(tau / self.dt_ins + 1e-9), len(fs.ego) - 1)
-        e, e0 = fs.ego[j], fs.ego[0]
-        lag = tau - j * self.dt_ins
-        yaw = e.yaw + e.yaw_rate * lag
-        pose = fs.ego_pose.copy()
-        c, s = math.cos(yaw - e0.yaw), math.sin(yaw - e0.yaw)
-        pose[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ pose[:3, :3]
-        pose[0, 3] = e.x + e.v * lag * math.cos(e.yaw + 0.5 * e.yaw_rate * lag)
-        pose[1, 3] = e.y + e.v * lag * math.sin(e.yaw + 0.5 * e.yaw_rate * lag)
-        return pose
+
+def ego_pose_at(fs: FrameState, tau: float, dt_ins: float) -> np.ndarray:
+    """4x4 world <- base_link ``tau`` s after the frame time: the latest INS tick's state moved
+    on at its speed and yaw rate (the frame time's ground attitude kept)."""
+    j = min(int(tau / dt_ins + 1e-9), len(fs.ego) - 1)
+    e, e0 = fs.ego[j], fs.ego[0]
+    lag = tau - j * dt_ins
+    yaw = e.yaw + e.yaw_rate * lag
+    pose = fs.ego_pose.copy()
+    c, s = math.cos(yaw - e0.yaw), math.sin(yaw - e0.yaw)
+    pose[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ pose[:3, :3]
+    pose[0, 3] = e.x + e.v * lag * math.cos(e.yaw + 0.5 * e.yaw_rate * lag)
+    pose[1, 3] = e.y + e.v * lag * math.sin(e.yaw + 0.5 * e.yaw_rate * lag)
+    return pose
+
+
+class _FrameWriter:
+    """Writes one scenario's frames into its log: the three sweeps ray cast against the scene
+    around the ego, then INS, decisions, lanes and ground truth (random draws in a fixed order,
+    so a seed gives the same bytes)."""
+
+    def __init__(self, log: LogWriter, network: RoadNetwork, config: SimulatorConfig,
+                 lidar: LidarConfig, rig: SensorRig, start_ns: int, times: StepTimes,
+                 lidar_rngs: list[np.random.Generator], noise: np.random.Generator) -> None:
+        self.log, self.network, self.config, self.lidar, self.rig = log, network, config, lidar, rig
+        self.start_ns, self.times, self.lidar_rngs, self.noise = start_ns, times, lidar_rngs, noise
+        self.dt_ins = 1.0 / config.ins_rate_hz
+        self.phase_steps = [int(round(p / self.dt_ins)) for p in config.lidar_phase_s]
+        self.scenes = SceneBuilder(network, config)
+        self.last_decision, self.last_decision_t = None, -math.inf
+
+    def ns(self, t: float) -> int:
+        """Log stamp of scenario time ``t`` (s)."""
+        return self.start_ns + int(round(t * 1e9))
+
+    def sweeps(self, fs) -> None:
+        """The frame's three LiDAR sweeps, each starting at its sensor's phase offset, against one
+        scene at the middle of the three sweeps; every ray is cast from the sensor pose at its own
+        firing time against the objects moved on at their velocities to that time (issue 12)."""
+        times = self.times
+        t1 = time.perf_counter()
+        sweep_s = 1.0 / self.lidar.rate_hz
+        starts = [steps * self.dt_ins for steps in self.phase_steps]
+        at = float(np.mean(starts)) + 0.5 * sweep_s  # the scene's time after the frame time, s
+        scene = self.scenes.scene(fs, at)
+        base = ego_pose_at(fs, at, self.dt_ins)
+        body = ego_body_box(base, self.rig)
+        times.scene += time.perf_counter() - t1
+        for si, sensor in enumerate(SENSORS):
+            t3 = time.perf_counter()
+            mount, start = self.rig.mounts[sensor], starts[si]
+            motion = SweepMotion.between(ego_pose_at(fs, start, self.dt_ins) @ mount,
+                                         ego_pose_at(fs, start + sweep_s, self.dt_ins) @ mount, sweep_s, at - start)
+            points = cast_sweep(scene, base @ mount, self.lidar, self.lidar_rngs[si], body, motion)
+            t4 = time.perf_counter()
+            times.casting += t4 - t3
+            self.log.point_cloud(sensor, self.ns(fs.time_s + start), points)
+            times.writing += time.perf_counter() - t4
 
     def ins_lanes_truth(self, fs) -> None:
         """The frame's INS samples and decisions, lane messages and ground-truth objects."""
@@ -463,5 +474,6 @@ def simulate(preset: str, seed: int, out_dir: str | os.PathLike, partition_keys:
     return written
 
 
-__all__ = ["SIMULATOR", "SimulatorConfig", "Dynamics", "ScenarioSpec", "lane_model", "preset_scenarios",
+__all__ = ["SIMULATOR", "SimulatorConfig", "Dynamics", "ScenarioSpec", "SceneBuilder", "ego_pose_at", "lane_model",
+           "preset_scenarios",
            "run_dynamics", "scenario_path", "simulate", "simulate_dynamics", "write_scenario"]
