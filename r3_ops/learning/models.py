@@ -413,11 +413,14 @@ class _FusedAdam:
         self.lr, self.weight_decay, self.betas, self.eps = lr, weight_decay, betas, eps
         self.exp_avgs = [torch.zeros_like(p) for p in self.parameters]
         self.exp_avg_sqs = [torch.zeros_like(p) for p in self.parameters]
-        self.steps = [torch.zeros((), dtype=torch.float32) for _ in self.parameters]
+        # every parameter steps together: one counter, listed once per parameter (the kernel only
+        # reads it), incremented by one small add instead of a multi-tensor add over the list
+        self.step_count = torch.zeros((), dtype=torch.float32)
+        self.steps = [self.step_count] * len(self.parameters)
 
     @torch.no_grad()
     def step(self) -> None:
-        torch._foreach_add_(self.steps, 1)
+        self.step_count.add_(1)
         torch._fused_adam_(self.parameters, [p.grad for p in self.parameters], self.exp_avgs,
                            self.exp_avg_sqs, [], self.steps, amsgrad=False, lr=self.lr,
                            beta1=self.betas[0], beta2=self.betas[1], weight_decay=self.weight_decay,
