@@ -17,6 +17,9 @@ counts, and whether the AUROC is below 0.5 (the score ranks expert frames as mor
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import polars as pl
 from numba import njit
@@ -119,7 +122,7 @@ class ScenarioCurves:
         return auroc, aupr
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _precision_sums(true_positive: np.ndarray, false_positive: np.ndarray) -> np.ndarray:
     """Per row: the sum over thresholds of (recall step in positives) x precision, for the
     cumulative true and false positive weights (B, thresholds) at descending thresholds."""
@@ -160,10 +163,15 @@ def bootstrap_cells(scores: pl.DataFrame, score_columns: list[str],
     counts and ``inverted``. ``scores``: a scores table (``scenario``, ``is_expert``, the category
     columns, the score columns, and ``partition_key`` for ``negatives="same_location"``; rows
     with a null score are left out of that column); ``negatives``: see :data:`NEGATIVES`."""
-    with threadpool_limits(limits=1):  # BLAS threads spin and oversubscribe a shared machine
-        rows = [row for column_index, category in enumerate(CATEGORY_NAMES)
-                for row in _category_cells(scores, score_columns, config, negatives,
-                                           column_index, category)]
+    # the category columns side by side on the cores (threads: the matrix products and the
+    # kernel release the GIL; each column draws from its own seeded generator, so the rows do
+    # not depend on the thread count), one BLAS thread each (BLAS threads spin and
+    # oversubscribe a shared machine)
+    with threadpool_limits(limits=1), ThreadPoolExecutor(os.cpu_count() or 1) as pool:
+        per_category = pool.map(lambda job: _category_cells(scores, score_columns, config,
+                                                            negatives, *job),
+                                enumerate(CATEGORY_NAMES))
+        rows = [row for category_rows in per_category for row in category_rows]
     schema = {"score_column": pl.String, "category": pl.String, "n_positive": pl.Int64,
               "n_negative": pl.Int64, "n_positive_scenarios": pl.Int64,
               "n_negative_scenarios": pl.Int64, "auroc": pl.Float64, "auroc_low": pl.Float64,
