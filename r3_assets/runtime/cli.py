@@ -1,4 +1,5 @@
-"""The ``r3`` command: ``r3 simulate``, ``r3 materialize``, ``r3 metrics``, ``r3 evaluate-lidar``.
+"""The ``r3`` command: ``r3 simulate``, ``r3 materialize``, ``r3 metrics``, ``r3 evaluate-lidar``,
+``r3 warm-up`` (and the others its ``--help`` lists).
 
 Runs against the persistent Dagster instance in ``$DAGSTER_HOME`` (default ``./.dagster``), so
 every run shows up in the UI afterwards: in-process (``R3_DEPLOYMENT=local``, the default) or as
@@ -188,6 +189,25 @@ def _add_train_vehicle_classifier(commands) -> None:
     train.set_defaults(run=_train_vehicle_classifier)
 
 
+def _warm_up(args: argparse.Namespace) -> int:
+    from r3_assets.runtime.warm_up import warm_up
+
+    seconds = warm_up(echo=lambda line: print(line, flush=True))
+    print(f"warm-up: numba kernels compiled into their caches in {seconds:.0f} s")
+    return 0
+
+
+def _add_warm_up(commands) -> None:
+    warm = commands.add_parser(
+        "warm-up", help="compile the numba kernels into their on-disk caches (make install)",
+        description="Run the tiny preset's logs chain for one partition in a temporary folder "
+                    "(nothing of yours is read or written) and one epoch of each network kind, so "
+                    "that every numba kernel is compiled into numba's cache beside the sources; "
+                    "later processes load them instead of compiling. About a minute, once per "
+                    "checkout (again after a kernel's source changes).")
+    warm.set_defaults(run=_warm_up)
+
+
 def _at_least_one(text: str) -> int:
     if not text.isdigit() or int(text) < 1:
         raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 1")
@@ -217,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="leave-one-expert-drive-out evaluation of the project's models on "
                              "the release, into docs/results/drive_out (r3 drive-out --help)")
     for add in (_add_simulate, _add_materialize, _add_metrics, _add_evaluate_lidar,
-                _add_train_vehicle_classifier):
+                _add_train_vehicle_classifier, _add_warm_up):
         add(commands)
     args = parser.parse_args(argv)
     return args.run(args)
