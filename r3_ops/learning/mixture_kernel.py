@@ -3,7 +3,11 @@ Gaussian mixture, for :mod:`r3_ops.learning.models`.
 
 One loop over the samples replaces some thirty small array operations per minibatch (each a
 separate pass over memory plus the dispatcher's fixed cost, which dominated the single MDN's step);
-the arithmetic is the same (float64 inside, float32 gradient out). Imported lazily by ``models``
+the arithmetic is the same (float64 inside, float32 gradient out). The element-wise
+transcendental functions of the head (log-softmax, softplus or sigmoid, logarithm: about 80 per
+sample, most of a scalar loop's time) come in from torch's vectorised kernels, computed by the
+caller over the whole minibatch; what is left here is the per-sample log-sum-exp over the
+components and the gradient. Imported lazily by ``models``
 (numba's import and compilation are paid by training, not by importing the pipeline).
 """
 
@@ -18,58 +22,38 @@ _HALF_LOG_TWO_PI = 0.5 * math.log(2.0 * math.pi)
 
 
 @njit(cache=True, error_model="numpy")
-def mixture_nll(head: np.ndarray, targets: np.ndarray, components: int, sigma_max: float,
+def mixture_nll(head: np.ndarray, targets: np.ndarray, log_pi: np.ndarray, pi: np.ndarray,
+                sigma: np.ndarray, log_sigma: np.ndarray, slope: np.ndarray,
                 grad: np.ndarray) -> float:
     """Sum over members of the minibatch-mean negative log-likelihood; writes d loss / d head.
 
     ``head`` (members, batch, K (1 + 2 D)): per sample the mixture logits (K), means (K x D, component
     major) and raw standard deviations (K x D); ``targets`` (members, batch, D); ``grad`` like
-    ``head``. ``sigma = softplus(raw) + 1e-3`` (torch's softplus: ``raw`` above 20 passes through)
-    if ``sigma_max`` <= 0, else ``sigma_max * sigmoid(raw) + 1e-4``. With responsibilities
-    ``g_k = pi_k N_k / sum_j pi_j N_j`` and ``z = (y - mu) / sigma``, the log-likelihood's
-    gradient is g - pi by the logits, g z / sigma by mu and g (z^2 - 1) / sigma by sigma.
+    ``head``. The element-wise transcendental parts come in precomputed (vectorised by the caller):
+    ``log_pi`` and ``pi`` (members, batch, K) the log-softmax of the logits and its exponential;
+    ``sigma``, ``log_sigma`` and ``slope`` (members, batch, K x D) the standard deviations, their
+    logarithms and d sigma / d raw. With responsibilities ``g_k = pi_k N_k / sum_j pi_j N_j`` and
+    ``z = (y - mu) / sigma``, the log-likelihood's gradient is g - pi by the logits, g z / sigma by
+    mu and g (z^2 - 1) / sigma by sigma.
     """
     members, batch, _ = head.shape
-    k_count, d_count = components, targets.shape[2]
+    k_count, d_count = log_pi.shape[2], targets.shape[2]
     mean_at, raw_at = k_count, k_count + k_count * d_count
-    pi = np.empty(k_count)
     joint = np.empty(k_count)
     z = np.empty((k_count, d_count))
-    sigma = np.empty((k_count, d_count))
-    slope = np.empty((k_count, d_count))
     scale = -1.0 / batch
     total = 0.0
     for m in range(members):
         for b in range(batch):
             row = head[m, b]
-            peak = -np.inf
-            for k in range(k_count):
-                peak = max(peak, float(row[k]))
-            norm = 0.0
-            for k in range(k_count):
-                pi[k] = math.exp(row[k] - peak)
-                norm += pi[k]
-            log_norm = math.log(norm) + peak
             top = -np.inf
             for k in range(k_count):
-                pi[k] /= norm
-                value = row[k] - log_norm                                  # log pi_k
+                value = float(log_pi[m, b, k])
                 for d in range(d_count):
-                    raw = float(row[raw_at + k * d_count + d])
-                    if sigma_max > 0.0:
-                        squashed = 1.0 / (1.0 + math.exp(-raw))
-                        s = sigma_max * squashed + 1e-4
-                        slope[k, d] = sigma_max * squashed * (1.0 - squashed)
-                    elif raw > 20.0:
-                        s = raw + 1e-3
-                        slope[k, d] = 1.0 / (1.0 + math.exp(-raw))
-                    else:
-                        e = math.exp(raw)
-                        s = math.log1p(e) + 1e-3
-                        slope[k, d] = e / (1.0 + e)                        # sigmoid(raw)
-                    zz = (targets[m, b, d] - row[mean_at + k * d_count + d]) / s
-                    sigma[k, d], z[k, d] = s, zz
-                    value -= math.log(s) + 0.5 * zz * zz
+                    j = k * d_count + d
+                    zz = (targets[m, b, d] - row[mean_at + j]) / sigma[m, b, j]
+                    z[k, d] = zz
+                    value -= log_sigma[m, b, j] + 0.5 * zz * zz
                 joint[k] = value
                 top = max(top, value)
             mass = 0.0
@@ -80,9 +64,10 @@ def mixture_nll(head: np.ndarray, targets: np.ndarray, components: int, sigma_ma
             out = grad[m, b]
             for k in range(k_count):
                 weighted = scale * joint[k] / mass                         # -g_k / batch
-                out[k] = weighted - scale * pi[k]
+                out[k] = weighted - scale * pi[m, b, k]
                 for d in range(d_count):
-                    per_sigma = weighted / sigma[k, d]
-                    out[mean_at + k * d_count + d] = per_sigma * z[k, d]
-                    out[raw_at + k * d_count + d] = per_sigma * (z[k, d] * z[k, d] - 1.0) * slope[k, d]
+                    j = k * d_count + d
+                    per_sigma = weighted / sigma[m, b, j]
+                    out[mean_at + j] = per_sigma * z[k, d]
+                    out[raw_at + j] = per_sigma * (z[k, d] * z[k, d] - 1.0) * slope[m, b, j]
     return -total / batch

@@ -25,8 +25,8 @@ per MDN minibatch and ran 7-11x above its matrix-product floor): each epoch gath
 once in minibatch order (a minibatch is then a slice); each network's ``gradient_step`` runs the
 forward and the backward pass by hand (matrix products into preallocated gradients, autograd's
 own ReLU-gradient kernel; the single MDN as plain matrix products, not as a one-member ensemble);
-the MDN's loss and its gradient by the head output come from one numba kernel in the log-sum-exp
-form (:mod:`r3_ops.learning.mixture_kernel`); Adam is torch's fused kernel called directly
+the MDN's loss and its gradient by the head output come from torch's vectorised element-wise
+functions and one numba kernel in the log-sum-exp form (:mod:`r3_ops.learning.mixture_kernel`); Adam is torch's fused kernel called directly
 (:class:`_FusedAdam`). The arithmetic is autograd's: ``tests/test_models.py`` checks the gradients
 against autograd of ``torch.distributions``' mixture likelihood and of :meth:`VariationalAutoEncoder.loss`,
 and the updates against ``torch.optim.Adam``; ``bench/bench_models_equivalence.py`` compares scores
@@ -192,13 +192,24 @@ def _mixture_nll(head: torch.Tensor, targets: torch.Tensor, components: int,
     ``head`` (members, batch, K (1 + 2 D)): mixture logits (K), means (K x D), raw standard
     deviations (K x D); ``targets`` (members, batch, D). Loss ``-sum_m mean_b log sum_k pi_k
     N(y | mu_k, diag sigma_k^2)`` with ``pi = softmax(logits)`` and ``sigma = softplus(raw) + 1e-3``
-    (``sigma_max`` None) or ``sigma_max * sigmoid(raw) + 1e-4``, computed in the log-sum-exp form
-    by one numba kernel (:func:`r3_ops.learning.mixture_kernel.mixture_nll`)."""
+    (``sigma_max`` None) or ``sigma_max * sigmoid(raw) + 1e-4``, in the log-sum-exp form: the
+    element-wise parts by torch over the whole minibatch, the rest by one numba kernel
+    (:func:`r3_ops.learning.mixture_kernel.mixture_nll`)."""
     from r3_ops.learning import mixture_kernel      # numba: imported and compiled by training only
+    head = head.detach().contiguous()
+    raw = head[..., components * (1 + ACTION_DIM):]
+    log_pi = torch.log_softmax(head[..., :components], dim=-1)
+    squashed = torch.sigmoid(raw)
+    if sigma_max is None:
+        sigma = nn.functional.softplus(raw).add_(1e-3)
+        slope = squashed                                    # d softplus(raw) / d raw
+    else:
+        sigma = squashed.mul(sigma_max).add_(1e-4)
+        slope = squashed.mul(1.0 - squashed).mul_(sigma_max)
     grad = torch.empty(head.shape, dtype=head.dtype)
-    loss = mixture_kernel.mixture_nll(head.detach().contiguous().numpy(), targets.detach().numpy(),
-                                      components, -1.0 if sigma_max is None else float(sigma_max),
-                                      grad.numpy())
+    loss = mixture_kernel.mixture_nll(head.numpy(), targets.detach().numpy(), log_pi.numpy(),
+                                      torch.exp(log_pi).numpy(), sigma.numpy(),
+                                      torch.log(sigma).numpy(), slope.numpy(), grad.numpy())
     return loss, grad
 
 
