@@ -109,7 +109,7 @@ def _floor(kind: str, n_frames: int, config: models.TrainingConfig) -> tuple[flo
 def _timed(train, kind: str, n_frames: int, x, y, config) -> tuple[float, float, torch.nn.Module]:
     """Wall and process CPU seconds per epoch of one training run, and the trained network."""
     wall, cpu = time.perf_counter(), time.process_time()
-    network, _ = train(kind, n_frames, x, y, config)
+    network = train(kind, n_frames, x, y, config)[0]   # (network, curve[, generator state])
     return (time.perf_counter() - wall) / config.epochs, (time.process_time() - cpu) / config.epochs, network
 
 
