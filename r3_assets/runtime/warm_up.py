@@ -49,7 +49,11 @@ def _learning_kernels() -> None:
 
 
 def warm_up(echo: Callable[[str], None] = print) -> float:
-    """Compile every numba kernel into its cache (see the module docstring); returns seconds."""
+    """Compile every numba kernel into its cache (see the module docstring); returns seconds.
+
+    Meant for a process of its own (``r3 warm-up``): it points this process's ``R3_DATA``,
+    ``R3_PRESET`` and ``DAGSTER_HOME`` at the temporary folder, drops ``R3_RAW``, ``R3_RIG`` and
+    ``R3_DEPLOYMENT``, and loads the definitions with those settings."""
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="r3-warm-up-") as folder:
         for name in ("R3_RAW", "R3_RIG", "R3_DEPLOYMENT"):

@@ -3,11 +3,11 @@ Gaussian mixture, for :mod:`r3_ops.learning.models`.
 
 One loop over the samples replaces some thirty small array operations per minibatch (each a
 separate pass over memory plus the dispatcher's fixed cost, which dominated the single MDN's step);
-the arithmetic is the same (float64 inside, float32 gradient out). The element-wise
-transcendental functions of the head (log-softmax, softplus or sigmoid, logarithm: about 80 per
-sample, most of a scalar loop's time) come in from torch's vectorised kernels, computed by the
-caller over the whole minibatch; what is left here is the per-sample log-sum-exp over the
-components and the gradient. Imported lazily by ``models``
+the arithmetic is autograd's. The element-wise transcendental functions of the head
+(log-softmax, softplus or sigmoid, logarithm: about 80 per sample, most of a scalar loop's time)
+come in from torch's vectorised float32 kernels, computed by the caller over the whole minibatch;
+what is left here is the per-sample log-sum-exp over the components and the gradient (float64
+inside, float32 gradient out). Imported lazily by ``models``
 (numba's import and compilation are paid by training, not by importing the pipeline).
 """
 
