@@ -38,11 +38,12 @@ def _learning_kernels() -> None:
 
     rng = np.random.default_rng(0)
     config = TrainingConfig(epochs=1)
-    for n_frames in (1, 5):
-        inputs = rng.standard_normal((300, models.INPUT_DIMS[n_frames])).astype(np.float32)
-        targets = rng.standard_normal((300, 2)).astype(np.float32)
-        for kind in ("mdn", "ensemble"):
-            models.train_network(kind, n_frames, inputs, targets, config)
+    # the loss kernel sees the head output and the targets only: their types do not depend on
+    # the window length, so one frame count reaches both signatures (one member, five)
+    inputs = rng.standard_normal((300, models.INPUT_DIMS[1])).astype(np.float32)
+    targets = rng.standard_normal((300, 2)).astype(np.float32)
+    for kind in ("mdn", "ensemble"):
+        models.train_network(kind, 1, inputs, targets, config)
     curves = bootstrap.ScenarioCurves(rng.standard_normal(40), np.arange(40) < 20,
                                       np.arange(20) % 4, 4, np.arange(20) % 5, 5)
     curves.auroc_aupr(np.ones((2, 4)), np.ones((2, 5)))
