@@ -86,6 +86,8 @@ def test_detect_table_has_object_lists_schema_sorted_by_frame(frame):
     a7 = out.filter((pl.col("scenario") == "a") & (pl.col("frame") == 7))
     assert np.allclose(a7["cx"].to_numpy(), single["cx"])  # same frame, same objects
     assert set(out["frame"].unique().to_list()) == {1, 2, 7}
+    # a table already in frame order (as the point clouds are stored) is not sorted again
+    assert detect(points.sort(["scenario", "frame"], maintain_order=True), DEFAULT).equals(table)
     assert detect(points.head(0), DEFAULT).num_rows == 0
 
 

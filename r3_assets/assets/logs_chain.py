@@ -29,10 +29,17 @@ if TYPE_CHECKING:
 FRAMES_PER_CHUNK = 100
 """Frames of points held in memory at once by the per-frame stages."""
 
+DETECTION_COLUMNS: tuple[str, ...] = ("x", "y", "z", "capture_dt_us")
+"""The POINT_CLOUDS columns detection reads (besides scenario and frame)."""
 
-def _point_chunks(point_clouds: pl.LazyFrame, scenarios: list[str]) -> Iterator[pl.DataFrame]:
+
+def _point_chunks(point_clouds: pl.LazyFrame, scenarios: list[str],
+                  columns: tuple[str, ...] | None = None) -> Iterator[pl.DataFrame]:
     """The partition's points a scenario and ``FRAMES_PER_CHUNK`` frames at a time (row-group
-    pruning on ``scenario`` and ``frame`` keeps each read to its own frames)."""
+    pruning on ``scenario`` and ``frame`` keeps each read to its own frames), only ``columns``
+    when given (with ``scenario`` and ``frame``)."""
+    if columns is not None:
+        point_clouds = point_clouds.select("scenario", "frame", *columns)
     for scenario in scenarios:
         mine = point_clouds.filter(pl.col("scenario") == scenario)
         last = mine.select(pl.col("frame").max()).collect().item()
@@ -163,7 +170,7 @@ def object_lists_asset(stages: Stages, rig_file: str | Path) -> dg.AssetsDefinit
             for scenario in scenarios:
                 config, used_rigs[scenario] = log_detection_config(
                     logs, scenario, stages.detection, where, raw.rig_file)
-                for points in _point_chunks(point_clouds, [scenario]):
+                for points in _point_chunks(point_clouds, [scenario], DETECTION_COLUMNS):
                     objects = detect.detect(points, config)
                     counts["frames"] += points["frame"].n_unique()
                     counts["objects"] += objects.num_rows
@@ -200,7 +207,8 @@ def detection_quality_asset(stages: Stages) -> dg.AssetsDefinition:
         scenarios = _scenarios(ego_states)
         objects, truth = object_lists.collect(), ground_truth.collect()
         counts = detection_quality.scenario_counts(
-            objects, truth, _point_chunks(point_clouds, scenarios), stages.detection_quality)
+            objects, truth, _point_chunks(point_clouds, scenarios, ("x", "y", "z")),
+            stages.detection_quality)
         summary = detection_quality.quality_by(counts, ["matching", "range_bin"])
         meta = {"quality": dg.MetadataValue.md(markdown_table(summary, max_rows=50)),
                 "quality_by_class": dg.MetadataValue.md(markdown_table(

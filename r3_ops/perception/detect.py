@@ -83,6 +83,7 @@ from r3_ops.perception.boxfit import BoxFit, fit_boxes
 from r3_ops.perception.clustering import Hulls, cluster_points
 from r3_ops.perception.ground import azimuth_bin, segment_ground
 from r3_ops.core.schemas import OBJECT_LISTS
+from r3_ops.core.tables import frame_starts, sorted_by_frame
 from r3_ops.config.perception import DEFAULT_DETECTION as DEFAULT
 from r3_ops.config.perception import VLP16_ELEVATIONS_DEG, DetectionConfig, VehicleFilter
 
@@ -642,18 +643,17 @@ def detect(point_clouds: pa.Table | pl.DataFrame, config: DetectionConfig = DEFA
     if missing:
         raise ValueError(f"detect: point_clouds lacks columns {sorted(missing)}")
     timed = "capture_dt_us" in frame.columns
-    frame = frame.select("scenario", "frame", "x", "y", "z",
-                         *(["capture_dt_us"] if timed else [])).sort(["scenario", "frame"],
-                                                                      maintain_order=True)
+    frame = sorted_by_frame(frame.select("scenario", "frame", "x", "y", "z",
+                                         *(["capture_dt_us"] if timed else [])))
     xyz = frame.select("x", "y", "z").to_numpy().astype(np.float64)
     when = frame["capture_dt_us"].to_numpy().astype(np.float64) * 1e-6 if timed else None
-    keys = frame.select("scenario", "frame")
-    bounds = keys.with_row_index("row").group_by(["scenario", "frame"], maintain_order=True).agg(
-        pl.col("row").min().alias("lo"), pl.col("row").max().alias("hi"))
+    starts = frame_starts(frame)
+    scenarios = frame["scenario"].gather(starts[:-1]).to_list()
+    numbers = frame["frame"].to_numpy()[starts[:-1]]
     parts: dict[str, list[np.ndarray]] = {name: [] for name in OBJECT_LISTS.names}
-    for scenario, frame_number, lo, hi in bounds.iter_rows():
-        objects = detect_frame(xyz[lo: hi + 1], config,
-                               capture_dt_s=None if when is None else when[lo: hi + 1])
+    for scenario, frame_number, lo, hi in zip(scenarios, numbers, starts[:-1], starts[1:]):
+        objects = detect_frame(xyz[lo:hi], config,
+                               capture_dt_s=None if when is None else when[lo:hi])
         n = objects["object_index"].size
         parts["scenario"].append(np.full(n, scenario, dtype=object))
         parts["frame"].append(np.full(n, frame_number, dtype=np.int32))

@@ -43,7 +43,7 @@ from numba import njit
 from scipy.optimize import linear_sum_assignment
 
 from r3_ops.core.categories import NON_VEHICLE_CLASSES, VEHICLE_CLASSES
-from r3_ops.core.tables import sum_by
+from r3_ops.core.tables import frame_starts, sorted_by_frame, sum_by
 from r3_ops.config.perception import QualityConfig
 
 COUNT_COLUMNS: tuple[str, ...] = ("tp", "fp", "fn", "heading_error_sum_rad", "length_error_sum_m",
@@ -99,19 +99,20 @@ def returns_in_boxes(ground_truth, point_clouds, margin_m: float = 0.1,
     ``margin_m`` sideways and at the top, from ``clearance_m`` above its bottom), in the row
     order of ``ground_truth``."""
     gt = _frame(ground_truth)
-    pts = _frame(point_clouds).select("scenario", "frame", "x", "y", "z")
     if gt.height == 0:
         return np.zeros(0, np.int64)
-    keys = pl.concat([gt.select("scenario", "frame"), pts.select("scenario", "frame")]).unique(
-        maintain_order=False).sort(["scenario", "frame"]).with_row_index("frame_id")
-    pts = pts.join(keys, on=["scenario", "frame"]).sort("frame_id")
-    gt_id = gt.select("scenario", "frame").join(keys, on=["scenario", "frame"], how="left",
-                                                maintain_order="left")["frame_id"].to_numpy()
-    counts = np.bincount(pts["frame_id"].to_numpy(), minlength=keys.height)
-    pt_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    pts = sorted_by_frame(_frame(point_clouds).select("scenario", "frame", "x", "y", "z"))
+    pt_start = frame_starts(pts)
+    runs = pl.DataFrame({"scenario": pts["scenario"].gather(pt_start[:-1]),
+                         "frame": pts["frame"].gather(pt_start[:-1])}).with_row_index("run")
+    # a box of a frame without points gets the empty run appended at the end
+    gt_run = gt.select("scenario", "frame").join(runs, on=["scenario", "frame"], how="left",
+                                                 maintain_order="left")["run"] \
+        .fill_null(runs.height).to_numpy().astype(np.int64)
+    pt_start = np.append(pt_start, pt_start[-1])
     col = lambda f, c: f[c].to_numpy().astype(np.float64)  # noqa: E731
     return _returns_in_boxes(pt_start, col(pts, "x"), col(pts, "y"), col(pts, "z"),
-                             gt_id.astype(np.int64), col(gt, "x"), col(gt, "y"), col(gt, "z"),
+                             gt_run, col(gt, "x"), col(gt, "y"), col(gt, "z"),
                              col(gt, "theta"), col(gt, "l"), col(gt, "w"), col(gt, "h"),
                              float(margin_m), float(clearance_m))
 
