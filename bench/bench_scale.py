@@ -1,27 +1,33 @@
 """Scale (issue 15): the logs chain end to end at three sizes, per stage, and the `paper` preset
 projected from them.
 
-Sizes: the ``tiny`` and ``small`` presets, and the ``paper`` preset with every scenario's length
-scaled by ``R3_BENCH_PAPER_FRACTION`` (default 0.1; at least the presets' shortest scenario,
-:data:`~r3_ops.sim.presets.MIN_FRAMES`): all 382 scenarios and 13 partitions, a tenth of the
-frames. The whole preset does not fit this machine's disk with everything the pipeline stores
-(the projection below: about 53 GB, more than the 47 GB free here). Each size runs in a fresh
-data root and Dagster instance, stage by stage, each stage one ``r3 materialize --select ...`` in a fresh interpreter
-(the local deployment: every run in that process, one after another, so one core), with the
-simulated logs as a user's folder (``R3_RAW``) so that simulation is timed on its own. Per stage:
-CPU seconds of the process (user + system, the cost on a dedicated core; wall time is also
-given), frames per CPU second, peak RSS; per table the bytes per frame on disk. The stage's
-checks run with it; every stage pays the definitions' load and one Dagster run per partition
-(its fixed cost, visible at ``tiny``).
+Sizes: the ``tiny`` and ``small`` presets, and the ``paper`` preset twice, with every scenario's
+length scaled by the fractions of ``R3_BENCH_PAPER_FRACTIONS`` (default ``0.1,0.2``; at least the
+presets' shortest scenario, :data:`~r3_ops.sim.presets.MIN_FRAMES`): all 382 scenarios and 13
+partitions, a tenth and a fifth of the frames. The whole preset does not fit this machine's disk
+with everything the pipeline stores (about 53 GB); each size's data is deleted once measured.
+Each size runs in a fresh data root and Dagster instance, stage by stage, each stage one
+``r3 materialize --select ...`` in a fresh interpreter (the local deployment: every run in that
+process, one after another, so one core), with the simulated logs as a user's folder
+(``R3_RAW``) so that simulation is timed on its own. Per stage: CPU seconds of the process (user
++ system, the cost on a dedicated core; wall time is also given), frames per CPU second, peak
+RSS; per table the bytes per frame on disk. The stage's checks run with it; every stage pays the
+definitions' load and one Dagster run per partition (its fixed cost, visible at ``tiny``).
 
-Projection: per stage the cost per frame at the largest size times the preset's 62,755 frames;
-the growth column compares the cost per frame at the largest size with ``small``'s (1.0: linear).
+Projection: the two ``paper`` fractions have the same scenarios, partitions and runs, so what
+differs between them is frames alone: per stage the cost of a frame more is the difference of
+their costs over the difference of their frames, and the whole preset is the larger fraction plus
+that marginal cost for each frame it lacks (the fixed, per-run and per-scenario costs counted
+once, as the preset pays them; scaling the cost per frame of a fraction instead counts them ten
+times). The growth column compares the cost per frame at the larger fraction with ``small``'s
+(1.0: linear).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -137,15 +143,16 @@ def measure(name: str, preset: str, fraction: float, base: Path) -> dict:
     sizes = {"raw MCAP": _bytes(raw)}
     sizes.update({table: _table_bytes(data, table) for table in TABLES})
     sizes["everything else"] = _bytes(data) - sum(sizes[t] for t in TABLES)
+    shutil.rmtree(base)  # the next size needs the disk
     return {"name": name, "frames": simulated["frames"], "scenarios": simulated["scenarios"],
             "stages": stages, "bytes": sizes, "load": os.getloadavg()[0]}
 
 
 def _stage_rows(sizes: list[dict]) -> list[str]:
     head = " | ".join(f"{s['name']} ({s['frames']:,} frames)" for s in sizes)
-    rows = [f"| stage | {head} | growth | projected `paper` (CPU h) | peak RSS (MiB) |",
-            "|---|" + "---:|" * len(sizes) + "---:|---:|---:|"]
-    largest, small = sizes[-1], next(s for s in sizes if s["name"] == "small")
+    rows = [f"| stage | {head} | growth | ms a frame more | projected `paper` (CPU h) | "
+            f"peak RSS (MiB) |", "|---|" + "---:|" * len(sizes) + "---:|---:|---:|---:|"]
+    largest, lesser, small = sizes[-1], sizes[-2], next(s for s in sizes if s["name"] == "small")
     total = 0.0
     for stage in ["simulate", *[s for s, _ in STAGES]]:
         cells = []
@@ -154,18 +161,27 @@ def _stage_rows(sizes: list[dict]) -> list[str]:
             cells.append(f"{run['cpu_s']:.0f} s, {size['frames'] / run['cpu_s']:.0f} frames/s")
         per_frame = largest["stages"][stage]["cpu_s"] / largest["frames"]
         growth = per_frame / (small["stages"][stage]["cpu_s"] / small["frames"])
-        projected = per_frame * PAPER_FRAMES / 3600
+        marginal = _marginal(lesser, largest, stage)
+        projected = (largest["stages"][stage]["cpu_s"]
+                     + marginal * (PAPER_FRAMES - largest["frames"])) / 3600
         total += projected
         rss = " / ".join(f"{size['stages'][stage]['rss_mib']:.0f}" for size in sizes)
-        rows.append(f"| {stage} | {' | '.join(cells)} | {growth:.2f} | {projected:.2f} | {rss} |")
+        rows.append(f"| {stage} | {' | '.join(cells)} | {growth:.2f} | {marginal * 1e3:.1f} | "
+                    f"{projected:.2f} | {rss} |")
     failed = sorted({f"{size['name']}: {check}" for size in sizes
                      for run in size["stages"].values() for check in run["failed_checks"]})
     walls = " | ".join(f"{sum(r['wall_s'] for r in s['stages'].values()) / 60:.1f} min wall"
                        for s in sizes)
-    rows.append(f"| **total** | {walls} |  | **{total:.2f}** |  |")
+    rows.append(f"| **total** | {walls} |  |  | **{total:.2f}** |  |")
     if failed:
         rows += ["", "Checks that failed (the assets were written): " + "; ".join(failed) + "."]
     return rows
+
+
+def _marginal(lesser: dict, larger: dict, stage: str) -> float:
+    """CPU seconds of one frame more of ``stage`` between two sizes of the same scenarios."""
+    return ((larger["stages"][stage]["cpu_s"] - lesser["stages"][stage]["cpu_s"])
+            / (larger["frames"] - lesser["frames"]))
 
 
 def _size_rows(sizes: list[dict]) -> list[str]:
@@ -184,22 +200,30 @@ def _size_rows(sizes: list[dict]) -> list[str]:
 
 
 def main() -> str:
-    fraction = float(os.environ.get("R3_BENCH_PAPER_FRACTION", "0.1"))
+    fractions = [float(f) for f in os.environ.get("R3_BENCH_PAPER_FRACTIONS", "0.1,0.2").split(",")]
+    if len(fractions) != 2 or not 0 < fractions[0] < fractions[1] <= 1:
+        raise SystemExit("R3_BENCH_PAPER_FRACTIONS: two increasing fractions in (0, 1], e.g. 0.1,0.2")
     started = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(dir=os.environ.get("R3_BENCH_TMP")) as tmp:
         sizes = [measure("tiny", "tiny", 1.0, Path(tmp) / "tiny"),
                  measure("small", "small", 1.0, Path(tmp) / "small"),
-                 measure(f"paper x {fraction:g}", "paper", fraction, Path(tmp) / "paper")]
+                 *(measure(f"paper x {f:g}", "paper", f, Path(tmp) / f"paper-{f:g}")
+                   for f in fractions)]
     largest = sizes[-1]
     stored = sum(largest["bytes"].values()) - largest["bytes"]["raw MCAP"]
+    total_h = sum((largest["stages"][stage]["cpu_s"] + _marginal(sizes[-2], largest, stage)
+                   * (PAPER_FRAMES - largest["frames"])) / 3600
+                  for stage in ["simulate", *[s for s, _ in STAGES]])
+    share = _largest_partition_share()
     return "\n".join([
         "## Scale: the logs chain end to end, and the `paper` preset projected (issue 15)", "",
         f"Fresh data root and instance per size; each stage one `r3 materialize` in a fresh "
         f"interpreter, one core (NUMBA/OMP threads 1), full training; CPU seconds of the stage's "
         f"process and frames per CPU second (the stage's checks and its per-partition Dagster "
         f"runs included); growth: cost per frame at `{largest['name']}` over `small`'s (1.0: "
-        f"linear). The `paper` sizes keep all {largest['scenarios']} scenarios with their lengths "
-        f"scaled. Load average {started:.1f} at the start, "
+        f"linear); ms a frame more: between the two `paper` fractions, which keep all "
+        f"{largest['scenarios']} scenarios with their lengths scaled (the projection: the larger "
+        f"fraction plus that for each frame it lacks). Load average {started:.1f} at the start, "
         f"{max(s['load'] for s in sizes):.1f} at most after a size.", "",
         *_stage_rows(sizes), "",
         "Bytes per frame on disk (each table's committed version; `models` is the trained "
@@ -209,8 +233,23 @@ def main() -> str:
         f"Everything the pipeline stores besides the raw logs: "
         f"{stored / largest['frames'] / 1e6:.2f} MB per frame at `{largest['name']}` "
         f"(target 0.5); with the raw logs "
-        f"{sum(largest['bytes'].values()) / largest['frames'] / 1e6:.2f} MB.",
+        f"{sum(largest['bytes'].values()) / largest['frames'] / 1e6:.2f} MB.", "",
+        f"On the 2-core machine: {total_h:.2f} CPU h is **{total_h / 2:.2f} h** of wall time when "
+        f"both cores work (simulation as two processes, the partitioned stages two partition runs "
+        f"at a time, as `r3 materialize` does by default); the largest partition holds "
+        f"{100 * share:.0f} % of the preset's frames, so the partitions split evenly enough over "
+        f"two cores. Target: under 1 hour.",
     ])
+
+
+def _largest_partition_share() -> float:
+    """The largest partition's share of the ``paper`` preset's frames."""
+    from r3_ops.sim.presets import preset_scenarios
+
+    frames: dict[str, int] = {}
+    for spec in preset_scenarios("paper"):
+        frames[spec.partition_key] = frames.get(spec.partition_key, 0) + spec.n_frames
+    return max(frames.values()) / sum(frames.values())
 
 
 if __name__ == "__main__":

@@ -479,9 +479,16 @@ def scan_partitions(root: DataRoot, source: str, table: str, partition_keys: Ite
     empty = pl.from_arrow(schema.empty_table())
     if not files:
         return empty.lazy()
-    return pl.scan_parquet(files, hive_partitioning=False, schema=empty.schema,
+    # the path's key=value folders (the partition's, each file's scenario=) as a hive schema:
+    # a filter on the scenario then opens that scenario's file only, not every file of the
+    # partitions (a partition of 180 short scenarios read scenario by scenario opened 32,000
+    # files); the folder columns not in the table are dropped again
+    hive = {part.split("=", 1)[0]: pl.String for uri in files for part in uri.split("/")
+            if "=" in part and not part.endswith(".parquet")}
+    return pl.scan_parquet(files, hive_partitioning=True, hive_schema=hive,
+                           try_parse_hive_dates=False, schema=empty.schema,
                            missing_columns="insert", extra_columns="ignore",
-                           storage_options=root.storage_options)
+                           storage_options=root.storage_options).select(empty.columns)
 
 
 def scan_table(root: DataRoot, source: str, table: str,
