@@ -150,3 +150,25 @@ def test_bev_png_is_a_png_image(frame):
     assert len(bev_png(points, pl.from_arrow(detect(points, DEFAULT)), _ground_truth())) > 1000
 
 
+
+
+def _surface(rng, x, y, z, n):
+    return np.column_stack([rng.uniform(*x, n), rng.uniform(*y, n), rng.uniform(*z, n)])
+
+
+def test_upper_extent_tells_a_car_from_a_cyclist_whatever_stray_returns_sit_on_top():
+    from r3_ops.perception.detect import _upper_extent
+
+    rng = np.random.default_rng(4)
+    car = np.vstack([_surface(rng, (0, 4.2), (-0.9, -0.85), (0.2, 1.45), 600),  # side panel
+                     _surface(rng, (0.6, 3.4), (-0.65, 0.65), (1.4, 1.48), 200),  # roof
+                     [[2.0, 0.0, 2.3], [2.1, 0.1, 2.4]]])  # two returns off a branch above it
+    cyclist = np.vstack([_surface(rng, (10.0, 11.7), (-0.05, 0.05), (0.2, 1.0), 150),  # bicycle
+                         _surface(rng, (10.6, 11.1), (-0.22, 0.22), (1.0, 1.75), 150)])  # rider
+    points = np.vstack([car, cyclist])
+    labels = np.repeat([0, 1], [len(car), len(cyclist)]).astype(np.int64)
+    vf = DEFAULT.vehicle
+    extent = _upper_extent(points, points[:, 2], labels, 2, np.array([0, 1]), np.array([2.1, 10.85]),
+                           np.zeros(2), np.zeros(2), vf.upper_top_rank, vf.upper_band_m)
+    assert extent[0] > 2.5  # the roof and window line, not the two branch returns
+    assert extent[1] < vf.min_upper_extent_m < 1.0  # one person's shoulders and head

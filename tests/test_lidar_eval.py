@@ -20,7 +20,7 @@ ACHIEVED = {
     "kitti_000008_fov": (1.0, 0.55),
     "kitti_object_000000-000005": (1.0, 0.33),
     "pandaset_seq002_pandar64": (0.85, 0.9),
-    "sustech_pandar40": (1.0, 0.3),
+    "sustech_pandar40": (1.0, 0.44),
 }
 
 
@@ -136,3 +136,14 @@ def test_a_box_truck_seen_side_on_is_reported_once_a_laser_passes_over_its_top(r
     below the highest laser there, so it is judged by vehicle sizes, not by the facade rules."""
     for frame, x, y in (("000965", 15.62, -23.09), ("000970", 13.11, -22.71), ("000975", 10.31, -22.64)):
         assert _detected_near(results, "sustech_pandar40", frame, x, y), frame
+
+
+def test_riders_and_pedestrians_within_30m_are_not_reported(results):
+    # with the upper-part rule (VehicleFilter.min_upper_extent_m) 2 of the 6 people SUSTech's
+    # detections sat on within 30 m remain (4 riders and 2 pedestrians before)
+    people = {"Rider", "Pedestrian", "Cyclist"}
+    on_people = sum(r.false_positives.filter((pl.col("matching") == "centre")
+                                             & pl.col("range_bin").is_in(["0-15", "15-30"])
+                                             & pl.col("category").is_in(list(people))).height
+                    for r in results.values())
+    assert on_people <= 2

@@ -175,6 +175,20 @@ class VehicleFilter:
     interior returns."""
     max_rms_m: float = 0.3
     """Largest RMS distance of the valid hull vertices to the box outline, m."""
+    upper_band_m: float = 0.4
+    """Depth of a cluster's upper part below its top, m: a car's glasshouse, from the window
+    line to the roof, is about 0.4-0.5 m high."""
+    upper_top_rank: int = 3
+    """The cluster's top for its upper part is its ``upper_top_rank``-th highest return, so that
+    one or two stray returns above the body (an antenna, a branch tip) do not set it."""
+    min_upper_extent_m: float = 0.6
+    """Shortest extent (the longer of along and across its box) of a vehicle's upper part, m. A
+    car's roof is 1.0-1.4 m wide and longer than that; a person's shoulders (bideltoid breadth,
+    95th percentile of men about 0.51 m, ANSUR II) are what a cyclist's, a rider's or a
+    pedestrian's upper part spans. Measured (vehicles within 30 m, centre within 2 m): on the
+    recorded sources no vehicle below 0.84 m, 8 of 41 false positives below 0.6 m (riders,
+    pedestrian groups, tree bases); on the ``small`` preset (every fifth frame) 7 of 996
+    vehicles and 33 of 181 false positives below 0.6 m."""
     min_vehicle_probability: float | None = None
     """Lowest vehicle probability the learned classifier (:mod:`r3_ops.perception.vehicle_classifier`,
     trained on simulated streets only) may give an object the rules keep. None: the threshold
@@ -195,7 +209,7 @@ class VehicleFilter:
 class DetectionConfig:
     """The detection stage: all steps' parameters. ``version`` covers the nested configs."""
 
-    version: str = "2"
+    version: str = "3"
     ground: GroundConfig = field(default_factory=GroundConfig)
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
     boxfit: BoxFitConfig = field(default_factory=BoxFitConfig)

@@ -50,7 +50,11 @@ these hold (heights are above the local ground estimate of step 1, so slopes do 
   hull (one face seen, thinner than ``thin_m``) longer than ``max_low_side_m`` must reach
   ``min_long_side_top_m`` (a truck's side, not a guard rail or a low wall);
 - fit quality: the valid hull vertices lie within ``max_rms_m`` (RMS) of the box outline (a bush
-  or a pole cluster hull does not look like a rectangle).
+  or a pole cluster hull does not look like a rectangle);
+- its upper part (the returns within ``upper_band_m`` of its ``upper_top_rank``-th highest) at
+  least ``min_upper_extent_m`` long, along or across its box: a car's roof and window line span
+  most of what is seen of it, a cyclist's, a rider's or a pedestrian's upper part is one person's
+  shoulders, however long the bicycle or scooter below.
 
 Non-finite points are dropped before step 1 (documented repair; the ingest already removes them).
 
@@ -268,12 +272,16 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     interior = _interior_fraction(obstacles[below], labels[below], k, candidate, fit, vf.interior_depth_m)
     looking_down = _depression_deg(config.sensor_z_m - ground_z[candidate], top[candidate], near)
     keep &= (interior <= vf.max_interior_fraction) | (looking_down > vf.interior_max_depression_deg)
+    upper = _upper_extent(obstacles, height, labels, k, candidate, fit.cx, fit.cy, fit.yaw,
+                          vf.upper_top_rank, vf.upper_band_m)
+    keep &= upper >= vf.min_upper_extent_m
     along, across = _observed_extents(start, xy, fit.yaw)
     measured = dict(
         cx=fit.cx, cy=fit.cy, yaw=fit.yaw, length=fit.length, width=fit.width, rms_m=fit.rms_m,
         point_count=chosen.point_count, bottom_m=bottom[candidate], top_m=top[candidate],
         lowest_visible_m=lowest, range_m=near, observed_along_m=along,
-        observed_across_m=across, tall=tall_chosen, interior_fraction=interior)
+        observed_across_m=across, tall=tall_chosen, interior_fraction=interior,
+        upper_extent_m=upper)
     probability = _vehicle_probability(measured, keep, config)
     keep &= probability >= _probability_threshold(vf)
     if diagnostics is not None:
@@ -433,6 +441,50 @@ def _interior_fraction(points: np.ndarray, labels: np.ndarray, k: int, candidate
     depth = np.minimum(fit.length[q] / 2 - u, fit.width[q] / 2 - v)
     deep = np.bincount(q, weights=depth > depth_m, minlength=candidate.size)
     return deep / np.maximum(np.bincount(q, minlength=candidate.size), 1)
+
+
+@njit(cache=True)
+def _upper_extent(points, height, labels, k, candidate, cx, cy, yaw, rank, band_m):
+    """Per candidate: the longer extent (along or across its box) of its returns within
+    ``band_m`` of its ``rank``-th highest return, m (module docstring, ``min_upper_extent_m``)."""
+    top = np.full((k, rank), -np.inf)
+    for i in range(labels.size):
+        row = top[labels[i]]
+        h = height[i]
+        if h > row[rank - 1]:  # keep each cluster's ``rank`` highest, descending
+            j = rank - 1
+            while j > 0 and row[j - 1] < h:
+                row[j] = row[j - 1]
+                j -= 1
+            row[j] = h
+    position = np.full(k, -1, np.int64)
+    for c in range(candidate.size):
+        position[candidate[c]] = c
+    n = candidate.size
+    lo = np.full((n, 2), np.inf)
+    hi = np.full((n, 2), -np.inf)
+    for i in range(labels.size):
+        c = position[labels[i]]
+        if c < 0:
+            continue
+        row = top[labels[i]]
+        cut = row[rank - 1] if np.isfinite(row[rank - 1]) else row[0]
+        if height[i] < cut - band_m:
+            continue
+        dx = points[i, 0] - cx[c]
+        dy = points[i, 1] - cy[c]
+        co, si = np.cos(yaw[c]), np.sin(yaw[c])
+        u = co * dx + si * dy
+        v = -si * dx + co * dy
+        lo[c, 0] = min(lo[c, 0], u)
+        hi[c, 0] = max(hi[c, 0], u)
+        lo[c, 1] = min(lo[c, 1], v)
+        hi[c, 1] = max(hi[c, 1], v)
+    out = np.zeros(n)
+    for c in range(n):
+        if hi[c, 0] >= lo[c, 0]:
+            out[c] = max(hi[c, 0] - lo[c, 0], hi[c, 1] - lo[c, 1])
+    return out
 
 
 def _put(values: np.ndarray, rows: np.ndarray, replacement: np.ndarray) -> np.ndarray:
