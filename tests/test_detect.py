@@ -172,3 +172,21 @@ def test_upper_extent_tells_a_car_from_a_cyclist_whatever_stray_returns_sit_on_t
                            np.zeros(2), np.zeros(2), vf.upper_top_rank, vf.upper_band_m)
     assert extent[0] > 2.5  # the roof and window line, not the two branch returns
     assert extent[1] < vf.min_upper_extent_m < 1.0  # one person's shoulders and head
+
+
+def test_behind_an_obstacle_the_lowest_visible_height_is_the_first_ray_over_its_shadow():
+    from r3_ops.config.perception import VLP16_ELEVATIONS_DEG
+    from r3_ops.perception.detect import lowest_visible_height
+
+    # a low sensor (0.6 m), a car 21 m away behind a 0.9 m median barrier 17.5 m away
+    sensor, car, barrier = 0.6, 21.0, (17.5, 0.9)
+    shadow = sensor + car * (barrier[1] - sensor) / barrier[0]  # 0.96 m
+    rays = sensor + car * np.tan(np.radians(np.asarray(VLP16_ELEVATIONS_DEG)))
+    first_over = rays[rays >= shadow].min()  # 1.33 m: the rings are 0.49 m apart there
+    assert first_over > shadow + 0.3  # the shadow alone would drop the car as floating
+    got = lowest_visible_height(np.array([car, car]), np.array([sensor, sensor]),
+                                VLP16_ELEVATIONS_DEG, np.array([0.15, shadow]))
+    assert got[1] == pytest.approx(first_over)
+    assert got[0] == pytest.approx(rays[rays >= 0.15].min())
+    assert np.isinf(lowest_visible_height(np.array([car]), np.array([sensor]), VLP16_ELEVATIONS_DEG,
+                                          np.array([20.0]))[0])  # no ray reaches 20 m up there

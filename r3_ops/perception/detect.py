@@ -26,8 +26,10 @@ these hold (heights are above the local ground estimate of step 1, so slopes do 
   VLP-16 it grows to about 0.5 m at 25 m, so a fixed bottom limit would drop far vehicles. Nearer
   obstacles raise it further: behind a 0.9 m median barrier or a parked car only the upper part
   of a vehicle is seen. In each ``shadow_bin_deg`` azimuth bin the steepest line from the sensor
-  over the nearer obstacle points gives the shadow height at the cluster's range; the cluster's
-  expected bottom is the larger of the two, minimised over its bins. Points more than
+  over the nearer obstacle points gives the shadow height at the cluster's range, minimised over
+  the cluster's bins; the cluster's expected bottom is then where the lowest laser ray passing
+  over that shadow hits it (the rings of a low VLP-16 are 0.5 m apart at 21 m, so the first
+  return above a 0.7 m barrier's shadow can be 0.3-0.5 m higher than the shadow). Points more than
   ``GroundConfig.max_height_m`` above the ground never reach clustering: for the project's rig
   that is 1.95 m, below the lowest tree crowns, so a crown does not join the trunk and cars
   under it; trucks keep their lower part (their ``z_max`` is then the cut height). A cluster is
@@ -168,9 +170,11 @@ def _observed_extents(start, xy, yaw):
 
 
 def lowest_visible_height(range_m: np.ndarray, sensor_height_m: np.ndarray,
-                          elevations_deg: tuple[float, ...], above_m: float = 0.0) -> np.ndarray:
+                          elevations_deg: tuple[float, ...], above_m: float | np.ndarray = 0.0
+                          ) -> np.ndarray:
     """Lowest height above the ground, m, at which a laser ray can hit an object ``range_m`` away
-    and leave a return higher than ``above_m`` (the ground-removal threshold).
+    and leave a return higher than ``above_m`` (the ground-removal threshold, or per object the
+    shadow of a nearer obstacle: the lowest ray passing over it); inf where no ray does.
 
     ``sensor_height_m``: the sensor above the local ground there, m. Lower rays have hit the
     ground before reaching the range, or hit the object below ``above_m``.
@@ -178,7 +182,8 @@ def lowest_visible_height(range_m: np.ndarray, sensor_height_m: np.ndarray,
     r = np.asarray(range_m, dtype=np.float64)[:, None]
     heights = np.asarray(sensor_height_m, dtype=np.float64)[:, None] \
         + r * np.tan(np.radians(np.asarray(elevations_deg, dtype=np.float64)))[None, :]
-    return np.where(heights >= above_m, heights, np.inf).min(axis=1)
+    above = np.broadcast_to(np.asarray(above_m, dtype=np.float64), r.shape[:1])[:, None]
+    return np.where(heights >= above, heights, np.inf).min(axis=1)
 
 
 def filter_vehicles(fit: BoxFit, hulls: Hulls, bottom_m: np.ndarray, top_m: np.ndarray,
@@ -262,11 +267,15 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     fit = _fit_candidate_boxes(start, xy, tall_chosen, config)
     t3 = clock()
     near = _nearest_range(start, xy, config.origin_xy)
-    lowest = lowest_visible_height(near, config.sensor_z_m - ground_z[candidate], config.elevations_deg,
+    sensor_k = config.sensor_z_m - ground_z[candidate]
+    lowest = lowest_visible_height(near, sensor_k, config.elevations_deg,
                                    config.ground.height_threshold_m)
     if candidate.size:
-        lowest = np.maximum(lowest, _occluder_shadow(obstacles, height, ranges, labels, candidate,
-                                                     near, config))
+        # behind a nearer obstacle the lowest return is where the first ray over its shadow hits
+        shadow = _occluder_shadow(obstacles, height, ranges, labels, candidate, near, config)
+        over = lowest_visible_height(near, sensor_k, config.elevations_deg,
+                                     np.maximum(config.ground.height_threshold_m, shadow))
+        lowest = np.maximum(lowest, np.where(np.isfinite(over), over, shadow))
     keep = filter_vehicles(fit, chosen, bottom[candidate], top[candidate], lowest, tall_chosen, vf)
     below = height < vf.interior_below_m
     interior = _interior_fraction(obstacles[below], labels[below], k, candidate, fit, vf.interior_depth_m)
