@@ -267,15 +267,8 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     fit = _fit_candidate_boxes(start, xy, tall_chosen, config)
     t3 = clock()
     near = _nearest_range(start, xy, config.origin_xy)
-    sensor_k = config.sensor_z_m - ground_z[candidate]
-    lowest = lowest_visible_height(near, sensor_k, config.elevations_deg,
-                                   config.ground.height_threshold_m)
-    if candidate.size:
-        # behind a nearer obstacle the lowest return is where the first ray over its shadow hits
-        shadow = _occluder_shadow(obstacles, height, ranges, labels, candidate, near, config)
-        over = lowest_visible_height(near, sensor_k, config.elevations_deg,
-                                     np.maximum(config.ground.height_threshold_m, shadow))
-        lowest = np.maximum(lowest, np.where(np.isfinite(over), over, shadow))
+    lowest = _lowest_visible(obstacles, height, ranges, labels, candidate, near,
+                             config.sensor_z_m - ground_z[candidate], config)
     keep = filter_vehicles(fit, chosen, bottom[candidate], top[candidate], lowest, tall_chosen, vf)
     below = height < vf.interior_below_m
     interior = _interior_fraction(obstacles[below], labels[below], k, candidate, fit, vf.interior_depth_m)
@@ -295,14 +288,33 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     keep &= probability >= _probability_threshold(vf)
     if diagnostics is not None:
         diagnostics.update(**measured, vehicle_probability=probability, kept=keep)
-    when = np.zeros(candidate.size)
-    if capture_dt_s is not None:
-        counts = np.bincount(labels, minlength=k)
-        when = (np.bincount(labels, weights=capture_dt_s[ground.keep], minlength=k)
-                / np.maximum(counts, 1))[candidate]
+    when = np.zeros(candidate.size) if capture_dt_s is None else \
+        _mean_by_cluster(labels, capture_dt_s[ground.keep], k)[candidate]
     result = _objects(fit, chosen, keep, config.origin_xy, when)
     _add_timings(timings, ground=t1 - t0, cluster=t2 - t1, boxfit=t3 - t2, filter=clock() - t3)
     return result
+
+
+def _lowest_visible(obstacles: np.ndarray, height: np.ndarray, ranges: np.ndarray,
+                    labels: np.ndarray, candidate: np.ndarray, near: np.ndarray,
+                    sensor_height_m: np.ndarray, config: DetectionConfig) -> np.ndarray:
+    """Per candidate, the lowest height above its ground a return on it can have, m: the lowest
+    ray over the ground-removal threshold and, behind a nearer obstacle, the lowest ray over that
+    obstacle's shadow (module docstring)."""
+    lowest = lowest_visible_height(near, sensor_height_m, config.elevations_deg,
+                                   config.ground.height_threshold_m)
+    if candidate.size == 0:
+        return lowest
+    shadow = _occluder_shadow(obstacles, height, ranges, labels, candidate, near, config)
+    over = lowest_visible_height(near, sensor_height_m, config.elevations_deg,
+                                 np.maximum(config.ground.height_threshold_m, shadow))
+    return np.maximum(lowest, np.where(np.isfinite(over), over, shadow))
+
+
+def _mean_by_cluster(labels: np.ndarray, values: np.ndarray, k: int) -> np.ndarray:
+    """Mean of ``values`` over each of the ``k`` clusters' points (0 for an empty one)."""
+    return np.bincount(labels, weights=values, minlength=k) / np.maximum(
+        np.bincount(labels, minlength=k), 1)
 
 
 def _depression_deg(sensor_height_m: np.ndarray, top_m: np.ndarray, range_m: np.ndarray) -> np.ndarray:
