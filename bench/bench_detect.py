@@ -160,7 +160,8 @@ def main() -> str:
     if not frames:
         raise RuntimeError("bench_detect: no frames")
     config = DEFAULT
-    detect_frame(frames[0], config)  # compile / load the numba caches
+    for xyz in frames:  # compile / load the numba caches (a kernel one frame does not reach
+        detect_frame(xyz, config)  # would compile inside the timed loop)
 
     timings: dict[str, float] = {}
     objects = 0

@@ -301,13 +301,16 @@ def _lowest_visible(obstacles: np.ndarray, height: np.ndarray, ranges: np.ndarra
     """Per candidate, the lowest height above its ground a return on it can have, m: the lowest
     ray over the ground-removal threshold and, behind a nearer obstacle, the lowest ray over that
     obstacle's shadow (module docstring)."""
-    lowest = lowest_visible_height(near, sensor_height_m, config.elevations_deg,
-                                   config.ground.height_threshold_m)
+    threshold = config.ground.height_threshold_m
     if candidate.size == 0:
-        return lowest
+        return lowest_visible_height(near, sensor_height_m, config.elevations_deg, threshold)
     shadow = _occluder_shadow(obstacles, height, ranges, labels, candidate, near, config)
-    over = lowest_visible_height(near, sensor_height_m, config.elevations_deg,
-                                 np.maximum(config.ground.height_threshold_m, shadow))
+    both = lowest_visible_height(np.concatenate([near, near]),
+                                 np.concatenate([sensor_height_m, sensor_height_m]),
+                                 config.elevations_deg,
+                                 np.concatenate([np.full(near.size, threshold),
+                                                 np.maximum(threshold, shadow)]))
+    lowest, over = both[:near.size], both[near.size:]
     return np.maximum(lowest, np.where(np.isfinite(over), over, shadow))
 
 
@@ -468,33 +471,37 @@ def _interior_fraction(points: np.ndarray, labels: np.ndarray, k: int, candidate
 def _upper_extent(points, height, labels, k, candidate, cx, cy, yaw, rank, band_m):
     """Per candidate: the longer extent (along or across its box) of its returns within
     ``band_m`` of its ``rank``-th highest return, m (module docstring, ``min_upper_extent_m``)."""
-    top = np.full((k, rank), -np.inf)
+    position = np.full(k, -1, np.int64)
+    for c in range(candidate.size):
+        position[candidate[c]] = c
+    n = candidate.size
+    top = np.full((n, rank), -np.inf)
     for i in range(labels.size):
-        row = top[labels[i]]
+        c = position[labels[i]]
+        if c < 0:
+            continue
+        row = top[c]
         h = height[i]
-        if h > row[rank - 1]:  # keep each cluster's ``rank`` highest, descending
+        if h > row[rank - 1]:  # keep each candidate's ``rank`` highest, descending
             j = rank - 1
             while j > 0 and row[j - 1] < h:
                 row[j] = row[j - 1]
                 j -= 1
             row[j] = h
-    position = np.full(k, -1, np.int64)
-    for c in range(candidate.size):
-        position[candidate[c]] = c
-    n = candidate.size
     lo = np.full((n, 2), np.inf)
     hi = np.full((n, 2), -np.inf)
+    cut = np.empty(n)
+    cosine = np.cos(yaw)
+    sine = np.sin(yaw)
+    for c in range(n):
+        cut[c] = (top[c, rank - 1] if np.isfinite(top[c, rank - 1]) else top[c, 0]) - band_m
     for i in range(labels.size):
         c = position[labels[i]]
-        if c < 0:
-            continue
-        row = top[labels[i]]
-        cut = row[rank - 1] if np.isfinite(row[rank - 1]) else row[0]
-        if height[i] < cut - band_m:
+        if c < 0 or height[i] < cut[c]:
             continue
         dx = points[i, 0] - cx[c]
         dy = points[i, 1] - cy[c]
-        co, si = np.cos(yaw[c]), np.sin(yaw[c])
+        co, si = cosine[c], sine[c]
         u = co * dx + si * dy
         v = -si * dx + co * dy
         lo[c, 0] = min(lo[c, 0], u)
