@@ -4,8 +4,9 @@ projected from them.
 Sizes: the ``tiny`` and ``small`` presets, and the ``paper`` preset twice, with every scenario's
 length scaled by the fractions of ``R3_BENCH_PAPER_FRACTIONS`` (default ``0.1,0.2``; at least the
 presets' shortest scenario, :data:`~r3_ops.sim.presets.MIN_FRAMES`): all 382 scenarios and 13
-partitions, a tenth and a fifth of the frames. The whole preset does not fit this machine's disk
-with everything the pipeline stores (about 53 GB); each size's data is deleted once measured.
+partitions, a tenth and a fifth of the frames. The whole preset (about 53 GB with everything the
+pipeline stores, about 1.8 CPU hours) is projected, not run; each size's data is deleted once
+measured.
 Each size runs in a fresh data root and Dagster instance, stage by stage, each stage one
 ``r3 materialize --select ...`` in a fresh interpreter (the local deployment: every run in that
 process, one after another, so one core), with the simulated logs as a user's folder
