@@ -302,15 +302,12 @@ def _lowest_visible(obstacles: np.ndarray, height: np.ndarray, ranges: np.ndarra
     ray over the ground-removal threshold and, behind a nearer obstacle, the lowest ray over that
     obstacle's shadow (module docstring)."""
     threshold = config.ground.height_threshold_m
+    lowest = lowest_visible_height(near, sensor_height_m, config.elevations_deg, threshold)
     if candidate.size == 0:
-        return lowest_visible_height(near, sensor_height_m, config.elevations_deg, threshold)
+        return lowest
     shadow = _occluder_shadow(obstacles, height, ranges, labels, candidate, near, config)
-    both = lowest_visible_height(np.concatenate([near, near]),
-                                 np.concatenate([sensor_height_m, sensor_height_m]),
-                                 config.elevations_deg,
-                                 np.concatenate([np.full(near.size, threshold),
-                                                 np.maximum(threshold, shadow)]))
-    lowest, over = both[:near.size], both[near.size:]
+    over = lowest_visible_height(near, sensor_height_m, config.elevations_deg,
+                                 np.maximum(threshold, shadow))
     return np.maximum(lowest, np.where(np.isfinite(over), over, shadow))
 
 

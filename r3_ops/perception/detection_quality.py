@@ -422,13 +422,17 @@ def scenario_counts(object_lists: pl.DataFrame, ground_truth: pl.DataFrame,
     frames are picked from ``object_lists`` and ``ground_truth``. Rows sorted by scenario,
     matching and range bin.
     """
+    # each table split by scenario once, not filtered whole for every chunk
+    by_scenario = [{key[0]: part for key, part in
+                    table.partition_by("scenario", as_dict=True, maintain_order=True).items()}
+                   for table in (object_lists, ground_truth)]
     parts = []
     for points in point_chunks:
         scenario = points["scenario"][0]
-        in_chunk = (pl.col("scenario") == scenario) & pl.col("frame").is_in(
-            points["frame"].unique().implode())
-        parts.append(detection_counts(object_lists.filter(in_chunk), ground_truth.filter(in_chunk),
-                                      points, config).with_columns(scenario=pl.lit(scenario)))
+        in_chunk = pl.col("frame").is_in(points["frame"].unique().implode())
+        mine = [d.get(scenario, table.head(0)).filter(in_chunk)
+                for d, table in zip(by_scenario, (object_lists, ground_truth))]
+        parts.append(detection_counts(*mine, points, config).with_columns(scenario=pl.lit(scenario)))
     if not parts:
         raise ValueError("detection quality: no frame has points")
     keys = ["scenario", "matching", "range_bin", "object_class"]
