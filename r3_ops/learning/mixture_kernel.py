@@ -1,14 +1,22 @@
-"""The MDN's loss and its gradient in one pass (numba): negative log-likelihood of a diagonal
-Gaussian mixture, for :mod:`r3_ops.learning.models`.
+"""The MDN's loss and its gradient in one pass (numba), and the single MDN's whole training step,
+for :mod:`r3_ops.learning.models`.
 
 One loop over the samples replaces some thirty small array operations per minibatch (each a
 separate pass over memory plus the dispatcher's fixed cost, which dominated the single MDN's step);
-the arithmetic is autograd's. The element-wise transcendental functions of the head
-(log-softmax, softplus or sigmoid, logarithm: about 80 per sample, most of a scalar loop's time)
-come in from torch's vectorised float32 kernels, computed by the caller over the whole minibatch;
-what is left here is the per-sample log-sum-exp over the components and the gradient (float64
-inside, float32 gradient out). Imported lazily by ``models``
-(numba's import and compilation are paid by training, not by importing the pipeline).
+the arithmetic is autograd's. The element-wise transcendental functions of the standard deviations
+(softplus or sigmoid, logarithm: 60 per sample, most of a scalar loop's time) come in from torch's
+vectorised kernels, computed by the caller over the whole minibatch; what is left here is the
+per-sample log-sum-exp over the components and the gradient (float64 inside, the gradient in the
+inputs' type). Imported lazily by ``models`` (numba's import and compilation are paid by training,
+not by importing the pipeline).
+
+The single MDN (one member, two hidden layers) runs its forward pass (:func:`mdn_forward`) and its
+loss and backward pass (:func:`mdn_backward`) here too: the matrix products as BLAS calls
+(``np.dot`` into preallocated arrays), the bias, ReLU and dropout loops in between compiled, so a
+minibatch costs two compiled calls and the torch calls for the standard deviations instead of
+some thirty torch operations (each 3-8 us of dispatch at these sizes, as long as a matrix product).
+The ensemble keeps torch's batched products (``models._stack_forward``), whose fixed cost its five
+members share.
 """
 
 from __future__ import annotations
@@ -19,6 +27,41 @@ import numpy as np
 from numba import njit
 
 _HALF_LOG_TWO_PI = 0.5 * math.log(2.0 * math.pi)
+
+
+@njit(cache=True, error_model="numpy")
+def _sample_nll(row: np.ndarray, target: np.ndarray, log_pi: np.ndarray, pi: np.ndarray,
+                sigma: np.ndarray, log_sigma: np.ndarray, slope: np.ndarray, scale: float,
+                out: np.ndarray, joint: np.ndarray, z: np.ndarray) -> float:
+    """Log-likelihood of one sample's ``target`` (D) under the mixture of one head ``row``
+    (K (1 + 2 D)); writes ``scale`` times its gradient by the row into ``out``. ``log_pi``,
+    ``pi`` (K) and ``sigma``, ``log_sigma``, ``slope`` (K x D) as in :func:`mixture_nll`;
+    ``joint`` (K) and ``z`` (K, D) are scratch."""
+    k_count, d_count = log_pi.shape[0], target.shape[0]
+    mean_at, raw_at = k_count, k_count + k_count * d_count
+    top = -np.inf
+    for k in range(k_count):
+        value = float(log_pi[k])
+        for d in range(d_count):
+            j = k * d_count + d
+            zz = (target[d] - row[mean_at + j]) / sigma[j]
+            z[k, d] = zz
+            value -= log_sigma[j] + 0.5 * zz * zz
+        joint[k] = value
+        top = max(top, value)
+    mass = 0.0
+    for k in range(k_count):
+        joint[k] = math.exp(joint[k] - top)
+        mass += joint[k]
+    for k in range(k_count):
+        weighted = scale * joint[k] / mass                         # -g_k / batch
+        out[k] = weighted - scale * pi[k]
+        for d in range(d_count):
+            j = k * d_count + d
+            per_sigma = weighted / sigma[j]
+            out[mean_at + j] = per_sigma * z[k, d]
+            out[raw_at + j] = per_sigma * (z[k, d] * z[k, d] - 1.0) * slope[j]
+    return math.log(mass) + top - d_count * _HALF_LOG_TWO_PI
 
 
 @njit(cache=True, error_model="numpy")
@@ -38,36 +81,108 @@ def mixture_nll(head: np.ndarray, targets: np.ndarray, log_pi: np.ndarray, pi: n
     """
     members, batch, _ = head.shape
     k_count, d_count = log_pi.shape[2], targets.shape[2]
-    mean_at, raw_at = k_count, k_count + k_count * d_count
     joint = np.empty(k_count)
     z = np.empty((k_count, d_count))
-    scale = -1.0 / batch
     total = 0.0
     for m in range(members):
         for b in range(batch):
-            row = head[m, b]
-            top = -np.inf
-            for k in range(k_count):
-                value = float(log_pi[m, b, k])
-                for d in range(d_count):
-                    j = k * d_count + d
-                    zz = (targets[m, b, d] - row[mean_at + j]) / sigma[m, b, j]
-                    z[k, d] = zz
-                    value -= log_sigma[m, b, j] + 0.5 * zz * zz
-                joint[k] = value
-                top = max(top, value)
-            mass = 0.0
-            for k in range(k_count):
-                joint[k] = math.exp(joint[k] - top)
-                mass += joint[k]
-            total += math.log(mass) + top - d_count * _HALF_LOG_TWO_PI
-            out = grad[m, b]
-            for k in range(k_count):
-                weighted = scale * joint[k] / mass                         # -g_k / batch
-                out[k] = weighted - scale * pi[m, b, k]
-                for d in range(d_count):
-                    j = k * d_count + d
-                    per_sigma = weighted / sigma[m, b, j]
-                    out[mean_at + j] = per_sigma * z[k, d]
-                    out[raw_at + j] = per_sigma * (z[k, d] * z[k, d] - 1.0) * slope[m, b, j]
+            total += _sample_nll(head[m, b], targets[m, b], log_pi[m, b], pi[m, b], sigma[m, b],
+                                 log_sigma[m, b], slope[m, b], -1.0 / batch, grad[m, b], joint, z)
+    return -total / batch
+
+
+@njit(cache=True, error_model="numpy")
+def _dense_relu(x: np.ndarray, weight: np.ndarray, bias: np.ndarray, mask: np.ndarray,
+                out: np.ndarray) -> None:
+    """``out = relu(x weight + bias)``, times ``mask`` (dropout) unless it is empty."""
+    np.dot(x, weight, out)
+    dropout = mask.shape[0] > 0
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            value = max(out[i, j] + bias[j], 0.0)
+            out[i, j] = value * mask[i, j] if dropout else value
+
+
+@njit(cache=True, error_model="numpy")
+def _relu_backward(grad: np.ndarray, activation: np.ndarray, mask: np.ndarray) -> None:
+    """Gradient through :func:`_dense_relu`'s ReLU and dropout, in place: zero where the layer's
+    output ``activation`` is zero, times ``mask`` elsewhere."""
+    dropout = mask.shape[0] > 0
+    for i in range(grad.shape[0]):
+        for j in range(grad.shape[1]):
+            if activation[i, j] <= 0.0:
+                grad[i, j] = 0.0
+            elif dropout:
+                grad[i, j] *= mask[i, j]
+
+
+@njit(cache=True, error_model="numpy")
+def _bias_gradient(grad: np.ndarray, out: np.ndarray) -> None:
+    """``out`` = the sum of ``grad`` over its rows (the minibatch)."""
+    out[:] = 0.0
+    for i in range(grad.shape[0]):
+        for j in range(grad.shape[1]):
+            out[j] += grad[i, j]
+
+
+@njit(cache=True, error_model="numpy")
+def mdn_forward(x: np.ndarray, w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray,
+                w3: np.ndarray, b3: np.ndarray, mask1: np.ndarray, mask2: np.ndarray,
+                h1: np.ndarray, h2: np.ndarray, head: np.ndarray, raw: np.ndarray) -> None:
+    """The single MDN's forward pass on a minibatch ``x`` (batch, n_in): hidden outputs ``h1``,
+    ``h2`` (batch, hidden; after ReLU and dropout by ``mask1``, ``mask2``, or none if empty), the
+    head ``head`` (batch, K (1 + 2 D)) and a contiguous copy of its raw standard deviations
+    ``raw`` (batch, K x D: the last columns). Weights (in, out), biases (out)."""
+    _dense_relu(x, w1, b1, mask1, h1)
+    _dense_relu(h1, w2, b2, mask2, h2)
+    np.dot(h2, w3, head)
+    raw_at = head.shape[1] - raw.shape[1]
+    for i in range(head.shape[0]):
+        for j in range(head.shape[1]):
+            head[i, j] += b3[j]
+        for j in range(raw.shape[1]):
+            raw[i, j] = head[i, raw_at + j]
+
+
+@njit(cache=True, error_model="numpy")
+def mdn_backward(x: np.ndarray, y: np.ndarray, w2: np.ndarray, w3: np.ndarray,
+                 mask1: np.ndarray, mask2: np.ndarray, h1: np.ndarray, h2: np.ndarray,
+                 head: np.ndarray, sigma: np.ndarray, log_sigma: np.ndarray, slope: np.ndarray,
+                 gw1: np.ndarray, gb1: np.ndarray, gw2: np.ndarray, gb2: np.ndarray,
+                 gw3: np.ndarray, gb3: np.ndarray, grad: np.ndarray, g2: np.ndarray,
+                 g1: np.ndarray, components: int) -> float:
+    """The single MDN's minibatch-mean negative log-likelihood of ``y`` (batch, D) after
+    :func:`mdn_forward`, with every weight and bias gradient written (``gw*``, ``gb*``; ``grad``,
+    ``g2``, ``g1`` are scratch of the head's and the hidden layers' shapes). ``sigma``,
+    ``log_sigma``, ``slope`` (batch, K x D) as in :func:`mixture_nll`; the log-softmax of the
+    logits is computed here."""
+    batch = head.shape[0]
+    log_pi, pi = np.empty(components), np.empty(components)
+    joint, z = np.empty(components), np.empty((components, y.shape[1]))
+    total = 0.0
+    for b in range(batch):
+        row = head[b]
+        top = -np.inf
+        for k in range(components):
+            top = max(top, float(row[k]))
+        mass = 0.0
+        for k in range(components):
+            pi[k] = math.exp(row[k] - top)
+            mass += pi[k]
+        log_mass = math.log(mass) + top
+        for k in range(components):
+            log_pi[k] = row[k] - log_mass
+            pi[k] /= mass
+        total += _sample_nll(row, y[b], log_pi, pi, sigma[b], log_sigma[b], slope[b], -1.0 / batch,
+                             grad[b], joint, z)
+    np.dot(h2.T, grad, gw3)
+    _bias_gradient(grad, gb3)
+    np.dot(grad, w3.T, g2)
+    _relu_backward(g2, h2, mask2)
+    np.dot(h1.T, g2, gw2)
+    _bias_gradient(g2, gb2)
+    np.dot(g2, w2.T, g1)
+    _relu_backward(g1, h1, mask1)
+    np.dot(x.T, g1, gw1)
+    _bias_gradient(g1, gb1)
     return -total / batch

@@ -23,15 +23,21 @@ How a step runs (issue 15: at these sizes, 128 samples through layers of 128-256
 operation's fixed cost outweighed its arithmetic; main's autograd step made about 420 operator calls
 per MDN minibatch and ran 7-11x above its matrix-product floor): each epoch gathers its samples
 once in minibatch order (a minibatch is then a slice); each network's ``gradient_step`` runs the
-forward and the backward pass by hand (matrix products into preallocated gradients, autograd's
-own ReLU-gradient kernel; the single MDN as plain matrix products, not as a one-member ensemble);
-the MDN's loss and its gradient by the head output come from torch's vectorised element-wise
-functions and one numba kernel in the log-sum-exp form (:mod:`r3_ops.learning.mixture_kernel`); Adam is torch's fused kernel called directly
+forward and the backward pass by hand. The single MDN and the VAE run theirs as compiled numba
+functions (:mod:`r3_ops.learning.mixture_kernel`, :mod:`r3_ops.learning.autoencoder_kernel`): the
+matrix products as BLAS calls into preallocated buffers, the bias, ReLU, dropout, loss and
+reparametrisation loops between them compiled; only the MDN's standard deviations (softplus or
+sigmoid, logarithm) come from torch's vectorised kernels, and the random draws (dropout masks,
+the VAE's noise) from torch's generator, in the order autograd's step draws them. The ensemble
+keeps torch's batched products (matrix products into preallocated gradients, autograd's own
+ReLU-gradient kernel), whose fixed cost its five members share, and the mixture loss's
+log-sum-exp and gradient in one numba kernel. Adam is torch's fused kernel called directly
 (:class:`_FusedAdam`). The arithmetic is autograd's: ``tests/test_models.py`` checks the gradients
-against autograd of ``torch.distributions``' mixture likelihood and of :meth:`VariationalAutoEncoder.loss`,
-and the updates against ``torch.optim.Adam``; ``bench/bench_models_equivalence.py`` compares scores
-of the old and new step over seeds. The differentiable ``loss`` methods stay for use outside
-training. Speed against the floor: ``bench/results.md``.
+against autograd of ``torch.distributions``' mixture likelihood and of
+:meth:`VariationalAutoEncoder.loss`, and the updates against ``torch.optim.Adam``;
+``bench/bench_models_equivalence.py`` compares scores of the old and new step over seeds. The
+differentiable ``loss`` methods stay for use outside training. Speed against the floor:
+``bench/results.md``.
 
 Normalisation: inputs and targets are standardised (mean, standard deviation per dimension; a
 constant dimension gets standard deviation 1) with statistics of the expert training samples
@@ -185,20 +191,11 @@ def _stack_backward(layers: list[_Dense], inputs: list[torch.Tensor], masks: lis
     return grad
 
 
-def _mixture_nll(head: torch.Tensor, targets: torch.Tensor, components: int,
-                 sigma_max: float | None) -> tuple[float, torch.Tensor]:
-    """The MDN loss of a minibatch and its gradient by the head output.
-
-    ``head`` (members, batch, K (1 + 2 D)): mixture logits (K), means (K x D), raw standard
-    deviations (K x D); ``targets`` (members, batch, D). Loss ``-sum_m mean_b log sum_k pi_k
-    N(y | mu_k, diag sigma_k^2)`` with ``pi = softmax(logits)`` and ``sigma = softplus(raw) + 1e-3``
-    (``sigma_max`` None) or ``sigma_max * sigmoid(raw) + 1e-4``, in the log-sum-exp form: the
-    element-wise parts by torch over the whole minibatch, the rest by one numba kernel
-    (:func:`r3_ops.learning.mixture_kernel.mixture_nll`)."""
-    from r3_ops.learning import mixture_kernel      # numba: imported and compiled by training only
-    head = head.detach().contiguous()
-    raw = head[..., components * (1 + ACTION_DIM):]
-    log_pi = torch.log_softmax(head[..., :components], dim=-1)
+def _sigma_parts(raw: torch.Tensor, sigma_max: float | None,
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Standard deviations of the raw head values, their logarithms and d sigma / d raw:
+    ``sigma = softplus(raw) + 1e-3`` (``sigma_max`` None) or ``sigma_max * sigmoid(raw) + 1e-4``
+    (torch's vectorised kernels; ``raw`` contiguous, on which they run several times faster)."""
     squashed = torch.sigmoid(raw)
     if sigma_max is None:
         sigma = nn.functional.softplus(raw).add_(1e-3)
@@ -206,11 +203,65 @@ def _mixture_nll(head: torch.Tensor, targets: torch.Tensor, components: int,
     else:
         sigma = squashed.mul(sigma_max).add_(1e-4)
         slope = squashed.mul(1.0 - squashed).mul_(sigma_max)
+    return sigma, torch.log(sigma), slope
+
+
+def _mixture_nll(head: torch.Tensor, targets: torch.Tensor, components: int,
+                 sigma_max: float | None) -> tuple[float, torch.Tensor]:
+    """The MDN loss of a minibatch and its gradient by the head output.
+
+    ``head`` (members, batch, K (1 + 2 D)): mixture logits (K), means (K x D), raw standard
+    deviations (K x D); ``targets`` (members, batch, D). Loss ``-sum_m mean_b log sum_k pi_k
+    N(y | mu_k, diag sigma_k^2)`` with ``pi = softmax(logits)`` and sigma from :func:`_sigma_parts`,
+    in the log-sum-exp form: the element-wise parts by torch over the whole minibatch, the rest by
+    one numba kernel (:func:`r3_ops.learning.mixture_kernel.mixture_nll`)."""
+    from r3_ops.learning import mixture_kernel      # numba: imported and compiled by training only
+    head = head.detach().contiguous()
+    log_pi = torch.log_softmax(head[..., :components], dim=-1)
+    sigma, log_sigma, slope = _sigma_parts(head[..., components * (1 + ACTION_DIM):].contiguous(),
+                                           sigma_max)
     grad = torch.empty(head.shape, dtype=head.dtype)
     loss = mixture_kernel.mixture_nll(head.numpy(), targets.detach().numpy(), log_pi.numpy(),
-                                      torch.exp(log_pi).numpy(), sigma.numpy(),
-                                      torch.log(sigma).numpy(), slope.numpy(), grad.numpy())
+                                      torch.exp(log_pi).numpy(), sigma.numpy(), log_sigma.numpy(),
+                                      slope.numpy(), grad.numpy())
     return loss, grad
+
+
+class _SingleMDNStep:
+    """Buffers of the single MDN's compiled training step for one minibatch size and dtype
+    (:func:`r3_ops.learning.mixture_kernel.mdn_forward` / ``mdn_backward``), as numpy views."""
+
+    def __init__(self, batch: int, n_in: int, hidden: int, n_head: int, n_raw: int,
+                 dtype: torch.dtype) -> None:
+        def buffer(*shape: int) -> np.ndarray:
+            return torch.empty(shape, dtype=dtype).numpy()
+
+        self.h1, self.h2, self.g1, self.g2 = (buffer(batch, hidden) for _ in range(4))
+        self.head, self.grad = buffer(batch, n_head), buffer(batch, n_head)
+        self.raw = torch.empty((batch, n_raw), dtype=dtype)
+        self.no_mask = buffer(0, 0)
+        self.layers: list[_Dense] | None = None
+        self.views: list[tuple[np.ndarray, ...]] = []
+
+    def run(self, layers: list[_Dense], x: torch.Tensor, y: torch.Tensor, dropout: float,
+            components: int, sigma_max: float | None) -> float:
+        from r3_ops.learning import mixture_kernel      # numba: imported and compiled by training only
+        if layers is not self.layers:       # numpy views of the parameters and their gradients
+            self.layers = layers            # (the optimiser updates them in place)
+            self.views = [tuple(t.detach().numpy() for t in layer) for layer in layers]
+        (w1, b1, gw1, gb1), (w2, b2, gw2, gb2), (w3, b3, gw3, gb3) = self.views
+        masks = [self.no_mask, self.no_mask]
+        if dropout > 0:      # as nn.Dropout draws them on CPU: Bernoulli(1 - p) / (1 - p), in order
+            masks = [torch.empty(self.h1.shape, dtype=self.raw.dtype).bernoulli_(1.0 - dropout)
+                     .div_(1.0 - dropout).numpy() for _ in range(2)]
+        xs = x.numpy()
+        mixture_kernel.mdn_forward(xs, w1, b1[0], w2, b2[0], w3, b3[0], *masks, self.h1, self.h2,
+                                   self.head, self.raw.numpy())
+        sigma, log_sigma, slope = _sigma_parts(self.raw, sigma_max)
+        return mixture_kernel.mdn_backward(
+            xs, y.numpy(), w2, w3, *masks, self.h1, self.h2, self.head, sigma.numpy(),
+            log_sigma.numpy(), slope.numpy(), gw1, gb1[0], gw2, gb2[0], gw3, gb3[0], self.grad,
+            self.g2, self.g1, components)
 
 
 class _MixtureNegativeLogLikelihood(torch.autograd.Function):
@@ -244,6 +295,7 @@ class MixtureDensityNetwork(nn.Module):
                                      _EnsembleLinear(members, hidden, hidden)])
         self.dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
         self.head = _EnsembleLinear(members, hidden, components * (1 + 2 * ACTION_DIM))
+        self._steps: dict[tuple[int, torch.dtype], _SingleMDNStep] = {}   # by minibatch size, dtype
 
     def _head(self, x: torch.Tensor) -> torch.Tensor:
         """Head output of x (members, batch, n_in): (members, batch, K (1 + 2 D))."""
@@ -278,12 +330,19 @@ class MixtureDensityNetwork(nn.Module):
     def gradient_step(self, x: torch.Tensor, y: torch.Tensor, layers: list[_Dense]) -> float:
         """:meth:`loss` of x (members, batch, n_in) and y (members, batch, D), with its gradient
         written into every parameter's ``grad`` (forward and backward by hand: the same arithmetic
-        as autograd's, without its per-operation bookkeeping); ``layers`` from :meth:`dense_layers`."""
-        single = x.shape[0] == 1
+        as autograd's, without its per-operation bookkeeping; one member: the compiled step of
+        :class:`_SingleMDNStep`); ``layers`` from :meth:`dense_layers`."""
         dropout = self.dropout.p if isinstance(self.dropout, nn.Dropout) and self.training else 0.0
-        inputs, masks, out = _stack_forward(layers, x[0] if single else x, dropout)
-        loss, grad = _mixture_nll(out.unsqueeze(0) if single else out, y, self.components, self.sigma_max)
-        _stack_backward(layers, inputs, masks, grad[0] if single else grad, input_gradient=False)
+        if x.shape[0] == 1:
+            key = (x.shape[1], x.dtype)
+            if key not in self._steps:
+                self._steps[key] = _SingleMDNStep(x.shape[1], x.shape[2], layers[0][0].shape[-1],
+                                                  layers[2][0].shape[-1],
+                                                  self.components * ACTION_DIM, x.dtype)
+            return self._steps[key].run(layers, x[0], y[0], dropout, self.components, self.sigma_max)
+        inputs, masks, out = _stack_forward(layers, x, dropout)
+        loss, grad = _mixture_nll(out, y, self.components, self.sigma_max)
+        _stack_backward(layers, inputs, masks, grad, input_gradient=False)
         return loss
 
 
@@ -299,6 +358,7 @@ class VariationalAutoEncoder(nn.Module):
         self.decoder = nn.Sequential(nn.Linear(latent, hidden), nn.ReLU(),
                                      nn.Linear(hidden, hidden), nn.ReLU(),
                                      nn.Linear(hidden, n_in))
+        self._steps: dict[tuple[int, torch.dtype], _VAEStep] = {}      # by minibatch size, dtype
 
     def reconstruct(self, x: torch.Tensor) -> torch.Tensor:
         """Decoding of the posterior mean (deterministic)."""
@@ -323,37 +383,48 @@ class VariationalAutoEncoder(nn.Module):
     @torch.no_grad()
     def gradient_step(self, x: torch.Tensor, layers: list[_Dense]) -> float:
         """:meth:`loss` of x (batch, n_in) with its gradient written into every parameter's ``grad``
-        (forward and backward by hand; the same noise draw as :meth:`loss`); ``layers`` from
-        :meth:`dense_layers`."""
-        encoder, decoder = layers[:3], layers[3:]
-        batch = x.shape[0]
-        encoder_inputs, no_masks, encoded = _stack_forward(encoder, x)
-        mean, log_var = encoded.chunk(2, dim=-1)
-        if self.kl:
-            std, noise = torch.exp(0.5 * log_var), torch.randn_like(mean)
-            decoder_inputs, _, decoded = _stack_forward(decoder, torch.addcmul(mean, std, noise))
-            error = decoded.sub_(x)
-            variance = log_var.exp()
-            kl = (mean.square() + variance - 1.0 - log_var).sum(-1)
-            loss = (0.5 * error.square().sum(-1) + 0.5 * kl).mean()
-            grad_decoded = error.div_(batch)
-        else:
-            decoder_inputs, _, decoded = _stack_forward(decoder, mean)
-            error = decoded.sub_(x)
-            loss = error.square().mean()
-            grad_decoded = error.mul_(2.0 / error.numel())
-        grad_latent = _stack_backward(decoder, decoder_inputs, no_masks, grad_decoded, input_gradient=True)
-        grad_encoded = torch.empty_like(encoded)
-        grad_mean, grad_log_var = grad_encoded.chunk(2, dim=-1)
-        if self.kl:
-            torch.add(grad_latent, mean, alpha=1.0 / batch, out=grad_mean)
-            torch.mul(grad_latent, noise, out=grad_log_var).mul_(std).mul_(0.5)
-            grad_log_var.add_(variance.sub_(1.0), alpha=0.5 / batch)
-        else:
-            grad_mean.copy_(grad_latent)
-            grad_log_var.zero_()
-        _stack_backward(encoder, encoder_inputs, no_masks, grad_encoded, input_gradient=False)
-        return loss.item()
+        (forward and backward by hand in one compiled call,
+        :func:`r3_ops.learning.autoencoder_kernel.vae_step`; the same noise draw as :meth:`loss`);
+        ``layers`` from :meth:`dense_layers` (it allocates the gradients)."""
+        key = (x.shape[0], x.dtype)
+        if key not in self._steps:
+            self._steps[key] = _VAEStep(self, x.shape[0], x.dtype)
+        return self._steps[key].run(self, x, layers)
+
+
+class _VAEStep:
+    """Buffers of the VAE's compiled training step for one minibatch size and dtype, as numpy
+    views, and numpy views of the parameters and their gradients."""
+
+    def __init__(self, network: VariationalAutoEncoder, batch: int, dtype: torch.dtype) -> None:
+        def buffer(*shape: int) -> np.ndarray:
+            return torch.empty(shape, dtype=dtype).numpy()
+
+        linear = [layer for layer in (*network.encoder, *network.decoder) if isinstance(layer, nn.Linear)]
+        hidden, latent = linear[0].out_features, linear[3].in_features
+        self.hidden = tuple(buffer(batch, hidden) for _ in range(4))
+        self.grad_hidden = tuple(buffer(batch, hidden) for _ in range(2))
+        self.encoded, self.grad_encoded = buffer(batch, 2 * latent), buffer(batch, 2 * latent)
+        self.latent, self.grad_latent = buffer(batch, latent), buffer(batch, latent)
+        self.decoded = buffer(batch, linear[-1].out_features)
+        self.no_noise, self.latent_shape, self.dtype = buffer(0, 0), (batch, latent), dtype
+        self.layers: list[_Dense] | None = None
+        self.views: tuple[tuple[np.ndarray, ...], ...] = ()
+
+    def run(self, network: VariationalAutoEncoder, x: torch.Tensor, layers: list[_Dense]) -> float:
+        from r3_ops.learning import autoencoder_kernel   # numba: imported and compiled by training only
+        if layers is not self.layers:       # the optimiser updates parameters and gradients in place
+            self.layers = layers
+            linear = [layer for layer in (*network.encoder, *network.decoder) if isinstance(layer, nn.Linear)]
+            self.views = tuple(tuple(getattr(layer, name).detach().numpy() for layer in linear)
+                               for name in ("weight", "bias"))
+            self.views += tuple(tuple(getattr(layer, name).grad.numpy() for layer in linear)
+                                for name in ("weight", "bias"))
+        noise = (torch.randn(self.latent_shape, dtype=self.dtype).numpy() if network.kl
+                 else self.no_noise)
+        return autoencoder_kernel.vae_step(
+            x.numpy(), noise, *self.views, self.hidden, self.encoded, self.latent, self.decoded,
+            self.grad_hidden, self.grad_encoded, self.grad_latent, self.no_noise)
 
 
 def _use_deterministic_algorithms(mode: bool) -> None:
