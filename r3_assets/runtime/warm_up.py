@@ -1,14 +1,15 @@
 """``r3 warm-up``: compile the numba kernels into numba's on-disk cache, once per checkout.
 
-The simulator, ingest, detector, tracker, quality measures, the MDN's loss and the bootstrap are
-numba functions compiled on first use (``cache=True``: the machine code is kept beside the
-sources, in ``__pycache__``, and reused by every later process until a source file changes).
+The simulator, ingest, detector, tracker, quality measures, the MDN's and the VAE's training
+steps and the bootstrap are numba functions compiled on first use (``cache=True``: the machine
+code is kept beside the sources, in ``__pycache__``, and reused by every later process until a
+source file changes).
 Compiling them all takes about 50 s of one core. On a fresh checkout every process pays that on
 its first call, and the first partition runs of ``r3 materialize``, which go side by side,
 each compile the same kernels at once. ``make install`` runs this command instead: the logs
 chain of the ``tiny`` preset for one partition in a temporary folder (its own data root and an
 ephemeral Dagster instance: nothing of the user's is read or written), then one epoch of each
-network kind and one bootstrap replicate set on random inputs, so that every kernel is compiled
+network kind (their compiled steps) and one bootstrap replicate set on random inputs, so that every kernel is compiled
 with the argument types production passes.
 """
 
@@ -30,7 +31,8 @@ LOGS_CHAIN = ("raw_logs", "logs/ego_states", "logs/ground_truth", "logs/point_cl
 
 
 def _learning_kernels() -> None:
-    """The MDN loss (single network and ensemble) and the bootstrap's kernel, on random inputs."""
+    """The compiled training steps (single MDN, ensemble loss, VAE) and the bootstrap's kernel, on
+    random inputs."""
     import numpy as np
 
     from r3_ops.config.learning import TrainingConfig
@@ -38,11 +40,11 @@ def _learning_kernels() -> None:
 
     rng = np.random.default_rng(0)
     config = TrainingConfig(epochs=1)
-    # the loss kernel sees the head output and the targets only: their types do not depend on
-    # the window length, so one frame count reaches both signatures (one member, five)
+    # the kernels' argument types (float32 arrays, C order) do not depend on the window length
+    # or on dropout (an empty mask has the same type), so one frame count compiles them all
     inputs = rng.standard_normal((300, models.INPUT_DIMS[1])).astype(np.float32)
     targets = rng.standard_normal((300, 2)).astype(np.float32)
-    for kind in ("mdn", "ensemble"):
+    for kind in ("mdn", "ensemble", "vae"):
         models.train_network(kind, 1, inputs, targets, config)
     curves = bootstrap.ScenarioCurves(rng.standard_normal(40), np.arange(40) < 20,
                                       np.arange(20) % 4, 4, np.arange(20) % 5, 5)
