@@ -195,15 +195,18 @@ def _training_lines(rows: list[dict], config: models.TrainingConfig) -> list[str
         "",
         "The authors' training loop on the same samples (the published variant: their networks, "
         "MDN 2 x 128 with dropout, VAE one hidden layer of 128 (1 frame) or 256 (5 frames), "
-        "autograd and `torch.optim.Adam`), CPU seconds per epoch, same rounds; target >= 3x:",
+        "autograd and `torch.optim.Adam`), CPU seconds per epoch, same rounds; target >= 3x. "
+        "Our VAEs have two hidden layers a side (z = 32), theirs one (z = 32 / 128): more "
+        "arithmetic per sample, so the last column gives the most any code could reach with our networks: their "
+        "time over our matrix-product floor.",
         "",
-        "| network | ours | authors' loop | speed-up | target met |",
-        "|---|---:|---:|---:|---|",
+        "| network | ours | authors' loop | speed-up | target met | speed-up at our floor |",
+        "|---|---:|---:|---:|---|---:|",
     ]
     for r in authors:
         speed_up = r["authors_cpu"] / r["new_cpu"]
         lines.append(f"| {r['name']} | {r['new_cpu']:.2f} | {r['authors_cpu']:.2f} | {speed_up:.2f}x "
-                     f"| {'yes' if speed_up >= 3 else 'no'} |")
+                     f"| {'yes' if speed_up >= 3 else 'no'} | {r['authors_cpu'] / r['floor_cpu']:.2f}x |")
     return lines
 
 
