@@ -31,27 +31,48 @@ TARGET_S = 3600
 
 def _stage_line(stage: str, run: dict, frames: int) -> str:
     wall = run["wall_s"]
-    return (f"| {stage} | {wall / 60:.1f} | {run['cpu_s'] / 60:.1f} | {run['cpu_s'] / wall:.2f} "
+    return (f"| {stage} | {wall / 60:.1f} | {run['longest_s'] / 60:.1f} | {run['cpu_s'] / 60:.1f} "
+            f"| {run['cpu_s'] / wall:.2f} "
             f"| {frames / wall:,.0f} | {run['rss_mib']:,.0f} | {run['load_before']:.1f} / "
             f"{run['load_after']:.1f} |")
 
 
+PRESET = os.environ.get("R3_BENCH_PAPER_PRESET", "paper")
+"""The preset run (``paper``; ``tiny`` to try the benchmark itself in a minute)."""
+
+
+def _longest_partition_run(home: Path, since: float) -> float:
+    """Seconds of the longest partition run that started after ``since`` (a Unix time): no
+    schedule of the stage on any number of cores ends before it."""
+    import dagster as dg
+
+    with dg.DagsterInstance.from_config(str(home)) as instance:
+        longest = 0.0
+        for run in instance.get_runs():
+            stats = instance.get_run_stats(run.run_id)
+            if (run.tags.get("dagster/partition") and stats.start_time and stats.end_time
+                    and stats.start_time >= since):
+                longest = max(longest, stats.end_time - stats.start_time)
+    return longest
+
+
 def measure(base: Path) -> dict:
-    """Every stage of the ``paper`` preset in ``base``, then the bytes per table."""
+    """Every stage of the preset in ``base``, then the bytes per table."""
     data, home = base / "data", base / "dagster"
     data.mkdir(parents=True)
     home.mkdir()
     log = base / "console.log"
     env = {key: value for key, value in os.environ.items()
            if key not in ("R3_RAW", "NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-    env.update({"R3_DATA": str(data), "DAGSTER_HOME": str(home), "R3_PRESET": "paper",
+    env.update({"R3_DATA": str(data), "DAGSTER_HOME": str(home), "R3_PRESET": PRESET,
                 "R3_TRAINING": "full", "R3_DEPLOYMENT": "local"})
     stages = {}
     for stage, selection in STAGES:
         print(f"  paper: {stage} ...", flush=True)
-        load_before = os.getloadavg()[0]
+        load_before, began = os.getloadavg()[0], time.time()
         stages[stage] = {**bench_scale._run(bench_scale._MATERIALIZE, [selection], env, log),
-                         "load_before": load_before, "load_after": os.getloadavg()[0]}
+                         "load_before": load_before, "load_after": os.getloadavg()[0],
+                         "longest_s": _longest_partition_run(home, began)}
         print(f"  paper: {stage} {stages[stage]['wall_s'] / 60:.1f} min", flush=True)
     sizes = {"raw MCAP": bench_scale._bytes(data / "raw")}
     sizes.update({table: bench_scale._table_bytes(data, table) for table in bench_scale.TABLES})
@@ -62,7 +83,7 @@ def measure(base: Path) -> dict:
 def main() -> str:
     from r3_ops.sim.presets import preset_scenarios
 
-    specs = preset_scenarios("paper")
+    specs = preset_scenarios(PRESET)
     frames = sum(spec.n_frames for spec in specs)
     started = os.getloadavg()[0]
     began = time.perf_counter()
@@ -76,18 +97,19 @@ def main() -> str:
     stored = sum(sizes.values()) - sizes["raw MCAP"]
     met = "met" if total_wall < TARGET_S else "NOT met"
     return "\n".join([
-        "## Paper scale: the whole `paper` preset end to end, both cores (issue 15)", "",
+        f"## Paper scale: the whole `{PRESET}` preset end to end, both cores (issue 15)", "",
         f"{len(specs)} scenarios, {frames:,} frames, 13 partitions; fresh data root and instance, "
-        f"`R3_PRESET=paper`, full training, the local deployment's defaults ({os.cpu_count()} "
+        f"`R3_PRESET={PRESET}`, full training, the local deployment's defaults ({os.cpu_count()} "
         f"cores: partition runs one process per core); each stage one `r3 materialize --select` in "
-        f"a fresh interpreter (simulation: the `raw_logs` asset). CPU: the stage's processes, "
+        f"a fresh interpreter (simulation: the `raw_logs` asset), the partition runs largest first. "
+        f"Longest partition run: no schedule of the stage ends sooner. CPU: the stage's processes, "
         f"user + system; peak RSS: the largest single process. Load average {started:.1f} at the "
         f"start.", "",
-        "| stage | wall min | CPU min | cores busy (CPU / wall) | frames / s (wall) "
-        "| peak RSS (MiB) | load before / after |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        "| stage | wall min | longest partition run, min | CPU min | cores busy (CPU / wall) "
+        "| frames / s (wall) | peak RSS (MiB) | load before / after |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
         *[_stage_line(stage, run, frames) for stage, run in result["stages"].items()],
-        f"| **total** | **{total_wall / 60:.1f}** | {total_cpu / 60:.1f} | "
+        f"| **total** | **{total_wall / 60:.1f}** |  | {total_cpu / 60:.1f} | "
         f"{total_cpu / total_wall:.2f} | {frames / total_wall:,.0f} |  |  |", "",
         f"Target under 60 minutes of wall time: **{met}** ({total_wall / 60:.1f} min; the bench "
         f"itself, with the deletion, {(time.perf_counter() - began) / 60:.1f} min).",

@@ -11,10 +11,14 @@ automation conditions.
 from __future__ import annotations
 
 import fnmatch
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import dagster as dg
+
+from r3_assets.settings import Settings
+from r3_ops.core.categories import PARTITION_KEYS
 
 
 @dataclass(frozen=True)
@@ -108,6 +112,38 @@ def plan_runs(defs: dg.Definitions, keys: set[dg.AssetKey],
     if unpartitioned:
         steps.append(Step(None, tuple(unpartitioned)))
     return [Step(s.partition_key, tuple(_topological(defs, set(s.asset_keys)))) for s in steps]
+
+
+def largest_first(plan: list[Step], weights: Mapping[str, float]) -> list[Step]:
+    """``plan`` with its partition runs ordered by decreasing ``weights`` (a partition's expected
+    cost; ties and unknown keys keep their order), every other run where it was.
+
+    Partition runs go side by side, one process per core, in plan order. In key order the
+    ``paper`` preset's runs on two cores, at a cost proportional to frames, end 7.7 % after an
+    even split of the frames (urban's 12,000 start after highway's 9,000 and end alone); longest
+    first 0.4 % after it. Graham's LPT rule ends within 4/3 of the best schedule in general."""
+    slots = [i for i, step in enumerate(plan) if step.partition_key is not None]
+    ordered = sorted((plan[i] for i in slots), key=lambda step: -weights.get(step.partition_key, 0.0))
+    out = list(plan)
+    for i, step in zip(slots, ordered):
+        out[i] = step
+    return out
+
+
+def partition_weights(settings: Settings) -> dict[str, float]:
+    """Each partition's expected cost for :func:`largest_first`: its frames in the simulator's
+    preset, or the bytes of its logs in a user's folder (``R3_RAW/<location>/<road_type>/<hazards>``:
+    every stage's cost grows with the frames)."""
+    if settings.simulate:
+        from r3_ops.sim.presets import preset_scenarios   # scenario lengths only: no simulator
+
+        weights: dict[str, float] = {}
+        for spec in preset_scenarios(settings.preset):
+            weights[spec.partition_key] = weights.get(spec.partition_key, 0.0) + spec.n_frames
+        return weights
+    folder = Path(settings.raw_folder)
+    return {key: float(sum(path.stat().st_size for path in (folder / key).glob("*.mcap")))
+            for key in PARTITION_KEYS if (folder / key).is_dir()}
 
 
 OBSERVATION_TAGS = {"r3/cli": "observe"}

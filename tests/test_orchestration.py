@@ -3,6 +3,7 @@ sensor, and ``--stale`` seeing changed logs and a changed release (issue 17)."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import subprocess
@@ -237,3 +238,31 @@ def test_after_a_plain_r3_materialize_nothing_is_stale(tmp_path, release_archive
                            text=True)
     assert again.returncode == 0, again.stderr
     assert "nothing is stale or missing" in again.stdout, again.stdout
+
+
+def test_partition_runs_go_largest_first_by_preset_frames_or_log_bytes(tmp_path, tiny_logs):
+    """The partition runs are planned longest first (LPT): by the preset's frames when simulating,
+    by the bytes of each partition's logs in a user's folder; the unpartitioned run stays last."""
+    from r3_assets.planning import Step, largest_first, partition_weights
+    from r3_ops.sim.presets import preset_scenarios
+
+    for preset in ("tiny", "paper"):
+        weights = partition_weights(dataclasses.replace(_settings(tmp_path), preset=preset))
+        frames = {key: sum(s.n_frames for s in preset_scenarios(preset) if s.partition_key == key)
+                  for key in PARTITION_KEYS}
+        assert weights == {key: float(n) for key, n in frames.items() if n}
+    plan = [Step(key, ()) for key in PARTITION_KEYS] + [Step(None, ())]
+    ordered = largest_first(plan, weights)
+    assert [s.partition_key for s in ordered[:-1]] == sorted(PARTITION_KEYS, key=lambda k: -weights[k])
+    assert ordered[-1].partition_key is None and len(ordered) == len(plan)
+    assert largest_first(plan, {}) == plan                        # nothing known: plan order
+    # a user's folder: two partitions' logs, the crossroad's made the larger
+    folder = tmp_path / "raw"
+    shutil.copytree(tiny_logs, folder)
+    log = next((folder / CROSS).glob("*.mcap"))
+    log.write_bytes(log.read_bytes() * 3)
+    weights = partition_weights(_settings(tmp_path, raw_folder=str(folder)))
+    assert set(weights) == {CROSS, HIGHWAY} and weights[CROSS] > weights[HIGHWAY] > 0
+    assert weights[CROSS] == sum(p.stat().st_size for p in (folder / CROSS).glob("*.mcap"))
+    ordered = largest_first([Step(HIGHWAY, ()), Step(CROSS, ()), Step(None, ())], weights)
+    assert [s.partition_key for s in ordered] == [CROSS, HIGHWAY, None]

@@ -77,8 +77,8 @@ def _sweep_leftovers(settings) -> None:
 
 def _materialize_plan(args: argparse.Namespace, settings, instance) -> int:
     from r3_assets.definitions import defs
-    from r3_assets.planning import (ObservationFailed, observe_sources, plan_runs,
-                                    resolve_selection, stale_plan)
+    from r3_assets.planning import (ObservationFailed, largest_first, observe_sources,
+                                    partition_weights, plan_runs, resolve_selection, stale_plan)
     from r3_assets.runtime.materialize import materialize
     from r3_assets.runtime.runs import reap_orphaned_runs
 
@@ -103,6 +103,7 @@ def _materialize_plan(args: argparse.Namespace, settings, instance) -> int:
             return 0
     else:
         plan = plan_runs(defs, resolve_selection(defs, args.select), args.partition)
+    plan = largest_first(plan, partition_weights(settings))
     if settings.deployment == "cluster":
         from r3_assets.runtime.backfill import ClusterUnavailable, run_backfill
 
@@ -265,7 +266,8 @@ def _add_materialize(commands) -> None:
         "materialize", help="materialize assets (one run per partition)",
         description="Materialize a selection of assets for every partition (or the named ones) "
                     "against the Dagster instance in $DAGSTER_HOME (default ./.dagster), one run "
-                    "per partition, then one run of the unpartitioned assets. Data root: $R3_DATA "
+                    "per partition (the largest first: the preset's frames, or the bytes of a "
+                    "user's logs), then one run of the unpartitioned assets. Data root: $R3_DATA "
                     "(default ./data). R3_DEPLOYMENT=local (default) runs them in this process "
                     "one after another; R3_DEPLOYMENT=cluster sends their steps to the Celery "
                     "workers (see make cluster-up).")
