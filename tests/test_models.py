@@ -347,3 +347,24 @@ def test_mdn_loss_gradient_matches_finite_differences() -> None:
     for sigma_max in (None, 1.0):
         assert torch.autograd.gradcheck(
             lambda h: models._MixtureNegativeLogLikelihood.apply(h, targets, 4, sigma_max), (head,))
+
+
+@pytest.mark.parametrize("threads", [1, None])
+def test_training_runs_the_blas_libraries_on_one_thread(threads) -> None:
+    """The compiled steps multiply through OpenBLAS (numba's np.dot): inside the training settings
+    every BLAS library runs one thread (a thread per core spun beside torch's own and doubled the
+    CPU time of protocols trained side by side); outside, the libraries' own setting is back."""
+    from threadpoolctl import threadpool_info
+
+    def blas_threads() -> list[int]:
+        return [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
+
+    import scipy.linalg.cython_blas  # noqa: F401  (numba's BLAS, loaded before it is limited)
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=2, user_api="blas"):    # what a 2-core machine starts with
+        before = blas_threads()
+        with models.torch_settings(threads):
+            inside = blas_threads()
+        assert blas_threads() == before
+    assert set(before) == {2} and inside and set(inside) == {1}

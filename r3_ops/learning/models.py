@@ -443,15 +443,27 @@ def _use_deterministic_algorithms(mode: bool) -> None:
 
 @contextlib.contextmanager
 def torch_settings(threads: int | None) -> Iterator[None]:
-    """Deterministic algorithms (and a thread count) for the duration of a block."""
+    """Deterministic algorithms (and a thread count) for the duration of a block.
+
+    ``threads`` limits torch's intra-op threads; the BLAS libraries run one thread each
+    throughout. The compiled training steps multiply through numpy's and scipy's OpenBLAS
+    (numba's ``np.dot``), which would otherwise start a thread per core and spin on matrices of
+    128 rows: two protocols trained side by side on two cores spent twice their CPU time (the
+    ``paper`` preset's training, 30 CPU min for about 10 of work), and beside torch's own threads
+    a step took nine times as long."""
+    from threadpoolctl import threadpool_limits
+
     deterministic = torch.are_deterministic_algorithms_enabled()
     previous_threads = torch.get_num_threads()
     _use_deterministic_algorithms(True)
     if threads is not None:
         torch.set_num_threads(threads)
+    import scipy.linalg.cython_blas  # noqa: F401  (numba's BLAS: loaded now, so that it is limited)
+    limits = threadpool_limits(limits=1, user_api="blas")
     try:
         yield
     finally:
+        limits.restore_original_limits()
         _use_deterministic_algorithms(deterministic)
         if threads is not None:
             torch.set_num_threads(previous_threads)
