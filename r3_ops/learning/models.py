@@ -154,14 +154,14 @@ def _dense(layer: nn.Module) -> _Dense:
 
 def _stack_forward(layers: list[_Dense], x: torch.Tensor, dropout: float = 0.0,
                    ) -> tuple[list[torch.Tensor], list[torch.Tensor | None], torch.Tensor]:
-    """Linear layers with ReLU (then dropout, if > 0) after each but the last, on (batch, in) or
+    """The ensemble's linear layers with ReLU (then dropout, if > 0) after each but the last, on
     (members, batch, in); returns each layer's input, the dropout masks and the output. Dropout
     draws its mask as ``nn.Dropout`` does on CPU (Bernoulli(1 - p) / (1 - p), same generator calls)."""
     inputs: list[torch.Tensor] = []
     masks: list[torch.Tensor | None] = []
     for index, (weight, bias, _, _) in enumerate(layers):
         inputs.append(x)
-        x = torch.addmm(bias, x, weight) if x.dim() == 2 else torch.baddbmm(bias, x, weight)
+        x = torch.baddbmm(bias, x, weight)
         if index < len(layers) - 1:
             x = torch.relu_(x)
             mask = torch.empty_like(x).bernoulli_(1.0 - dropout).div_(1.0 - dropout) if dropout > 0 else None
@@ -172,23 +172,21 @@ def _stack_forward(layers: list[_Dense], x: torch.Tensor, dropout: float = 0.0,
 
 
 def _stack_backward(layers: list[_Dense], inputs: list[torch.Tensor], masks: list[torch.Tensor | None],
-                    grad: torch.Tensor, input_gradient: bool) -> torch.Tensor | None:
+                    grad: torch.Tensor) -> None:
     """Backward of :func:`_stack_forward` from the output's gradient: writes every weight and bias
-    gradient, returns the input's gradient (if ``input_gradient``)."""
+    gradient (the network's input needs none)."""
     for index in reversed(range(len(layers))):
         weight, _, grad_weight, grad_bias = layers[index]
         torch.matmul(inputs[index].transpose(-2, -1), grad, out=grad_weight)
         torch.sum(grad, dim=-2, keepdim=grad_bias.dim() > 1, out=grad_bias)
-        if index == 0 and not input_gradient:
-            return None
+        if index == 0:
+            return
         grad = torch.matmul(grad, weight.transpose(-2, -1))
-        if index > 0:
-            if masks[index - 1] is not None:
-                grad.mul_(masks[index - 1])
-            # ReLU (the layer's input is the ReLU's output): autograd's own kernel for it, one pass
-            # (a multiplication by ``inputs > 0`` is a bool tensor plus a slow mixed-type product)
-            grad = torch.ops.aten.threshold_backward(grad, inputs[index], 0)
-    return grad
+        if masks[index - 1] is not None:
+            grad.mul_(masks[index - 1])
+        # ReLU (the layer's input is the ReLU's output): autograd's own kernel for it, one pass
+        # (a multiplication by ``inputs > 0`` is a bool tensor plus a slow mixed-type product)
+        grad = torch.ops.aten.threshold_backward(grad, inputs[index], 0)
 
 
 def _sigma_parts(raw: torch.Tensor, sigma_max: float | None,
@@ -342,7 +340,7 @@ class MixtureDensityNetwork(nn.Module):
             return self._steps[key].run(layers, x[0], y[0], dropout, self.components, self.sigma_max)
         inputs, masks, out = _stack_forward(layers, x, dropout)
         loss, grad = _mixture_nll(out, y, self.components, self.sigma_max)
-        _stack_backward(layers, inputs, masks, grad, input_gradient=False)
+        _stack_backward(layers, inputs, masks, grad)
         return loss
 
 
