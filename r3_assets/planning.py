@@ -120,8 +120,7 @@ def largest_first(plan: list[Step], weights: Mapping[str, float]) -> list[Step]:
 
     Partition runs go side by side, one process per core, in plan order. In key order the
     ``paper`` preset's runs on two cores, at a cost proportional to frames, end 7.7 % after an
-    even split of the frames (urban's 12,000 start after highway's 9,000 and end alone); longest
-    first 0.4 % after it. Graham's LPT rule ends within 4/3 of the best schedule in general."""
+    even split of the frames; longest first, 0.4 % after it. Graham's LPT rule ends within 4/3 of the best schedule in general."""
     slots = [i for i, step in enumerate(plan) if step.partition_key is not None]
     ordered = sorted((plan[i] for i in slots), key=lambda step: -weights.get(step.partition_key, 0.0))
     out = list(plan)
