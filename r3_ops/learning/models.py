@@ -225,19 +225,21 @@ def _mixture_nll(head: torch.Tensor, targets: torch.Tensor, components: int,
     return loss, grad
 
 
+def _buffer(shape: tuple[int, ...], dtype: torch.dtype) -> np.ndarray:
+    """An uninitialised array of the compiled steps' scratch, as a numpy view of a torch tensor."""
+    return torch.empty(shape, dtype=dtype).numpy()
+
+
 class _SingleMDNStep:
     """Buffers of the single MDN's compiled training step for one minibatch size and dtype
     (:func:`r3_ops.learning.mixture_kernel.mdn_forward` / ``mdn_backward``), as numpy views."""
 
     def __init__(self, batch: int, n_in: int, hidden: int, n_head: int, n_raw: int,
                  dtype: torch.dtype) -> None:
-        def buffer(*shape: int) -> np.ndarray:
-            return torch.empty(shape, dtype=dtype).numpy()
-
-        self.h1, self.h2, self.g1, self.g2 = (buffer(batch, hidden) for _ in range(4))
-        self.head, self.grad = buffer(batch, n_head), buffer(batch, n_head)
+        self.h1, self.h2, self.g1, self.g2 = (_buffer((batch, hidden), dtype) for _ in range(4))
+        self.head, self.grad = _buffer((batch, n_head), dtype), _buffer((batch, n_head), dtype)
         self.raw = torch.empty((batch, n_raw), dtype=dtype)
-        self.no_mask = buffer(0, 0)
+        self.no_mask = _buffer((0, 0), dtype)
         self.layers: list[_Dense] | None = None
         self.views: list[tuple[np.ndarray, ...]] = []
 
@@ -373,10 +375,14 @@ class VariationalAutoEncoder(nn.Module):
         kl = 0.5 * (mean ** 2 + log_var.exp() - 1.0 - log_var).sum(-1)
         return (reconstruction + kl).mean()
 
+    def linear_layers(self) -> list[nn.Linear]:
+        """The six linear layers, encoder then decoder."""
+        return [layer for layer in (*self.encoder, *self.decoder) if isinstance(layer, nn.Linear)]
+
     def dense_layers(self) -> list[_Dense]:
         """The layers (encoder, then decoder) as :meth:`gradient_step` takes them (allocates the
         gradients)."""
-        return [_dense(layer) for layer in (*self.encoder, *self.decoder) if isinstance(layer, nn.Linear)]
+        return [_dense(layer) for layer in self.linear_layers()]
 
     @torch.no_grad()
     def gradient_step(self, x: torch.Tensor, layers: list[_Dense]) -> float:
@@ -395,17 +401,14 @@ class _VAEStep:
     views, and numpy views of the parameters and their gradients."""
 
     def __init__(self, network: VariationalAutoEncoder, batch: int, dtype: torch.dtype) -> None:
-        def buffer(*shape: int) -> np.ndarray:
-            return torch.empty(shape, dtype=dtype).numpy()
-
-        linear = [layer for layer in (*network.encoder, *network.decoder) if isinstance(layer, nn.Linear)]
+        linear = network.linear_layers()
         hidden, latent = linear[0].out_features, linear[3].in_features
-        self.hidden = tuple(buffer(batch, hidden) for _ in range(4))
-        self.grad_hidden = tuple(buffer(batch, hidden) for _ in range(2))
-        self.encoded, self.grad_encoded = buffer(batch, 2 * latent), buffer(batch, 2 * latent)
-        self.latent, self.grad_latent = buffer(batch, latent), buffer(batch, latent)
-        self.decoded = buffer(batch, linear[-1].out_features)
-        self.no_noise, self.latent_shape, self.dtype = buffer(0, 0), (batch, latent), dtype
+        self.hidden = tuple(_buffer((batch, hidden), dtype) for _ in range(4))
+        self.grad_hidden = tuple(_buffer((batch, hidden), dtype) for _ in range(2))
+        self.encoded, self.grad_encoded = (_buffer((batch, 2 * latent), dtype) for _ in range(2))
+        self.latent, self.grad_latent = (_buffer((batch, latent), dtype) for _ in range(2))
+        self.decoded = _buffer((batch, linear[-1].out_features), dtype)
+        self.no_noise, self.latent_shape, self.dtype = _buffer((0, 0), dtype), (batch, latent), dtype
         self.layers: list[_Dense] | None = None
         self.views: tuple[tuple[np.ndarray, ...], ...] = ()
 
@@ -413,7 +416,7 @@ class _VAEStep:
         from r3_ops.learning import autoencoder_kernel   # numba: imported and compiled by training only
         if layers is not self.layers:       # the optimiser updates parameters and gradients in place
             self.layers = layers
-            linear = [layer for layer in (*network.encoder, *network.decoder) if isinstance(layer, nn.Linear)]
+            linear = network.linear_layers()
             self.views = tuple(tuple(getattr(layer, name).detach().numpy() for layer in linear)
                                for name in ("weight", "bias"))
             self.views += tuple(tuple(getattr(layer, name).grad.numpy() for layer in linear)
