@@ -28,8 +28,7 @@ TINY_SELECTION = "*logs/metric_table,*logs/perception_quality,*logs/nuisance_lea
 
 @pytest.fixture(scope="module")
 def tiny_pipeline(tmp_path_factory, release_archive):
-    """The whole logs chain of the tiny preset, materialized once for this module as
-    ``r3 materialize`` does it (two runs at a time, the fan-in on the multiprocess executor)."""
+    """The whole logs chain of the tiny preset, materialized once for this module."""
     import dagster as dg
 
     base = tmp_path_factory.mktemp("tiny_pipeline")
@@ -41,8 +40,7 @@ def tiny_pipeline(tmp_path_factory, release_archive):
     defs = build_definitions(settings)
     lines: list[str] = []
     with dg.DagsterInstance.from_config(str(home)) as instance:
-        ok = materialize(defs, instance, selection=TINY_SELECTION, echo=lines.append,
-                         parallel=2, settings=settings)
+        ok = materialize(defs, instance, selection=TINY_SELECTION, echo=lines.append)
         yield {"ok": ok, "lines": lines, "root": base / "data", "instance": instance,
                "defs": defs}
 
@@ -54,19 +52,6 @@ def test_every_partition_materializes_with_a_progress_line(tiny_pipeline):
     assert all(" ... ok " in line for line in progress)
     # anything after the progress lines names a check that warned
     assert all(line.endswith(" warned") for line in tiny_pipeline["lines"][len(progress):])
-
-
-def test_the_fan_in_runs_its_independent_steps_side_by_side(tiny_pipeline):
-    """The unpartitioned run goes through the multiprocess executor: steps that read nothing from
-    each other (logs/models, logs/nuisance_leakage, logs/perception_quality) are executing at
-    the same time, one per core (in-process they ran one after another)."""
-    instance = tiny_pipeline["instance"]
-    fan_in = [run for run in instance.get_runs() if "dagster/partition" not in run.tags]
-    assert len(fan_in) == 1
-    spans = [(s.start_time, s.end_time) for s in instance.get_run_step_stats(fan_in[0].run_id)]
-    assert all(start and end for start, end in spans) and len(spans) >= 3
-    at_once = max(sum(start <= t < end for start, end in spans) for t, _ in spans)
-    assert at_once == min(2, os.cpu_count() or 1)
 
 
 def test_point_clouds_hold_every_frame_of_every_log(tiny_pipeline):

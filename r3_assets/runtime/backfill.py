@@ -74,10 +74,9 @@ def celery_workers(broker: str, timeout: float = 5.0) -> list[str]:
 
 
 
-def execute_run(settings: Settings, instance_ref, step: Step, tags: dict) -> RunOutcome:
-    """One run of ``step`` through ``settings.deployment``'s executor (in a child process:
-    Dagster's run orchestration is not thread-safe), tagged with the parent process as its
-    owner."""
+def _execute(settings: Settings, instance_ref, step, tags: dict) -> RunOutcome:
+    """One run (in a child process: Dagster's run orchestration is not thread-safe), tagged
+    with this process as its owner."""
     started = time.perf_counter()
     run_tags = {**tags, **owner_tags(cli_pid=os.getppid())}
     if step.partition_key is not None:
@@ -143,13 +142,13 @@ def run_backfill(settings: Settings, instance: dg.DagsterInstance, selection: st
     pool = ProcessPoolExecutor(max_workers=parallel,
                                mp_context=multiprocessing.get_context("fork"))
     try:
-        futures = [pool.submit(execute_run, settings, ref, step, tags) for step in partitioned]
+        futures = [pool.submit(_execute, settings, ref, step, tags) for step in partitioned]
         failed = [step for step, future in zip(partitioned, futures)
                   if not report(future.result()).success]
         for step in rest:
             needed = failed_dependencies(defs, step, failed)
             outcome = report(skipped(step, needed) if needed else
-                             pool.submit(execute_run, settings, ref, step, tags).result())
+                             pool.submit(_execute, settings, ref, step, tags).result())
             if not outcome.success:
                 failed.append(step)
     except KeyboardInterrupt:

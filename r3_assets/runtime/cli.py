@@ -115,7 +115,7 @@ def _materialize_plan(args: argparse.Namespace, settings, instance) -> int:
             return 1
         return 0 if len(outcomes) == len(plan) and all(o.success for o in outcomes) else 1
     ok = materialize(defs, instance, plan=plan, echo=print,
-                     parallel=args.parallel or os.cpu_count() or 1, settings=settings)
+                     parallel=args.parallel or os.cpu_count() or 1)
     return 0 if ok else 1
 
 
@@ -268,9 +268,8 @@ def _add_materialize(commands) -> None:
                     "against the Dagster instance in $DAGSTER_HOME (default ./.dagster), one run "
                     "per partition (the largest first: the preset's frames, or the bytes of a "
                     "user's logs), then one run of the unpartitioned assets. Data root: $R3_DATA "
-                    "(default ./data). R3_DEPLOYMENT=local (default) runs the partition runs "
-                    "in-process, --parallel at a time, and the unpartitioned run on the "
-                    "multiprocess executor; R3_DEPLOYMENT=cluster sends their steps to the Celery "
+                    "(default ./data). R3_DEPLOYMENT=local (default) runs them in this process "
+                    "one after another; R3_DEPLOYMENT=cluster sends their steps to the Celery "
                     "workers (see make cluster-up).")
     materialize.add_argument("--select", default="*", metavar="SELECTION",
                              help="assets, in Dagster's selection syntax: keys like "
@@ -285,8 +284,7 @@ def _add_materialize(commands) -> None:
                                   "in dependency order")
     materialize.add_argument("--parallel", type=_at_least_one, default=None, metavar="N",
                              help="partition runs in flight at once (an integer >= 1): locally "
-                                  "each in a process of its own, default one per core (1: every "
-                                  "run in this process, one step after another); in "
+                                  "each in a process of its own, default one per core; in "
                                   "cluster mode their steps spread over the workers, default "
                                   "two per worker that answers a ping")
     materialize.add_argument("--allow-shrink", action="store_true",

@@ -19,7 +19,6 @@ from r3_assets.deployment import CONSOLE_RUN_CONFIG, with_console_logger
 from r3_assets.planning import Step, failed_dependencies, plan_runs, resolve_selection
 from r3_assets.runtime.runs import (RunOutcome, failure_lines, outcome_line, owner_tags, skipped,
                                     stop_run_processes, summary_lines, warning_lines)
-from r3_assets.settings import Settings
 
 
 def _in_thread(function: Callable[[], dg.ExecuteInProcessResult]) -> dg.ExecuteInProcessResult:
@@ -69,26 +68,6 @@ def _run_forked(index: int) -> RunOutcome:
         return run_step(_FORKED["job"], instance, _FORKED["plan"][index], _FORKED["cli_pid"])
 
 
-def _fan_in_on_executor(settings: Settings, instance: dg.DagsterInstance, step: Step) -> RunOutcome:
-    """The unpartitioned run through the local deployment's multiprocess executor, in a process
-    forked from this one: a process per step, Dagster starting every step whose inputs are ready
-    (up to one per core, pool ``heavy`` permitting). The fan-in is few, long steps, several of
-    them independent (the release's own models and the published variant's each train on all
-    cores for minutes, the logs' models beside them); in-process they would run one after
-    another, each leaving cores idle at its end."""
-    from r3_assets.runtime.backfill import execute_run
-
-    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork"))
-    try:
-        outcome = pool.submit(execute_run, settings, instance.get_ref(), step,
-                              {"r3/cli": "materialize"}).result()
-    except BaseException:  # Ctrl-C: the run process ends its run (or is killed), then this
-        stop_run_processes(pool, STOP_GRACE_S)
-        raise
-    pool.shutdown(wait=True)
-    return outcome
-
-
 STOP_GRACE_S = 10.0
 """Seconds a forked run process gets to end its run after Ctrl-C before it is killed."""
 
@@ -125,13 +104,10 @@ def _partition_outcomes(job: dg.JobDefinition, instance: dg.DagsterInstance, pla
 def materialize(defs: dg.Definitions, instance: dg.DagsterInstance,
                 selection: str | None = None, partitions: Sequence[str] | None = None,
                 plan: list[Step] | None = None,
-                echo: Callable[[str], None] = print, parallel: int = 1,
-                settings: Settings | None = None) -> bool:
+                echo: Callable[[str], None] = print, parallel: int = 1) -> bool:
     """Run a selection (or a ready plan) in-process: the partition runs ``parallel`` at a time
-    (forked processes when above 1), then the unpartitioned run (with ``settings`` and
-    ``parallel`` above 1 on the deployment's multiprocess executor, :func:`_fan_in_on_executor`;
-    ``defs`` must then be ``settings``' definitions); one progress line per run, a run that
-    reads from a failed run skipped, then :func:`~r3_assets.runtime.runs.summary_lines`.
+    (forked processes when above 1), then the unpartitioned run; one progress line per run, a
+    run that reads from a failed run skipped, then :func:`~r3_assets.runtime.runs.summary_lines`.
     True when every run succeeded."""
     if plan is None:
         plan = plan_runs(defs, resolve_selection(defs, selection), partitions)
@@ -148,12 +124,7 @@ def materialize(defs: dg.Definitions, instance: dg.DagsterInstance,
             outcome = next(ready)
         else:
             needed = failed_dependencies(defs, step, failed)
-            if needed:
-                outcome = skipped(step, needed)
-            elif settings is not None and parallel > 1:
-                outcome = _fan_in_on_executor(settings, instance, step)
-            else:
-                outcome = run_step(job, instance, step)
+            outcome = skipped(step, needed) if needed else run_step(job, instance, step)
         if not outcome.success:
             failed.append(step)
         outcomes.append(outcome)
