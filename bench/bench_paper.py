@@ -49,9 +49,10 @@ def _longest_partition_run(home: Path, since: float) -> float:
     with dg.DagsterInstance.from_config(str(home)) as instance:
         longest = 0.0
         for run in instance.get_runs():
+            if not run.tags.get("dagster/partition"):
+                continue                          # the fan-in and observation runs: no stats read
             stats = instance.get_run_stats(run.run_id)
-            if (run.tags.get("dagster/partition") and stats.start_time and stats.end_time
-                    and stats.start_time >= since):
+            if stats.start_time and stats.end_time and stats.start_time >= since:
                 longest = max(longest, stats.end_time - stats.start_time)
     return longest
 

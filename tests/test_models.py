@@ -354,13 +354,11 @@ def test_training_runs_the_blas_libraries_on_one_thread(threads) -> None:
     """The compiled steps multiply through OpenBLAS (numba's np.dot): inside the training settings
     every BLAS library runs one thread (a thread per core spun beside torch's own and doubled the
     CPU time of protocols trained side by side); outside, the libraries' own setting is back."""
-    from threadpoolctl import threadpool_info
+    import scipy.linalg.cython_blas  # noqa: F401  (numba's BLAS, loaded before it is limited)
+    from threadpoolctl import threadpool_info, threadpool_limits
 
     def blas_threads() -> list[int]:
         return [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
-
-    import scipy.linalg.cython_blas  # noqa: F401  (numba's BLAS, loaded before it is limited)
-    from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=2, user_api="blas"):    # what a 2-core machine starts with
         before = blas_threads()
