@@ -279,24 +279,42 @@ def test_train_models_uses_expert_training_frames_only_and_scores_every_test_win
         scores.score_frames(trained, features, "paper")
 
 
-def test_fused_adam_updates_equal_torch_adam_bit_for_bit() -> None:
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_adam_updates_equal_torch_adam_to_float_rounding(dtype: torch.dtype) -> None:
     torch.manual_seed(0)
     shapes = [(3, 33, 16), (3, 1, 16), (16, 7), (7,)]
-    ours = [torch.nn.Parameter(torch.randn(*shape)) for shape in shapes]
+    ours = [torch.nn.Parameter(torch.randn(*shape, dtype=dtype)) for shape in shapes]
     theirs = [torch.nn.Parameter(p.detach().clone()) for p in ours]
-    optimiser = models._FusedAdam(ours, lr=1e-3, weight_decay=1e-4)
-    reference = torch.optim.Adam(theirs, lr=1e-3, weight_decay=1e-4, fused=True)
-    for step in range(6):
-        rate = 1e-3 if step < 3 else 9e-4                  # the late learning rate, as in training
+    for p in ours:
+        p.grad = torch.zeros_like(p)              # allocated once, overwritten in place (as training)
+    optimiser = models._Adam(ours, lr=1e-3, weight_decay=1e-4)
+    reference = torch.optim.Adam(theirs, lr=1e-3, weight_decay=1e-4)
+    start = [p.detach().clone() for p in ours]
+    tolerance = 1e-6 if dtype == torch.float32 else 1e-13     # about ten roundings of a unit value
+    for step in range(40):
+        rate = 1e-3 if step < 20 else 9e-4                 # the late learning rate, as in training
         optimiser.lr = rate
         reference.param_groups[0]["lr"] = rate
         for mine, other in zip(ours, theirs):
-            mine.grad = torch.randn_like(mine)
+            mine.grad.copy_(torch.randn_like(mine) * (0.01 if step % 7 == 0 else 1.0))
             other.grad = mine.grad.clone()
         optimiser.step()
         reference.step()
         for mine, other in zip(ours, theirs):
-            assert torch.equal(mine.detach(), other.detach()), step
+            torch.testing.assert_close(mine.detach(), other.detach(), rtol=tolerance, atol=tolerance)
+    for mine, before in zip(ours, start):            # the steps moved every parameter far more
+        assert (mine.detach() - before).abs().median() > 1000 * tolerance
+
+
+def test_adam_refuses_a_replaced_gradient_tensor() -> None:
+    parameter = torch.nn.Parameter(torch.ones(4))
+    parameter.grad = torch.ones(4)
+    optimiser = models._Adam([parameter], lr=1e-3, weight_decay=0.0)
+    optimiser.step()
+    assert torch.all(parameter.detach() < 1.0)
+    parameter.grad = torch.ones(4)
+    with pytest.raises(RuntimeError, match="gradient tensor was replaced"):
+        optimiser.step()
 
 
 def _mixture_nll_by_torch_distributions(network: models.MixtureDensityNetwork, x: torch.Tensor,
@@ -324,6 +342,31 @@ def test_mdn_gradient_step_equals_autograd_of_the_mixture_likelihood(members: in
     assert loss == pytest.approx(expected.item(), rel=1e-12)
     for parameter, grad in zip(network.parameters(), expected_grads):
         torch.testing.assert_close(parameter.grad, grad, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("members, n", [(1, 300), (1, 256), (3, 300)])
+def test_mdn_minibatch_steps_equal_gradient_steps_on_the_slices(members: int, n: int) -> None:
+    """The epoch loop's path (numpy slices into the compiled step for one member, a short last
+    minibatch) gives the losses and gradients of ``gradient_step`` on each slice."""
+    torch.manual_seed(5)
+    network = models.MixtureDensityNetwork(33, members, components=4, hidden=16, dropout=0.25,
+                                           sigma_max=1.0).train()
+    x, y = torch.randn(members, n, 33), torch.randn(members, n, 2)
+    layers = network.dense_layers()
+    torch.manual_seed(6)
+    expected = []
+    for start in range(0, n, 128):
+        loss = network.gradient_step(x[:, start:start + 128], y[:, start:start + 128], layers)
+        expected.append((loss, [p.grad.clone() for p in network.parameters()]))
+    torch.manual_seed(6)                                    # the same dropout masks in both
+    steps = 0
+    with torch.no_grad():
+        for loss, (expected_loss, grads) in zip(network.minibatch_steps(x, y, layers, 128), expected):
+            assert loss == expected_loss
+            for parameter, grad in zip(network.parameters(), grads):
+                assert torch.equal(parameter.grad, grad)
+            steps += 1
+    assert steps == len(expected) == -(-n // 128)
 
 
 @pytest.mark.parametrize("kl", [True, False])

@@ -64,14 +64,17 @@ class FeatureConfig:
 class TrainingConfig:
     """Hyperparameters of every model and of training (REFERENCE §7)."""
 
-    version: str = "4"
+    version: str = "5"
     """2: blocked-protocol training leaves out the guard frames next to test blocks
     (``features.BLOCKED_GUARD_FRAMES``). 3: the MDN loss's element-wise parts (log-softmax,
     softplus, log) in torch's float32 kernels instead of float64 (``models._mixture_nll``): the
     same training up to rounding, which moves the MDN scores within their seed noise, so models
     trained before are rebuilt. 4: the single MDN's and the VAE's steps compiled (numba, the
     matrix products by numpy's BLAS instead of torch's; the MDN's log-softmax in float64): again
-    the same training up to rounding."""
+    the same training up to rounding. 5: the compiled steps multiply with MKL (torch's BLAS)
+    instead of OpenBLAS, the MDN's standard deviations in float64 from MKL's vector exponential
+    and logarithm, Adam as one compiled loop instead of torch's fused kernel: the same training
+    up to rounding once more."""
     epochs: int = 100
     """Training epochs per network."""
     batch_size: int = 128

@@ -17,13 +17,14 @@ import math
 import numpy as np
 from numba import njit
 
+from r3_ops.learning.mkl_kernel import gemm
 from r3_ops.learning.mixture_kernel import _bias_gradient, _relu_backward
 
 
 @njit(cache=True, error_model="numpy")
 def _linear(x: np.ndarray, weight: np.ndarray, bias: np.ndarray, relu: bool, out: np.ndarray) -> None:
     """``out = x weight^T + bias`` (then ReLU if ``relu``)."""
-    np.dot(x, weight.T, out)
+    gemm(x, weight.T, out)
     for i in range(out.shape[0]):
         for j in range(out.shape[1]):
             value = out[i, j] + bias[j]
@@ -36,10 +37,10 @@ def _linear_backward(x: np.ndarray, grad: np.ndarray, weight: np.ndarray, grad_w
     """Weight and bias gradients of :func:`_linear` from its output's gradient ``grad``; the input's
     gradient into ``grad_input`` unless it is empty, through the ReLU whose output ``x`` was if
     ``activation``."""
-    np.dot(grad.T, x, grad_weight)
+    gemm(grad.T, x, grad_weight)
     _bias_gradient(grad, grad_bias)
     if grad_input.shape[0] > 0:
-        np.dot(grad, weight, grad_input)
+        gemm(grad, weight, grad_input)
         if activation:
             _relu_backward(grad_input, x, grad_input[:0])
 

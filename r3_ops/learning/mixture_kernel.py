@@ -4,17 +4,17 @@ for :mod:`r3_ops.learning.models`.
 One loop over the samples replaces some thirty small array operations per minibatch (each a
 separate pass over memory plus the dispatcher's fixed cost, which dominated the single MDN's step);
 the arithmetic is autograd's. The element-wise transcendental functions of the standard deviations
-(softplus or sigmoid, logarithm: 60 per sample, most of a scalar loop's time) come in from torch's
-vectorised kernels, computed by the caller over the whole minibatch; what is left here is the
-per-sample log-sum-exp over the components and the gradient (float64 inside, the gradient in the
-inputs' type). Imported lazily by ``models`` (numba's import and compilation are paid by training,
+(softplus or sigmoid, logarithm: 60 per sample, most of a scalar loop's time) are computed over the
+whole minibatch first (:func:`sigma_parts`, MKL's vector exponential and logarithm); what is left
+per sample is the log-sum-exp over the components and the gradient (float64 inside, the gradient
+in the inputs' type). Imported lazily by ``models`` (numba's import and compilation are paid by training,
 not by importing the pipeline).
 
 The single MDN (one member, two hidden layers) runs its forward pass (:func:`mdn_forward`) and its
 loss and backward pass (:func:`mdn_backward`) here too: the matrix products as BLAS calls
-(``np.dot`` into preallocated arrays), the bias, ReLU and dropout loops in between compiled, so a
-minibatch costs two compiled calls and the torch calls for the standard deviations instead of
-some thirty torch operations (each 3-8 us of dispatch at these sizes, as long as a matrix product).
+(MKL's, :func:`r3_ops.learning.mkl_kernel.gemm`, into preallocated arrays), the bias, ReLU,
+dropout and standard-deviation loops in between compiled, so a minibatch costs two compiled calls
+instead of some thirty torch operations (each 3-8 us of dispatch at these sizes, as long as a matrix product).
 The ensemble keeps torch's batched products (``models._stack_forward``), whose fixed cost its five
 members share.
 """
@@ -26,7 +26,11 @@ import math
 import numpy as np
 from numba import njit
 
+from r3_ops.learning.mkl_kernel import exp_in_place, gemm, log_in_place
+
 _HALF_LOG_TWO_PI = 0.5 * math.log(2.0 * math.pi)
+_EXPONENT_LIMIT = 40.0
+"""Largest ``|raw|`` whose ``exp(-|raw|)`` :func:`sigma_parts` computes (see there)."""
 
 
 @njit(cache=True, error_model="numpy")
@@ -95,7 +99,7 @@ def mixture_nll(head: np.ndarray, targets: np.ndarray, log_pi: np.ndarray, pi: n
 def _dense_relu(x: np.ndarray, weight: np.ndarray, bias: np.ndarray, mask: np.ndarray,
                 out: np.ndarray) -> None:
     """``out = relu(x weight + bias)``, times ``mask`` (dropout) unless it is empty."""
-    np.dot(x, weight, out)
+    gemm(x, weight, out)
     dropout = mask.shape[0] > 0
     for i in range(out.shape[0]):
         for j in range(out.shape[1]):
@@ -126,22 +130,64 @@ def _bias_gradient(grad: np.ndarray, out: np.ndarray) -> None:
 
 
 @njit(cache=True, error_model="numpy")
+def sigma_parts(raw: np.ndarray, sigma_max: float | None, sigma: np.ndarray, log_sigma: np.ndarray,
+                slope: np.ndarray) -> None:
+    """The standard deviations of raw head values ``raw`` (n, K x D), their logarithms and
+    d sigma / d raw, into ``sigma``, ``log_sigma`` and ``slope`` (n, K x D): ``sigma = softplus(raw)
+    + 1e-3`` (``sigma_max`` None) or ``sigma_max sigmoid(raw) + 1e-4``.
+
+    In float64, from ``e = exp(-|raw|)``, which never overflows: ``softplus = max(raw, 0) +
+    log(1 + e)``, ``sigmoid = 1 / (1 + e)`` for raw >= 0 and ``e / (1 + e)`` below; the
+    exponentials and logarithms of the whole minibatch in one MKL vector call each. ``|raw|`` is
+    held at 40 at most (e >= 4e-18), so that no exponential underflows (results below the smallest
+    normal number take an exponential ten times as long): there 1 + e is already 1 in float64, so
+    sigma is unchanged, and the sigmoid's slope is off by less than 4e-18."""
+    rows, columns = raw.shape
+    work = np.empty(rows * columns)
+    for i in range(rows):
+        for j in range(columns):
+            work[i * columns + j] = -min(abs(float(raw[i, j])), _EXPONENT_LIMIT)
+    exp_in_place(work)
+    for i in range(rows):
+        for j in range(columns):
+            e = work[i * columns + j]
+            squashed = 1.0 / (1.0 + e) if raw[i, j] >= 0.0 else e / (1.0 + e)
+            if sigma_max is None:
+                slope[i, j] = squashed                           # d softplus / d raw
+                work[i * columns + j] = 1.0 + e
+            else:
+                slope[i, j] = sigma_max * squashed * (1.0 - squashed)
+                work[i * columns + j] = sigma_max * squashed + 1e-4
+    if sigma_max is None:
+        log_in_place(work)
+        for i in range(rows):
+            for j in range(columns):
+                work[i * columns + j] += max(float(raw[i, j]), 0.0) + 1e-3
+    for i in range(rows):
+        for j in range(columns):
+            sigma[i, j] = work[i * columns + j]
+    log_in_place(work)
+    for i in range(rows):
+        for j in range(columns):
+            log_sigma[i, j] = work[i * columns + j]
+
+
+@njit(cache=True, error_model="numpy")
 def mdn_forward(x: np.ndarray, w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray,
                 w3: np.ndarray, b3: np.ndarray, mask1: np.ndarray, mask2: np.ndarray,
-                h1: np.ndarray, h2: np.ndarray, head: np.ndarray, raw: np.ndarray) -> None:
+                h1: np.ndarray, h2: np.ndarray, head: np.ndarray, sigma_max: float | None,
+                sigma: np.ndarray, log_sigma: np.ndarray, slope: np.ndarray) -> None:
     """The single MDN's forward pass on a minibatch ``x`` (batch, n_in): hidden outputs ``h1``,
     ``h2`` (batch, hidden; after ReLU and dropout by ``mask1``, ``mask2``, or none if empty), the
-    head ``head`` (batch, K (1 + 2 D)) and a contiguous copy of its raw standard deviations
-    ``raw`` (batch, K x D: the last columns). Weights (in, out), biases (out)."""
+    head ``head`` (batch, K (1 + 2 D)) and, from its last K x D columns, :func:`sigma_parts`
+    (``sigma``, ``log_sigma``, ``slope``: batch, K x D). Weights (in, out), biases (out)."""
     _dense_relu(x, w1, b1, mask1, h1)
     _dense_relu(h1, w2, b2, mask2, h2)
-    np.dot(h2, w3, head)
-    raw_at = head.shape[1] - raw.shape[1]
+    gemm(h2, w3, head)
     for i in range(head.shape[0]):
         for j in range(head.shape[1]):
             head[i, j] += b3[j]
-        for j in range(raw.shape[1]):
-            raw[i, j] = head[i, raw_at + j]
+    sigma_parts(head[:, head.shape[1] - sigma.shape[1]:], sigma_max, sigma, log_sigma, slope)
 
 
 @njit(cache=True, error_model="numpy")
@@ -175,14 +221,14 @@ def mdn_backward(x: np.ndarray, y: np.ndarray, w2: np.ndarray, w3: np.ndarray,
             pi[k] /= mass
         total += _sample_nll(row, y[b], log_pi, pi, sigma[b], log_sigma[b], slope[b], -1.0 / batch,
                              grad[b], joint, z)
-    np.dot(h2.T, grad, gw3)
+    gemm(h2.T, grad, gw3)
     _bias_gradient(grad, gb3)
-    np.dot(grad, w3.T, g2)
+    gemm(grad, w3.T, g2)
     _relu_backward(g2, h2, mask2)
-    np.dot(h1.T, g2, gw2)
+    gemm(h1.T, g2, gw2)
     _bias_gradient(g2, gb2)
-    np.dot(g2, w2.T, g1)
+    gemm(g2, w2.T, g1)
     _relu_backward(g1, h1, mask1)
-    np.dot(x.T, g1, gw1)
+    gemm(x.T, g1, gw1)
     _bias_gradient(g1, gb1)
     return -total / batch

@@ -189,39 +189,27 @@ def _stack_backward(layers: list[_Dense], inputs: list[torch.Tensor], masks: lis
         grad = torch.ops.aten.threshold_backward(grad, inputs[index], 0)
 
 
-def _sigma_parts(raw: torch.Tensor, sigma_max: float | None,
-                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Standard deviations of the raw head values, their logarithms and d sigma / d raw:
-    ``sigma = softplus(raw) + 1e-3`` (``sigma_max`` None) or ``sigma_max * sigmoid(raw) + 1e-4``
-    (torch's vectorised kernels; ``raw`` contiguous, on which they run several times faster)."""
-    squashed = torch.sigmoid(raw)
-    if sigma_max is None:
-        sigma = nn.functional.softplus(raw).add_(1e-3)
-        slope = squashed                                    # d softplus(raw) / d raw
-    else:
-        sigma = squashed.mul(sigma_max).add_(1e-4)
-        slope = squashed.mul(1.0 - squashed).mul_(sigma_max)
-    return sigma, torch.log(sigma), slope
-
-
 def _mixture_nll(head: torch.Tensor, targets: torch.Tensor, components: int,
                  sigma_max: float | None) -> tuple[float, torch.Tensor]:
     """The MDN loss of a minibatch and its gradient by the head output.
 
     ``head`` (members, batch, K (1 + 2 D)): mixture logits (K), means (K x D), raw standard
     deviations (K x D); ``targets`` (members, batch, D). Loss ``-sum_m mean_b log sum_k pi_k
-    N(y | mu_k, diag sigma_k^2)`` with ``pi = softmax(logits)`` and sigma from :func:`_sigma_parts`,
-    in the log-sum-exp form: the element-wise parts by torch over the whole minibatch, the rest by
-    one numba kernel (:func:`r3_ops.learning.mixture_kernel.mixture_nll`)."""
+    N(y | mu_k, diag sigma_k^2)`` with ``pi = softmax(logits)`` and sigma from
+    :func:`r3_ops.learning.mixture_kernel.sigma_parts`, in the log-sum-exp form: the softmax by
+    torch, the rest by numba kernels (:func:`r3_ops.learning.mixture_kernel.mixture_nll`)."""
     from r3_ops.learning import mixture_kernel      # numba: imported and compiled by training only
     head = head.detach().contiguous()
     log_pi = torch.log_softmax(head[..., :components], dim=-1)
-    sigma, log_sigma, slope = _sigma_parts(head[..., components * (1 + ACTION_DIM):].contiguous(),
-                                           sigma_max)
+    raw = head[..., components * (1 + ACTION_DIM):].numpy()       # (members, batch, K x D)
+    rows = raw.reshape(-1, raw.shape[-1])
+    sigma, log_sigma, slope = (np.empty(rows.shape, dtype=rows.dtype) for _ in range(3))
+    mixture_kernel.sigma_parts(rows, sigma_max, sigma, log_sigma, slope)
     grad = torch.empty(head.shape, dtype=head.dtype)
     loss = mixture_kernel.mixture_nll(head.numpy(), targets.detach().numpy(), log_pi.numpy(),
-                                      torch.exp(log_pi).numpy(), sigma.numpy(), log_sigma.numpy(),
-                                      slope.numpy(), grad.numpy())
+                                      torch.exp(log_pi).numpy(), sigma.reshape(raw.shape),
+                                      log_sigma.reshape(raw.shape), slope.reshape(raw.shape),
+                                      grad.numpy())
     return loss, grad
 
 
@@ -238,13 +226,15 @@ class _SingleMDNStep:
                  dtype: torch.dtype) -> None:
         self.h1, self.h2, self.g1, self.g2 = (_buffer((batch, hidden), dtype) for _ in range(4))
         self.head, self.grad = _buffer((batch, n_head), dtype), _buffer((batch, n_head), dtype)
-        self.raw = torch.empty((batch, n_raw), dtype=dtype)
+        self.sigma, self.log_sigma, self.slope = (_buffer((batch, n_raw), dtype) for _ in range(3))
         self.no_mask = _buffer((0, 0), dtype)
+        self.dtype = dtype
         self.layers: list[_Dense] | None = None
         self.views: list[tuple[np.ndarray, ...]] = []
 
-    def run(self, layers: list[_Dense], x: torch.Tensor, y: torch.Tensor, dropout: float,
+    def run(self, layers: list[_Dense], xs: np.ndarray, ys: np.ndarray, dropout: float,
             components: int, sigma_max: float | None) -> float:
+        """Loss of the minibatch ``xs`` (batch, n_in), ``ys`` (batch, D), gradients written."""
         from r3_ops.learning import mixture_kernel      # numba: imported and compiled by training only
         if layers is not self.layers:       # numpy views of the parameters and their gradients
             self.layers = layers            # (the optimiser updates them in place)
@@ -252,15 +242,13 @@ class _SingleMDNStep:
         (w1, b1, gw1, gb1), (w2, b2, gw2, gb2), (w3, b3, gw3, gb3) = self.views
         masks = [self.no_mask, self.no_mask]
         if dropout > 0:      # as nn.Dropout draws them on CPU: Bernoulli(1 - p) / (1 - p), in order
-            masks = [torch.empty(self.h1.shape, dtype=self.raw.dtype).bernoulli_(1.0 - dropout)
+            masks = [torch.empty(self.h1.shape, dtype=self.dtype).bernoulli_(1.0 - dropout)
                      .div_(1.0 - dropout).numpy() for _ in range(2)]
-        xs = x.numpy()
         mixture_kernel.mdn_forward(xs, w1, b1[0], w2, b2[0], w3, b3[0], *masks, self.h1, self.h2,
-                                   self.head, self.raw.numpy())
-        sigma, log_sigma, slope = _sigma_parts(self.raw, sigma_max)
+                                   self.head, sigma_max, self.sigma, self.log_sigma, self.slope)
         return mixture_kernel.mdn_backward(
-            xs, y.numpy(), w2, w3, *masks, self.h1, self.h2, self.head, sigma.numpy(),
-            log_sigma.numpy(), slope.numpy(), gw1, gb1[0], gw2, gb2[0], gw3, gb3[0], self.grad,
+            xs, ys, w2, w3, *masks, self.h1, self.h2, self.head, self.sigma,
+            self.log_sigma, self.slope, gw1, gb1[0], gw2, gb2[0], gw3, gb3[0], self.grad,
             self.g2, self.g1, components)
 
 
@@ -332,15 +320,46 @@ class MixtureDensityNetwork(nn.Module):
         written into every parameter's ``grad`` (forward and backward by hand: the same arithmetic
         as autograd's, without its per-operation bookkeeping; one member: the compiled step of
         :class:`_SingleMDNStep`); ``layers`` from :meth:`dense_layers`."""
-        dropout = self.dropout.p if isinstance(self.dropout, nn.Dropout) and self.training else 0.0
         if x.shape[0] == 1:
-            key = (x.shape[1], x.dtype)
-            if key not in self._steps:
-                self._steps[key] = _SingleMDNStep(x.shape[1], x.shape[2], layers[0][0].shape[-1],
-                                                  layers[2][0].shape[-1],
-                                                  self.components * ACTION_DIM, x.dtype)
-            return self._steps[key].run(layers, x[0], y[0], dropout, self.components, self.sigma_max)
-        inputs, masks, out = _stack_forward(layers, x, dropout)
+            return self._single_step(x.shape[1], x.dtype, layers).run(
+                layers, x[0].numpy(), y[0].numpy(), self._dropout_rate(), self.components,
+                self.sigma_max)
+        return self._stacked_step(x, y, layers)
+
+    def minibatch_steps(self, x: torch.Tensor, y: torch.Tensor, layers: list[_Dense],
+                        batch_size: int) -> Iterator[float]:
+        """:meth:`gradient_step` of consecutive minibatches of x (members, n, n_in) and y (members,
+        n, D); yields each minibatch's loss with its gradient written (the caller updates the
+        parameters before resuming). Run under ``torch.no_grad()``. One member: numpy slices
+        straight into the compiled step (a torch slice, a member index and the step lookup took
+        some 20 us a minibatch, a twentieth of the step)."""
+        n = x.shape[1]
+        if x.shape[0] > 1:
+            for start in range(0, n, batch_size):
+                yield self._stacked_step(x[:, start:start + batch_size], y[:, start:start + batch_size], layers)
+            return
+        xs, ys = x[0].numpy(), y[0].numpy()
+        dropout, components, sigma_max = self._dropout_rate(), self.components, self.sigma_max
+        full = self._single_step(min(batch_size, n), x.dtype, layers)
+        for start in range(0, n, batch_size):
+            stop = start + batch_size
+            step = full if stop <= n else self._single_step(n - start, x.dtype, layers)
+            yield step.run(layers, xs[start:stop], ys[start:stop], dropout, components, sigma_max)
+
+    def _dropout_rate(self) -> float:
+        return self.dropout.p if isinstance(self.dropout, nn.Dropout) and self.training else 0.0
+
+    def _single_step(self, batch: int, dtype: torch.dtype, layers: list[_Dense]) -> _SingleMDNStep:
+        """The compiled step's buffers for one minibatch size (made on first use)."""
+        key = (batch, dtype)
+        if key not in self._steps:
+            self._steps[key] = _SingleMDNStep(batch, layers[0][0].shape[0], layers[0][0].shape[-1],
+                                              layers[2][0].shape[-1], self.components * ACTION_DIM,
+                                              dtype)
+        return self._steps[key]
+
+    def _stacked_step(self, x: torch.Tensor, y: torch.Tensor, layers: list[_Dense]) -> float:
+        inputs, masks, out = _stack_forward(layers, x, self._dropout_rate())
         loss, grad = _mixture_nll(out, y, self.components, self.sigma_max)
         _stack_backward(layers, inputs, masks, grad)
         return loss
@@ -490,16 +509,14 @@ def _seed(kind: str, n_frames: int, config: TrainingConfig) -> int:
     return config.seed * 1000 + _SEED_OFFSETS[kind] + n_frames
 
 
-class _FusedAdam:
-    """``torch.optim.Adam(fused=True)`` for one parameter group, without its per-step bookkeeping.
+class _Adam:
+    """Adam for one parameter group (torch's update: :mod:`r3_ops.learning.adam_kernel`), over
+    numpy views of the parameters, their gradients and moments, in one compiled call a step.
 
-    The same update (torch's fused Adam kernel ``torch._fused_adam_``: L2 weight decay added to the
-    gradient, bias-corrected moments, eps outside the square root), the same state (zero moments,
-    float32 step counters) and the same call sequence as ``Adam.step`` makes; what is left out is
-    the optimiser's Python around it (state lookup, tensor grouping, hooks, profiling records:
-    0.2-0.4 ms a step here, as long as the single MDN's matrix products). Every parameter must have
-    a gradient at every step (true of these networks). ``tests/test_models.py`` checks the updates
-    equal ``torch.optim.Adam``'s bit for bit.
+    State as ``torch.optim.Adam`` starts it (zero moments, step 0). Every parameter must be
+    contiguous and have its gradient tensor allocated before the first step and updated in place
+    afterwards (true of these networks' ``dense_layers``); a parameter whose gradient tensor was
+    replaced is refused. ``tests/test_models.py`` checks the updates against ``torch.optim.Adam``.
     """
 
     def __init__(self, parameters: Iterator[nn.Parameter], lr: float, weight_decay: float,
@@ -508,42 +525,60 @@ class _FusedAdam:
         self.lr, self.weight_decay, self.betas, self.eps = lr, weight_decay, betas, eps
         self.exp_avgs = [torch.zeros_like(p) for p in self.parameters]
         self.exp_avg_sqs = [torch.zeros_like(p) for p in self.parameters]
-        # every parameter steps together: one counter, listed once per parameter (the kernel only
-        # reads it), incremented by one small add instead of a multi-tensor add over the list
-        self.step_count = torch.zeros((), dtype=torch.float32)
-        self.steps = [self.step_count] * len(self.parameters)
+        self.step_count = 0
+        self._gradients: list[torch.Tensor] = []
+        self._views: tuple[tuple[np.ndarray, ...], ...] = ()
 
-    @torch.no_grad()
+    def _flat_views(self) -> tuple[tuple[np.ndarray, ...], ...]:
+        gradients = [p.grad for p in self.parameters]
+        if len(self._gradients) == len(gradients) and all(
+                mine is theirs for mine, theirs in zip(self._gradients, gradients)):
+            return self._views
+        if self._gradients:
+            raise RuntimeError("Adam: a parameter's gradient tensor was replaced after the first step")
+        for index, (parameter, gradient) in enumerate(zip(self.parameters, gradients)):
+            if gradient is None or not (parameter.is_contiguous() and gradient.is_contiguous()):
+                raise ValueError(f"Adam: parameter {index} needs a contiguous gradient and layout")
+        self._gradients = gradients
+        self._views = tuple(tuple(t.detach().numpy().reshape(-1) for t in tensors) for tensors in
+                            (self.parameters, gradients, self.exp_avgs, self.exp_avg_sqs))
+        return self._views
+
     def step(self) -> None:
-        self.step_count.add_(1)
-        torch._fused_adam_(self.parameters, [p.grad for p in self.parameters], self.exp_avgs,
-                           self.exp_avg_sqs, [], self.steps, amsgrad=False, lr=self.lr,
-                           beta1=self.betas[0], beta2=self.betas[1], weight_decay=self.weight_decay,
-                           eps=self.eps, maximize=False, grad_scale=None, found_inf=None)
+        from r3_ops.learning import adam_kernel     # numba: imported and compiled by training only
+        views = self._flat_views()
+        self.step_count += 1
+        beta1, beta2 = self.betas
+        constants = np.array([beta1, 1.0 - beta1, beta2, 1.0 - beta2, self.eps, self.weight_decay,
+                              self.lr / (1.0 - beta1 ** self.step_count),
+                              math.sqrt(1.0 - beta2 ** self.step_count)], dtype=views[0][0].dtype)
+        adam_kernel.adam_step(*views, constants)
 
 
-def _train_epoch(network: nn.Module, optimiser: _FusedAdam, x: torch.Tensor, y: torch.Tensor,
+def _train_epoch(network: nn.Module, optimiser: _Adam, x: torch.Tensor, y: torch.Tensor,
                  order: torch.Tensor, config: TrainingConfig) -> list[float]:
     """One pass over the samples in ``order`` (members, n); returns the minibatch losses.
 
     The epoch's samples are gathered once, in minibatch order, so each minibatch is a slice, not a
-    gather; each step is the network's hand-written ``gradient_step`` and one fused Adam update."""
-    mdn = isinstance(network, MixtureDensityNetwork)
-    if mdn:
-        inputs, targets = x[order], y[order]
+    gather (``index_select``: a quarter of advanced indexing's time); each step is the network's
+    hand-written ``gradient_step`` (the MDNs': ``minibatch_steps``) and one Adam update."""
+    members, n = order.shape
+    inputs = x.index_select(0, order.reshape(-1))
+    if isinstance(network, MixtureDensityNetwork):
+        targets = y.index_select(0, order.reshape(-1)).view(members, n, -1)
+        steps = network.minibatch_steps(inputs.view(members, n, -1), targets, network.dense_layers(),
+                                        config.batch_size)
     else:
-        inputs, targets = x.index_select(0, order[0]), None
-    layers = network.dense_layers()
+        layers = network.dense_layers()
+        steps = (network.gradient_step(inputs[start:start + config.batch_size], layers)
+                 for start in range(0, n, config.batch_size))
     losses = []
-    for start in range(0, len(x), config.batch_size):
-        stop = start + config.batch_size
-        if mdn:
-            losses.append(network.gradient_step(inputs[:, start:stop], targets[:, start:stop], layers))
-        else:
-            losses.append(network.gradient_step(inputs[start:stop], layers))
-        if config.gradient_clip_norm is not None:
-            nn.utils.clip_grad_norm_(optimiser.parameters, config.gradient_clip_norm)
-        optimiser.step()
+    with torch.no_grad():
+        for loss in steps:
+            losses.append(loss)
+            if config.gradient_clip_norm is not None:
+                nn.utils.clip_grad_norm_(optimiser.parameters, config.gradient_clip_norm)
+            optimiser.step()
     return losses
 
 
@@ -569,7 +604,7 @@ def train_network(kind: str, n_frames: int, inputs: np.ndarray, targets: np.ndar
         x = torch.from_numpy(np.ascontiguousarray(inputs, dtype=np.float32))
         y = torch.from_numpy(np.ascontiguousarray(targets, dtype=np.float32))
         generator = torch.Generator().manual_seed(seed)
-        optimiser = _FusedAdam(network.parameters(), config.learning_rate, config.weight_decay)
+        optimiser = _Adam(network.parameters(), config.learning_rate, config.weight_decay)
         curve: list[float] = []
         network.train()
         for epoch in range(config.epochs):
