@@ -394,9 +394,10 @@ def test_mdn_loss_gradient_matches_finite_differences() -> None:
 
 @pytest.mark.parametrize("threads", [1, None])
 def test_training_runs_the_blas_libraries_on_one_thread(threads) -> None:
-    """The compiled steps multiply through OpenBLAS (numba's np.dot): inside the training settings
-    every BLAS library runs one thread (a thread per core spun beside torch's own and doubled the
-    CPU time of protocols trained side by side); outside, the libraries' own setting is back."""
+    """numpy's and scipy's OpenBLAS (the classical detectors' and normalisation's products; the
+    compiled steps' before they moved to MKL): inside the training settings every BLAS library
+    runs one thread (a thread per core spun beside torch's own and doubled the CPU time of
+    protocols trained side by side); outside, the libraries' own setting is back."""
     import scipy.linalg.cython_blas  # noqa: F401  (numba's BLAS, loaded before it is limited)
     from threadpoolctl import threadpool_info, threadpool_limits
 

@@ -10,13 +10,14 @@ per sample is the log-sum-exp over the components and the gradient (float64 insi
 in the inputs' type). Imported lazily by ``models`` (numba's import and compilation are paid by training,
 not by importing the pipeline).
 
-The single MDN (one member, two hidden layers) runs its forward pass (:func:`mdn_forward`) and its
-loss and backward pass (:func:`mdn_backward`) here too: the matrix products as BLAS calls
-(MKL's, :func:`r3_ops.learning.mkl_kernel.gemm`, into preallocated arrays), the bias, ReLU,
-dropout and standard-deviation loops in between compiled, so a minibatch costs two compiled calls
-instead of some thirty torch operations (each 3-8 us of dispatch at these sizes, as long as a matrix product).
-The ensemble keeps torch's batched products (``models._stack_forward``), whose fixed cost its five
-members share.
+The MDN's whole training step is here too (:func:`mdn_step`: every member in turn, one for the
+single MDN, five for the ensemble, through :func:`mdn_forward` and :func:`mdn_backward`): the
+matrix products as BLAS calls (MKL's, :func:`r3_ops.learning.mkl_kernel.gemm`, into preallocated
+arrays), the bias, ReLU, dropout and standard-deviation loops in between compiled, so a minibatch
+costs one compiled call instead of some thirty torch operations (each 3-8 us of dispatch at these
+sizes, as long as a matrix product). The ensemble ran torch's batched products before, whose fixed
+cost its members shared; member by member here it takes a sixth less time (``bench/results.md``,
+Models). :func:`mixture_nll` serves the differentiable ``MixtureDensityNetwork.loss``.
 """
 
 from __future__ import annotations
@@ -232,3 +233,32 @@ def mdn_backward(x: np.ndarray, y: np.ndarray, w2: np.ndarray, w3: np.ndarray,
     gemm(x.T, g1, gw1)
     _bias_gradient(g1, gb1)
     return -total / batch
+
+
+@njit(cache=True, error_model="numpy")
+def mdn_step(x: np.ndarray, y: np.ndarray, w1: np.ndarray, b1: np.ndarray, w2: np.ndarray,
+             b2: np.ndarray, w3: np.ndarray, b3: np.ndarray, masks1: np.ndarray,
+             masks2: np.ndarray, no_mask: np.ndarray, sigma_max: float | None,
+             gw1: np.ndarray, gb1: np.ndarray, gw2: np.ndarray, gb2: np.ndarray, gw3: np.ndarray,
+             gb3: np.ndarray, h1: np.ndarray, h2: np.ndarray, head: np.ndarray,
+             sigma: np.ndarray, log_sigma: np.ndarray, slope: np.ndarray, grad: np.ndarray,
+             g2: np.ndarray, g1: np.ndarray, components: int) -> float:
+    """One minibatch through every member of an MDN (one for the single MDN, five for the
+    ensemble), one member after the other: :func:`mdn_forward` and :func:`mdn_backward`; returns
+    the sum over members of the minibatch-mean negative log-likelihood, every gradient written.
+
+    ``x`` (members, batch, n_in), ``y`` (members, batch, D); weights (members, in, out), biases
+    (members, 1, out) and their gradients ``gw*``, ``gb*`` alike; dropout masks ``masks1``,
+    ``masks2`` (members, batch, hidden), or empty (0, 0, 0) without dropout, with ``no_mask`` an
+    empty (0, 0) array; ``h1`` ... ``g1`` one member's scratch (as in :func:`mdn_backward`), reused
+    by the next."""
+    total = 0.0
+    for m in range(x.shape[0]):
+        mask1 = masks1[m] if masks1.shape[0] > 0 else no_mask
+        mask2 = masks2[m] if masks2.shape[0] > 0 else no_mask
+        mdn_forward(x[m], w1[m], b1[m, 0], w2[m], b2[m, 0], w3[m], b3[m, 0], mask1, mask2, h1, h2,
+                    head, sigma_max, sigma, log_sigma, slope)
+        total += mdn_backward(x[m], y[m], w2[m], w3[m], mask1, mask2, h1, h2, head, sigma,
+                              log_sigma, slope, gw1[m], gb1[m, 0], gw2[m], gb2[m, 0], gw3[m],
+                              gb3[m, 0], grad, g2, g1, components)
+    return total

@@ -12,8 +12,7 @@ For one protocol, :func:`train_models` trains every model on the expert training
   as one batched network (each member its own initialisation and minibatch order).
 - classical detectors (``isolation_forest``, ``knn_distance``) on the same normalised inputs.
 
-Training (TrainingConfig): Adam (torch's fused kernel: the same update, a quarter of the per-step
-cost on CPU), lr 1e-3, weight decay 1e-4 (Adam's L2 term), batch 128, 100 epochs,
+Training (TrainingConfig): Adam (torch's update, as one compiled loop), lr 1e-3, weight decay 1e-4 (Adam's L2 term), batch 128, 100 epochs,
 lr 9e-4 from epoch 50 on (0-based), the loss the per-member mean over the minibatch. Reproducible:
 each network's initialisation, dropout and minibatch order come from seeds derived from
 ``TrainingConfig.seed``, torch runs with deterministic algorithms, and ``threads`` (if given) fixes
@@ -23,16 +22,16 @@ How a step runs (issue 15: at these sizes, 128 samples through layers of 128-256
 operation's fixed cost outweighed its arithmetic; main's autograd step made about 420 operator calls
 per MDN minibatch and ran 7-11x above its matrix-product floor): each epoch gathers its samples
 once in minibatch order (a minibatch is then a slice); each network's ``gradient_step`` runs the
-forward and the backward pass by hand. The single MDN and the VAE run theirs as compiled numba
-functions (:mod:`r3_ops.learning.mixture_kernel`, :mod:`r3_ops.learning.autoencoder_kernel`): the
-matrix products as BLAS calls into preallocated buffers, the bias, ReLU, dropout, loss and
-reparametrisation loops between them compiled; only the MDN's standard deviations (softplus or
-sigmoid, logarithm) come from torch's vectorised kernels, and the random draws (dropout masks,
-the VAE's noise) from torch's generator, in the order autograd's step draws them. The ensemble
-keeps torch's batched products (matrix products into preallocated gradients, autograd's own
-ReLU-gradient kernel), whose fixed cost its five members share, and the mixture loss's
-log-sum-exp and gradient in one numba kernel. Adam is torch's fused kernel called directly
-(:class:`_FusedAdam`). The arithmetic is autograd's: ``tests/test_models.py`` checks the gradients
+forward and the backward pass by hand. The MDNs (single and ensemble, member by member) and the
+VAE run theirs as compiled numba functions (:mod:`r3_ops.learning.mixture_kernel`,
+:mod:`r3_ops.learning.autoencoder_kernel`): the matrix products as calls into MKL, the BLAS torch
+itself uses (:mod:`r3_ops.learning.mkl_kernel`), into preallocated buffers, the bias, ReLU, dropout, loss and reparametrisation loops between them
+compiled, the MDN's standard deviations (softplus or sigmoid, logarithm) from MKL's vector
+exponential and logarithm over the whole minibatch; only the random draws (dropout masks, the
+VAE's noise) come from torch's generator, in the order autograd's step draws them. An MDN's
+epoch hands numpy slices straight to its step (:meth:`MixtureDensityNetwork.minibatch_steps`).
+Adam is one compiled loop over every parameter (:class:`_Adam`, :mod:`r3_ops.learning.adam_kernel`:
+torch's update, about half the time of torch's fused kernel). The arithmetic is autograd's: ``tests/test_models.py`` checks the gradients
 against autograd of ``torch.distributions``' mixture likelihood and of
 :meth:`VariationalAutoEncoder.loss`, and the updates against ``torch.optim.Adam``;
 ``bench/bench_models_equivalence.py`` compares scores of the old and new step over seeds. The
@@ -135,8 +134,9 @@ class _EnsembleLinear(nn.Module):
 
 
 _Dense = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
-"""A linear layer as the hand-written training step sees it: weight (in, out) or (members, in, out),
-bias broadcastable to the output, and the same views of their gradients."""
+"""A linear layer as the hand-written training step sees it: weight (in, out) (``nn.Linear``,
+transposed) or (members, in, out) (``_EnsembleLinear``), bias (out) or (members, 1, out), and the
+same views of their gradients."""
 
 
 def _dense(layer: nn.Module) -> _Dense:
@@ -147,46 +147,7 @@ def _dense(layer: nn.Module) -> _Dense:
     weight, bias, grad_weight, grad_bias = layer.weight, layer.bias, layer.weight.grad, layer.bias.grad
     if isinstance(layer, nn.Linear):
         return weight.T, bias, grad_weight.T, grad_bias
-    if weight.shape[0] == 1:
-        return weight.squeeze(0), bias.view(1, -1), grad_weight.squeeze(0), grad_bias.view(1, -1)
     return weight, bias, grad_weight, grad_bias
-
-
-def _stack_forward(layers: list[_Dense], x: torch.Tensor, dropout: float = 0.0,
-                   ) -> tuple[list[torch.Tensor], list[torch.Tensor | None], torch.Tensor]:
-    """The ensemble's linear layers with ReLU (then dropout, if > 0) after each but the last, on
-    (members, batch, in); returns each layer's input, the dropout masks and the output. Dropout
-    draws its mask as ``nn.Dropout`` does on CPU (Bernoulli(1 - p) / (1 - p), same generator calls)."""
-    inputs: list[torch.Tensor] = []
-    masks: list[torch.Tensor | None] = []
-    for index, (weight, bias, _, _) in enumerate(layers):
-        inputs.append(x)
-        x = torch.baddbmm(bias, x, weight)
-        if index < len(layers) - 1:
-            x = torch.relu_(x)
-            mask = torch.empty_like(x).bernoulli_(1.0 - dropout).div_(1.0 - dropout) if dropout > 0 else None
-            if mask is not None:
-                x = x * mask
-            masks.append(mask)
-    return inputs, masks, x
-
-
-def _stack_backward(layers: list[_Dense], inputs: list[torch.Tensor], masks: list[torch.Tensor | None],
-                    grad: torch.Tensor) -> None:
-    """Backward of :func:`_stack_forward` from the output's gradient: writes every weight and bias
-    gradient (the network's input needs none)."""
-    for index in reversed(range(len(layers))):
-        weight, _, grad_weight, grad_bias = layers[index]
-        torch.matmul(inputs[index].transpose(-2, -1), grad, out=grad_weight)
-        torch.sum(grad, dim=-2, keepdim=grad_bias.dim() > 1, out=grad_bias)
-        if index == 0:
-            return
-        grad = torch.matmul(grad, weight.transpose(-2, -1))
-        if masks[index - 1] is not None:
-            grad.mul_(masks[index - 1])
-        # ReLU (the layer's input is the ReLU's output): autograd's own kernel for it, one pass
-        # (a multiplication by ``inputs > 0`` is a bool tensor plus a slow mixed-type product)
-        grad = torch.ops.aten.threshold_backward(grad, inputs[index], 0)
 
 
 def _mixture_nll(head: torch.Tensor, targets: torch.Tensor, components: int,
@@ -218,38 +179,38 @@ def _buffer(shape: tuple[int, ...], dtype: torch.dtype) -> np.ndarray:
     return torch.empty(shape, dtype=dtype).numpy()
 
 
-class _SingleMDNStep:
-    """Buffers of the single MDN's compiled training step for one minibatch size and dtype
-    (:func:`r3_ops.learning.mixture_kernel.mdn_forward` / ``mdn_backward``), as numpy views."""
+class _MDNStep:
+    """Buffers of the MDN's compiled training step (:func:`r3_ops.learning.mixture_kernel.mdn_step`)
+    for one minibatch size and dtype, one member's (the members run in turn), and numpy views of
+    the parameters and their gradients."""
 
-    def __init__(self, batch: int, n_in: int, hidden: int, n_head: int, n_raw: int,
+    def __init__(self, members: int, batch: int, hidden: int, n_head: int, n_raw: int,
                  dtype: torch.dtype) -> None:
         self.h1, self.h2, self.g1, self.g2 = (_buffer((batch, hidden), dtype) for _ in range(4))
         self.head, self.grad = _buffer((batch, n_head), dtype), _buffer((batch, n_head), dtype)
         self.sigma, self.log_sigma, self.slope = (_buffer((batch, n_raw), dtype) for _ in range(3))
-        self.no_mask = _buffer((0, 0), dtype)
-        self.dtype = dtype
+        self.no_mask, self.no_masks = _buffer((0, 0), dtype), _buffer((0, 0, 0), dtype)
+        self.mask_shape, self.dtype = (members, batch, hidden), dtype
         self.layers: list[_Dense] | None = None
-        self.views: list[tuple[np.ndarray, ...]] = []
+        self.views: list[np.ndarray] = []
 
     def run(self, layers: list[_Dense], xs: np.ndarray, ys: np.ndarray, dropout: float,
             components: int, sigma_max: float | None) -> float:
-        """Loss of the minibatch ``xs`` (batch, n_in), ``ys`` (batch, D), gradients written."""
+        """Loss of the minibatch ``xs`` (members, batch, n_in), ``ys`` (members, batch, D), summed
+        over members, with every gradient written."""
         from r3_ops.learning import mixture_kernel      # numba: imported and compiled by training only
         if layers is not self.layers:       # numpy views of the parameters and their gradients
             self.layers = layers            # (the optimiser updates them in place)
-            self.views = [tuple(t.detach().numpy() for t in layer) for layer in layers]
-        (w1, b1, gw1, gb1), (w2, b2, gw2, gb2), (w3, b3, gw3, gb3) = self.views
-        masks = [self.no_mask, self.no_mask]
+            weights = [t.detach().numpy() for layer in layers for t in layer[:2]]
+            self.views = weights + [t.numpy() for layer in layers for t in layer[2:]]
+        masks = [self.no_masks, self.no_masks]
         if dropout > 0:      # as nn.Dropout draws them on CPU: Bernoulli(1 - p) / (1 - p), in order
-            masks = [torch.empty(self.h1.shape, dtype=self.dtype).bernoulli_(1.0 - dropout)
+            masks = [torch.empty(self.mask_shape, dtype=self.dtype).bernoulli_(1.0 - dropout)
                      .div_(1.0 - dropout).numpy() for _ in range(2)]
-        mixture_kernel.mdn_forward(xs, w1, b1[0], w2, b2[0], w3, b3[0], *masks, self.h1, self.h2,
-                                   self.head, sigma_max, self.sigma, self.log_sigma, self.slope)
-        return mixture_kernel.mdn_backward(
-            xs, ys, w2, w3, *masks, self.h1, self.h2, self.head, self.sigma,
-            self.log_sigma, self.slope, gw1, gb1[0], gw2, gb2[0], gw3, gb3[0], self.grad,
-            self.g2, self.g1, components)
+        return mixture_kernel.mdn_step(
+            xs, ys, *self.views[:6], *masks, self.no_mask, sigma_max, *self.views[6:], self.h1,
+            self.h2, self.head, self.sigma, self.log_sigma, self.slope, self.grad, self.g2,
+            self.g1, components)
 
 
 class _MixtureNegativeLogLikelihood(torch.autograd.Function):
@@ -283,7 +244,7 @@ class MixtureDensityNetwork(nn.Module):
                                      _EnsembleLinear(members, hidden, hidden)])
         self.dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
         self.head = _EnsembleLinear(members, hidden, components * (1 + 2 * ACTION_DIM))
-        self._steps: dict[tuple[int, torch.dtype], _SingleMDNStep] = {}   # by minibatch size, dtype
+        self._steps: dict[tuple[int, torch.dtype], _MDNStep] = {}   # by minibatch size, dtype
 
     def _head(self, x: torch.Tensor) -> torch.Tensor:
         """Head output of x (members, batch, n_in): (members, batch, K (1 + 2 D))."""
@@ -318,51 +279,38 @@ class MixtureDensityNetwork(nn.Module):
     def gradient_step(self, x: torch.Tensor, y: torch.Tensor, layers: list[_Dense]) -> float:
         """:meth:`loss` of x (members, batch, n_in) and y (members, batch, D), with its gradient
         written into every parameter's ``grad`` (forward and backward by hand: the same arithmetic
-        as autograd's, without its per-operation bookkeeping; one member: the compiled step of
-        :class:`_SingleMDNStep`); ``layers`` from :meth:`dense_layers`."""
-        if x.shape[0] == 1:
-            return self._single_step(x.shape[1], x.dtype, layers).run(
-                layers, x[0].numpy(), y[0].numpy(), self._dropout_rate(), self.components,
-                self.sigma_max)
-        return self._stacked_step(x, y, layers)
+        as autograd's, without its per-operation bookkeeping, in the compiled step of
+        :class:`_MDNStep`); ``layers`` from :meth:`dense_layers`."""
+        return self._step(x.shape[1], x.dtype, layers).run(
+            layers, x.numpy(), y.numpy(), self._dropout_rate(), self.components, self.sigma_max)
 
     def minibatch_steps(self, x: torch.Tensor, y: torch.Tensor, layers: list[_Dense],
                         batch_size: int) -> Iterator[float]:
         """:meth:`gradient_step` of consecutive minibatches of x (members, n, n_in) and y (members,
         n, D); yields each minibatch's loss with its gradient written (the caller updates the
-        parameters before resuming). Run under ``torch.no_grad()``. One member: numpy slices
-        straight into the compiled step (a torch slice, a member index and the step lookup took
-        some 20 us a minibatch, a twentieth of the step)."""
+        parameters before resuming). Numpy slices straight into the compiled step (a torch slice
+        and the step's lookup took some 20 us a minibatch, a twentieth of the single MDN's step)."""
         n = x.shape[1]
-        if x.shape[0] > 1:
-            for start in range(0, n, batch_size):
-                yield self._stacked_step(x[:, start:start + batch_size], y[:, start:start + batch_size], layers)
-            return
-        xs, ys = x[0].numpy(), y[0].numpy()
+        xs, ys = x.numpy(), y.numpy()
         dropout, components, sigma_max = self._dropout_rate(), self.components, self.sigma_max
-        full = self._single_step(min(batch_size, n), x.dtype, layers)
+        full = self._step(min(batch_size, n), x.dtype, layers)
         for start in range(0, n, batch_size):
             stop = start + batch_size
-            step = full if stop <= n else self._single_step(n - start, x.dtype, layers)
-            yield step.run(layers, xs[start:stop], ys[start:stop], dropout, components, sigma_max)
+            step = full if stop <= n else self._step(n - start, x.dtype, layers)
+            yield step.run(layers, xs[:, start:stop], ys[:, start:stop], dropout, components,
+                           sigma_max)
 
     def _dropout_rate(self) -> float:
         return self.dropout.p if isinstance(self.dropout, nn.Dropout) and self.training else 0.0
 
-    def _single_step(self, batch: int, dtype: torch.dtype, layers: list[_Dense]) -> _SingleMDNStep:
+    def _step(self, batch: int, dtype: torch.dtype, layers: list[_Dense]) -> _MDNStep:
         """The compiled step's buffers for one minibatch size (made on first use)."""
         key = (batch, dtype)
         if key not in self._steps:
-            self._steps[key] = _SingleMDNStep(batch, layers[0][0].shape[0], layers[0][0].shape[-1],
-                                              layers[2][0].shape[-1], self.components * ACTION_DIM,
-                                              dtype)
+            members, _, hidden = layers[0][0].shape
+            self._steps[key] = _MDNStep(members, batch, hidden, layers[2][0].shape[-1],
+                                        self.components * ACTION_DIM, dtype)
         return self._steps[key]
-
-    def _stacked_step(self, x: torch.Tensor, y: torch.Tensor, layers: list[_Dense]) -> float:
-        inputs, masks, out = _stack_forward(layers, x, self._dropout_rate())
-        loss, grad = _mixture_nll(out, y, self.components, self.sigma_max)
-        _stack_backward(layers, inputs, masks, grad)
-        return loss
 
 
 class VariationalAutoEncoder(nn.Module):
@@ -465,12 +413,14 @@ def _use_deterministic_algorithms(mode: bool) -> None:
 def torch_settings(threads: int | None) -> Iterator[None]:
     """Deterministic algorithms (and a thread count) for the duration of a block.
 
-    ``threads`` limits torch's intra-op threads; the BLAS libraries run one thread each
-    throughout. The compiled training steps multiply through numpy's and scipy's OpenBLAS
-    (numba's ``np.dot``), which would otherwise start a thread per core and spin on matrices of
-    128 rows: two protocols trained side by side on two cores spent twice their CPU time (the
-    ``paper`` preset's training, 30 CPU min for about 10 of work), and beside torch's own threads
-    a step took nine times as long."""
+    ``threads`` limits torch's intra-op threads, and with them MKL's, through which torch and the
+    compiled training steps multiply (:mod:`r3_ops.learning.mkl_kernel`); numpy's and scipy's
+    OpenBLAS run one thread throughout. Training used to multiply through OpenBLAS (numba's
+    ``np.dot``), which starts a thread per core and spins on matrices of 128 rows: two protocols
+    trained side by side on two cores spent twice their CPU time (the ``paper`` preset's training,
+    30 CPU min for about 10 of work), and beside torch's own threads a step took nine times as
+    long; numpy's and scikit-learn's products (normalisation, the classical detectors) still go
+    through it."""
     from threadpoolctl import threadpool_limits
 
     deterministic = torch.are_deterministic_algorithms_enabled()
