@@ -19,8 +19,8 @@ Per network, in the same run and interleaved (the machine is shared; ``REPEATS``
   calls), times the members and the minibatches per epoch. That is the time the arithmetic of an
   epoch takes at this core's matrix-product speed, with no other operation.
 
-Also: the deep ensemble trained as five separate MDNs one after the other, against the batched
-ensemble network, and scoring throughput.
+Also: the deep ensemble trained as five separate MDNs one after the other, against the ensemble
+network (its members in one compiled step), and scoring throughput.
 """
 
 from __future__ import annotations
@@ -246,14 +246,14 @@ def main() -> str:
         f"Classical detectors (IsolationForest + kNN index, 1 and 5 frames, {N_TRAIN:,} samples): "
         f"{classical_seconds:.1f} s (one fit).",
         "",
-        "| deep ensemble (5 MDNs) | batched network s / epoch | five separate MDNs s / epoch (reference) "
+        "| deep ensemble (5 MDNs) | ensemble network s / epoch | five separate MDNs s / epoch (reference) "
         "| speed-up |",
         "|---|---:|---:|---:|",
     ]
     for n_frames in models.FRAMES:
-        batched = per_epoch[f"ensemble_{n_frames}f"]
-        lines.append(f"| {n_frames} frame(s) | {batched:.2f} | {separate[n_frames]:.2f} | "
-                     f"{separate[n_frames] / batched:.2f}x |")
+        ensemble = per_epoch[f"ensemble_{n_frames}f"]
+        lines.append(f"| {n_frames} frame(s) | {ensemble:.2f} | {separate[n_frames]:.2f} | "
+                     f"{separate[n_frames] / ensemble:.2f}x |")
     lines += [
         "",
         f"All models of one protocol, 100 epochs, one core: {total_100:.0f} s ({total_100 / 60:.1f} min, wall).",

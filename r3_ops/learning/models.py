@@ -12,31 +12,31 @@ For one protocol, :func:`train_models` trains every model on the expert training
   as one batched network (each member its own initialisation and minibatch order).
 - classical detectors (``isolation_forest``, ``knn_distance``) on the same normalised inputs.
 
-Training (TrainingConfig): Adam (torch's update, as one compiled loop), lr 1e-3, weight decay 1e-4 (Adam's L2 term), batch 128, 100 epochs,
-lr 9e-4 from epoch 50 on (0-based), the loss the per-member mean over the minibatch. Reproducible:
-each network's initialisation, dropout and minibatch order come from seeds derived from
-``TrainingConfig.seed``, torch runs with deterministic algorithms, and ``threads`` (if given) fixes
-the number of intra-op threads.
+Training (TrainingConfig): Adam (torch's update, as one compiled loop), lr 1e-3, weight decay 1e-4
+(Adam's L2 term), batch 128, 100 epochs, lr 9e-4 from epoch 50 on (0-based), the loss the per-member
+mean over the minibatch. Reproducible: each network's initialisation, dropout and minibatch order
+come from seeds derived from ``TrainingConfig.seed``, torch runs with deterministic algorithms, and
+``threads`` (if given) fixes the number of intra-op threads.
 
 How a step runs (issue 15: at these sizes, 128 samples through layers of 128-256, each torch
 operation's fixed cost outweighed its arithmetic; main's autograd step made about 420 operator calls
-per MDN minibatch and ran 7-11x above its matrix-product floor): each epoch gathers its samples
-once in minibatch order (a minibatch is then a slice); each network's ``gradient_step`` runs the
-forward and the backward pass by hand. The MDNs (single and ensemble, member by member) and the
-VAE run theirs as compiled numba functions (:mod:`r3_ops.learning.mixture_kernel`,
+per MDN minibatch and ran 7-11x above its matrix-product floor): each epoch gathers its samples once
+in minibatch order (a minibatch is then a slice); each network's ``gradient_step`` runs the forward
+and the backward pass by hand. The MDNs (single and ensemble, member by member) and the VAE run
+theirs as compiled numba functions (:mod:`r3_ops.learning.mixture_kernel`,
 :mod:`r3_ops.learning.autoencoder_kernel`): the matrix products as calls into MKL, the BLAS torch
-itself uses (:mod:`r3_ops.learning.mkl_kernel`), into preallocated buffers, the bias, ReLU, dropout, loss and reparametrisation loops between them
-compiled, the MDN's standard deviations (softplus or sigmoid, logarithm) from MKL's vector
-exponential and logarithm over the whole minibatch; only the random draws (dropout masks, the
-VAE's noise) come from torch's generator, in the order autograd's step draws them. An MDN's
-epoch hands numpy slices straight to its step (:meth:`MixtureDensityNetwork.minibatch_steps`).
-Adam is one compiled loop over every parameter (:class:`_Adam`, :mod:`r3_ops.learning.adam_kernel`:
-torch's update, about half the time of torch's fused kernel). The arithmetic is autograd's: ``tests/test_models.py`` checks the gradients
-against autograd of ``torch.distributions``' mixture likelihood and of
-:meth:`VariationalAutoEncoder.loss`, and the updates against ``torch.optim.Adam``;
-``bench/bench_models_equivalence.py`` compares scores of the old and new step over seeds. The
-differentiable ``loss`` methods stay for use outside training. Speed against the floor:
-``bench/results.md``.
+itself uses (:mod:`r3_ops.learning.mkl_kernel`), into preallocated buffers, the bias, ReLU, dropout,
+loss and reparametrisation loops between them compiled, the MDN's standard deviations (softplus or
+sigmoid, logarithm) from MKL's vector exponential and logarithm over the whole minibatch; only the
+random draws (dropout masks, the VAE's noise) come from torch's generator, in the order autograd's
+step draws them. An MDN's epoch hands numpy slices straight to its step
+(:meth:`MixtureDensityNetwork.minibatch_steps`). Adam is one compiled loop over every parameter
+(:class:`_Adam`, :mod:`r3_ops.learning.adam_kernel`: torch's update, about half the time of torch's
+fused kernel). The arithmetic is autograd's: ``tests/test_models.py`` checks the gradients against
+autograd of ``torch.distributions``' mixture likelihood and of :meth:`VariationalAutoEncoder.loss`,
+and the updates against ``torch.optim.Adam``; ``bench/bench_models_equivalence.py`` compares scores
+of the old and new step over seeds. The differentiable ``loss`` methods stay for use outside
+training. Speed against the floor: ``bench/results.md``.
 
 Normalisation: inputs and targets are standardised (mean, standard deviation per dimension; a
 constant dimension gets standard deviation 1) with statistics of the expert training samples
