@@ -410,3 +410,15 @@ def test_training_runs_the_blas_libraries_on_one_thread(threads) -> None:
             inside = blas_threads()
         assert blas_threads() == before
     assert set(before) == {2} and inside and set(inside) == {1}
+
+
+def test_the_mkl_routines_of_the_compiled_steps_are_found_and_a_missing_one_is_named() -> None:
+    from r3_ops.learning import mkl_kernel
+
+    mkl_kernel.require_symbols(mkl_kernel.SYMBOLS, mkl_kernel.TORCH_LIBRARY)
+    with pytest.raises(ImportError, match=r"libtorch_cpu\.so: does not export no_such_routine_"):
+        mkl_kernel.require_symbols(("sgemm_", "no_such_routine_"), mkl_kernel.TORCH_LIBRARY)
+    a, b = np.arange(6, dtype=np.float32).reshape(2, 3), np.arange(12, dtype=np.float32).reshape(3, 4)
+    out = np.empty((2, 4), dtype=np.float32)
+    mkl_kernel.gemm(a, b.T.copy().T, out)                  # a Fortran-order operand
+    np.testing.assert_array_equal(out, a @ b)

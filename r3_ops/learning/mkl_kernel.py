@@ -26,7 +26,22 @@ import torch
 from llvmlite import binding
 from numba import njit, types
 
-binding.load_library_permanently(os.path.join(os.path.dirname(torch.__file__), "lib", "libtorch_cpu.so"))
+TORCH_LIBRARY = os.path.join(os.path.dirname(torch.__file__), "lib", "libtorch_cpu.so")
+SYMBOLS = ("sgemm_", "dgemm_", "vmdExp", "vmdLn")
+"""MKL's routines the kernels call, by the names ``libtorch_cpu.so`` exports them under."""
+
+
+def require_symbols(names: tuple[str, ...], library: str) -> None:
+    """Raise ImportError naming ``library`` and the first of ``names`` that LLVM's symbol search
+    cannot find (compiled code calling a missing symbol would crash the process, not raise)."""
+    missing = [name for name in names if not binding.address_of_symbol(name)]
+    if missing:
+        raise ImportError(f"{library}: does not export {', '.join(missing)}; the compiled training "
+                          f"steps need torch's MKL build (torch as pinned in pyproject.toml)")
+
+
+binding.load_library_permanently(TORCH_LIBRARY)
+require_symbols(SYMBOLS, TORCH_LIBRARY)
 
 _FORTRAN_GEMM = types.void(*([types.intp] * 13))   # every argument by address (Fortran), LP64 ints
 _SGEMM = types.ExternalFunction("sgemm_", _FORTRAN_GEMM)
