@@ -422,3 +422,32 @@ def test_the_mkl_routines_of_the_compiled_steps_are_found_and_a_missing_one_is_n
     out = np.empty((2, 4), dtype=np.float32)
     mkl_kernel.gemm(a, b.T.copy().T, out)                  # a Fortran-order operand
     np.testing.assert_array_equal(out, a @ b)
+    big = np.random.default_rng(0).standard_normal((60, 50))   # float64, row slices (ld > columns)
+    out = np.empty((10, 40))
+    mkl_kernel.gemm(big[5:15, :30], big[20:50, 10:50], out)
+    np.testing.assert_allclose(out, big[5:15, :30] @ big[20:50, 10:50], rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="no unit stride"):
+        mkl_kernel.gemm(big[::2, ::2][:10, :25], big[20:45, 10:50], out)
+
+
+@pytest.mark.parametrize("sigma_max", [None, 1.0])
+def test_sigma_parts_match_softplus_and_sigmoid_over_the_whole_float_range(sigma_max) -> None:
+    """The compiled standard deviations (MKL's vector exponential, ``|raw|`` held at 40) against
+    float64 references, from values near zero to far beyond where an exponential underflows."""
+    from scipy.special import expit
+
+    from r3_ops.learning import mixture_kernel
+
+    raw = np.array([[-1e6, -700.0, -88.0, -40.5, -20.0, -1.0, -1e-7, 0.0],
+                    [1e-7, 0.5, 3.0, 20.0, 40.5, 88.0, 700.0, 1e6]], dtype=np.float32)
+    sigma, log_sigma, slope = (np.empty_like(raw) for _ in range(3))
+    mixture_kernel.sigma_parts(raw, sigma_max, sigma, log_sigma, slope)
+    x = raw.astype(np.float64)
+    if sigma_max is None:
+        expected, expected_slope = np.logaddexp(0.0, x) + 1e-3, expit(x)
+    else:
+        expected, expected_slope = sigma_max * expit(x) + 1e-4, sigma_max * expit(x) * expit(-x)
+    np.testing.assert_allclose(sigma, expected.astype(np.float32), rtol=2e-7)
+    np.testing.assert_allclose(log_sigma, np.log(expected).astype(np.float32), rtol=2e-7, atol=1e-7)
+    np.testing.assert_allclose(slope, expected_slope.astype(np.float32), rtol=2e-7, atol=5e-18)
+    assert np.isfinite(sigma).all() and (sigma > 0).all()
