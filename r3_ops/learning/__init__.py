@@ -5,8 +5,11 @@
 - :mod:`~r3_ops.learning.models`: ``train_models`` / ``train_protocols`` (MDNs, VAEs, the
   ensemble and the classical detectors), ``ModelSet``, ``pack_model_sets`` /
   ``unpack_model_sets``; :mod:`~r3_ops.learning.classical`: ``ClassicalDetectors``;
-  :mod:`~r3_ops.learning.mixture_kernel`: ``mixture_nll`` (the MDN loss and its gradient), the
-  single MDN's compiled step; :mod:`~r3_ops.learning.autoencoder_kernel`: the VAE's.
+  :mod:`~r3_ops.learning.mixture_kernel`: ``mixture_nll`` (the MDN loss and its gradient),
+  ``sigma_parts``, ``mdn_step`` (the MDNs' compiled step, single and ensemble);
+  :mod:`~r3_ops.learning.autoencoder_kernel`: the VAE's; :mod:`~r3_ops.learning.mkl_kernel`:
+  ``gemm`` and the vector exponential and logarithm they call (torch's MKL);
+  :mod:`~r3_ops.learning.adam_kernel`: ``adam_step``.
 - :mod:`~r3_ops.learning.uncertainty`: ``mixture_scores``, ``ensemble_disagreement``,
   ``reconstruction_error``, ``rank_fusion``.
 - :mod:`~r3_ops.learning.scores`: ``score_frames`` (every score of the test frames).
