@@ -428,6 +428,14 @@ def test_the_mkl_routines_of_the_compiled_steps_are_found_and_a_missing_one_is_n
     np.testing.assert_allclose(out, big[5:15, :30] @ big[20:50, 10:50], rtol=1e-12, atol=1e-12)
     with pytest.raises(ValueError, match="no unit stride"):
         mkl_kernel.gemm(big[::2, ::2][:10, :25], big[20:45, 10:50], out)
+    values = np.linspace(-30.0, 30.0, 7)
+    exponentials = values.copy()
+    mkl_kernel.exp_in_place(exponentials)
+    np.testing.assert_allclose(exponentials, np.exp(values), rtol=1e-15)
+    mkl_kernel.log_in_place(exponentials)
+    np.testing.assert_allclose(exponentials, values, rtol=1e-14, atol=1e-14)
+    with pytest.raises(ValueError, match="contiguous float64"):
+        mkl_kernel.exp_in_place(values[::2])
 
 
 @pytest.mark.parametrize("sigma_max", [None, 1.0])

@@ -57,21 +57,25 @@ exponentials of values near -1e6, 372 us against 37)."""
 
 
 @njit(cache=True, error_model="numpy")
+def _vector_operand(values: np.ndarray) -> int:
+    """The address of ``values``, a contiguous float64 array (anything else raises ValueError)."""
+    if values.itemsize != 8 or not values.flags.c_contiguous:
+        raise ValueError("MKL vector math: values must be a contiguous float64 array")
+    return values.ctypes.data
+
+
+@njit(cache=True, error_model="numpy")
 def exp_in_place(values: np.ndarray) -> None:
     """``values = exp(values)`` for a contiguous float64 array (MKL ``vmdExp``, in place)."""
-    if values.itemsize != 8 or not values.flags.c_contiguous:
-        raise ValueError("exp_in_place: values must be a contiguous float64 array")
-    if values.size > 0:
-        _VMD_EXP(values.size, values.ctypes.data, values.ctypes.data, _HIGH_ACCURACY_NO_ERRNO)
+    address = _vector_operand(values)
+    _VMD_EXP(values.size, address, address, _HIGH_ACCURACY_NO_ERRNO)
 
 
 @njit(cache=True, error_model="numpy")
 def log_in_place(values: np.ndarray) -> None:
     """``values = log(values)`` for a contiguous float64 array (MKL ``vmdLn``, in place)."""
-    if values.itemsize != 8 or not values.flags.c_contiguous:
-        raise ValueError("log_in_place: values must be a contiguous float64 array")
-    if values.size > 0:
-        _VMD_LN(values.size, values.ctypes.data, values.ctypes.data, _HIGH_ACCURACY_NO_ERRNO)
+    address = _vector_operand(values)
+    _VMD_LN(values.size, address, address, _HIGH_ACCURACY_NO_ERRNO)
 
 
 @njit(cache=True, error_model="numpy")
