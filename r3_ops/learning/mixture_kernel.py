@@ -7,8 +7,8 @@ the arithmetic is autograd's. The element-wise transcendental functions of the s
 (softplus or sigmoid, logarithm: 60 per sample, most of a scalar loop's time) are computed over the
 whole minibatch first (:func:`sigma_parts`, MKL's vector exponential and logarithm); what is left
 per sample is the log-sum-exp over the components and the gradient (float64 inside, the gradient
-in the inputs' type). Imported lazily by ``models`` (numba's import and compilation are paid by training,
-not by importing the pipeline).
+in the inputs' type). Imported lazily by ``models`` (numba's import and compilation are paid by
+training, not by importing the pipeline).
 
 The MDN's whole training step is here too (:func:`mdn_step`: every member in turn, one for the
 single MDN, five for the ensemble, through :func:`mdn_forward` and :func:`mdn_backward`): the
@@ -178,7 +178,7 @@ def mdn_forward(x: np.ndarray, w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b
                 w3: np.ndarray, b3: np.ndarray, mask1: np.ndarray, mask2: np.ndarray,
                 h1: np.ndarray, h2: np.ndarray, head: np.ndarray, sigma_max: float | None,
                 sigma: np.ndarray, log_sigma: np.ndarray, slope: np.ndarray) -> None:
-    """The single MDN's forward pass on a minibatch ``x`` (batch, n_in): hidden outputs ``h1``,
+    """One MDN member's forward pass on a minibatch ``x`` (batch, n_in): hidden outputs ``h1``,
     ``h2`` (batch, hidden; after ReLU and dropout by ``mask1``, ``mask2``, or none if empty), the
     head ``head`` (batch, K (1 + 2 D)) and, from its last K x D columns, :func:`sigma_parts`
     (``sigma``, ``log_sigma``, ``slope``: batch, K x D). Weights (in, out), biases (out)."""

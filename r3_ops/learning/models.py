@@ -428,7 +428,7 @@ def torch_settings(threads: int | None) -> Iterator[None]:
     _use_deterministic_algorithms(True)
     if threads is not None:
         torch.set_num_threads(threads)
-    import scipy.linalg.cython_blas  # noqa: F401  (numba's BLAS: loaded now, so that it is limited)
+    import scipy.linalg.cython_blas  # noqa: F401  (scikit-learn's kNN BLAS: loaded now, so it is limited)
     limits = threadpool_limits(limits=1, user_api="blas")
     try:
         yield
