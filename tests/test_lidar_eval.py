@@ -19,7 +19,7 @@ from r3_ops.perception.rigs import RIG_DIR, SENSOR_MODELS, load_rig, rig_for_sou
 ACHIEVED = {
     "kitti_000008_fov": (1.0, 0.55),
     "kitti_object_000000-000005": (1.0, 0.33),
-    "pandaset_seq002_pandar64": (0.85, 0.9),
+    "pandaset_seq002_pandar64": (0.87, 0.9),
     "sustech_pandar40": (1.0, 0.44),
 }
 

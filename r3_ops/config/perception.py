@@ -61,6 +61,54 @@ class ClusterConfig:
 
 
 @dataclass(frozen=True)
+class SplitConfig:
+    """Cutting a cluster of parked cars in a row between their roofs
+    (:func:`r3_ops.perception.split.split_rows`)."""
+
+    version: str = "1"
+    min_extent_m: float = 4.0
+    """Only clusters whose hull spans more than this (bounding-box diagonal) are tested, m: two
+    of the shortest cars (3.6 m, e.g. Kia Morning) in a row span more."""
+    max_top_m: float = 2.3
+    """Only clusters lower than this are tested, m (``VehicleFilter.min_long_vehicle_top_m``:
+    vans, trucks and buses are as high and longer than a car by design, whatever their cab shows)."""
+    cabin_floor_m: float = 1.0
+    """The cabin band starts at least this high above the ground, m (above car bonnets and boot
+    lids, 0.7-1.0 m: ``VehicleFilter.interior_below_m``)..."""
+    cabin_depth_m: float = 0.4
+    """...and at most this far below the cluster's top, m. A pickup's bed rails lie 0.45-0.55 m
+    below its cab roof (the simulator's models: 1.30-1.40 m under 1.84-1.97 m), so its bed is no
+    second roof; a sedan (1.45 m) beside an SUV (up to 1.75 m) still is one. Measured on the
+    simulator's streets cast from a roof HDL-32E: at 0.6 m pickups were cut into cab and bed."""
+    cabin_tolerance_m: float = 0.8
+    """Band returns at most this far apart in bird's-eye view are one group, m: shorter than a
+    bonnet (0.9-1.2 m from windscreen base to front bumper), longer than the ring spacing a roof
+    sensor leaves on a roof within 30 m."""
+    min_cabin_points: int = 8
+    """Fewest returns of a roof (``VehicleFilter.min_points``)."""
+    min_cabin_extent_m: float = 0.6
+    """Shortest extent of a roof in bird's-eye view, m (``VehicleFilter.min_upper_extent_m``:
+    roofs are 1.0-1.4 m wide; mirrors, posts and a person's shoulders are less)."""
+    min_roof_width_m: float = 0.5
+    """Narrowest roof across its principal axis in bird's-eye view, m: seen from above a roof is a
+    patch (1.0-1.4 m wide, 0.8-1.6 m of it sampled on PandaSet's parked cars), a wall's or a
+    fence's top a line as thin as the wall (on the simulator's streets cast from roof sensors:
+    0.01-0.09 m for nearly every wall piece; garden walls are 0.1-0.3 m thick)."""
+    min_roof_m: float = 1.35
+    """Lowest roof above the ground, m: passenger cars are 1.4-1.9 m high (sedans 1.42-1.47 m,
+    e.g. Hyundai Avante 1.42 m; only sports cars are lower, a Porsche 911 1.30 m); rails, fences
+    and low walls topping out at 1.0-1.3 m between posts are not roofs (SUSTech's roadside
+    railing: 1.09-1.28 m)."""
+    max_cabin_extent_m: float = 6.5
+    """A band group longer than a car (``VehicleFilter.max_car_length_m``) is a wall's or a hedge's
+    top edge: a cluster holding one is not cut, m."""
+    min_cabin_spacing_m: float = 2.3
+    """Roofs whose centres are closer than this are one vehicle, m (a pickup's cab and the far
+    rail of its bed): cars side by side stand at least a parking bay apart (bays 2.3-2.5 m
+    wide, e.g. 2.4 m in UK guidance, 2.5 m in the German EAR), in a row a car length."""
+
+
+@dataclass(frozen=True)
 class BoxFitConfig:
     """Weights of the loss, priors and optimiser settings."""
 
@@ -97,7 +145,7 @@ VLP16_ELEVATIONS_DEG: tuple[float, ...] = tuple(float(e) for e in np.linspace(-1
 
 @dataclass(frozen=True)
 class VehicleFilter:
-    """What a vehicle looks like (:mod:`r3_ops.perception.detect` docstring, step 6)."""
+    """What a vehicle looks like (:mod:`r3_ops.perception.detect` docstring, step 7)."""
 
     version: str = "2"
     min_points: int = 8
@@ -209,9 +257,10 @@ class VehicleFilter:
 class DetectionConfig:
     """The detection stage: all steps' parameters. ``version`` covers the nested configs."""
 
-    version: str = "3"
+    version: str = "4"
     ground: GroundConfig = field(default_factory=GroundConfig)
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
+    split: SplitConfig = field(default_factory=SplitConfig)
     boxfit: BoxFitConfig = field(default_factory=BoxFitConfig)
     tall_boxfit: BoxFitConfig = field(default_factory=lambda: BoxFitConfig(
         expected_length_m=8.0, expected_width_m=2.4, max_face_width_m=3.2))

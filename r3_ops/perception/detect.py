@@ -6,13 +6,15 @@ Pipeline, each step a function of its own module, its parameters one nested froz
 2. :func:`r3_ops.perception.clustering.euclidean_clusters` clusters the rest exactly (voxel grid, 3-D);
 3. :func:`r3_ops.perception.clustering.cluster_hulls` gives each cluster's 2-D hull and height range;
 4. :func:`r3_ops.perception.clustering.merge_hulls` joins clusters whose hulls are closer than a threshold (GJK);
-5. :func:`r3_ops.perception.boxfit.fit_boxes` fits a box per merged cluster (batched gradient descent);
-6. :func:`filter_vehicles` keeps the boxes that look like vehicles;
-7. :mod:`r3_ops.perception.vehicle_classifier` drops those of them a tree ensemble, trained on
+5. :func:`r3_ops.perception.split.split_rows` cuts a cluster of cars parked in a row (bumper to
+   bumper, or side by side) between their roofs, where a sensor sees the roofs from above;
+6. :func:`r3_ops.perception.boxfit.fit_boxes` fits a box per merged cluster (batched gradient descent);
+7. :func:`filter_vehicles` keeps the boxes that look like vehicles;
+8. :mod:`r3_ops.perception.vehicle_classifier` drops those of them a tree ensemble, trained on
    simulated streets seen by several rigs, gives a low vehicle probability (bushes, tree bases,
    wall corners the rules cannot tell from a car).
 
-**Non-vehicle filter** (step 6, :class:`VehicleFilter`). A merged cluster is reported when all of
+**Non-vehicle filter** (step 7, :class:`VehicleFilter`). A merged cluster is reported when all of
 these hold (heights are above the local ground estimate of step 1, so slopes do not matter):
 
 - at least ``min_points`` points (a handful of stray returns is not an object);
@@ -88,6 +90,7 @@ from r3_ops.perception import vehicle_classifier
 from r3_ops.perception.boxfit import BoxFit, fit_boxes
 from r3_ops.perception.clustering import Hulls, cluster_points
 from r3_ops.perception.ground import azimuth_bin, segment_ground
+from r3_ops.perception.split import split_rows
 from r3_ops.core.schemas import OBJECT_LISTS
 from r3_ops.core.tables import frame_starts, sorted_by_frame
 from r3_ops.config.perception import DEFAULT_DETECTION as DEFAULT
@@ -247,16 +250,15 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     height = ground.height_above_ground_m[ground.keep]
     t1 = clock()
     labels, hulls = cluster_points(obstacles, config.cluster)
-    t2 = clock()
     k = hulls.point_count.size
     if k == 0:
-        _add_timings(timings, ground=t1 - t0, cluster=t2 - t1, boxfit=0.0, filter=0.0)
+        _add_timings(timings, ground=t1 - t0, cluster=clock() - t1, boxfit=0.0, filter=0.0)
         return _empty_objects()
-    bottom, top = _cluster_extremes(labels, height, k)
-    ground_z, _ = _cluster_extremes(labels, obstacles[:, 2] - height, k)
+    labels, hulls, bottom, top, ground_z, ext = _split_clusters(obstacles, height, labels, hulls, config)
+    k = hulls.point_count.size
+    t2 = clock()
     tall, top, ranges = _tall_clusters(xyz, ground, obstacles, height, labels, top, ground_z, config)
     vf = config.vehicle
-    ext = _hull_diameter_bound(hulls)
     candidate = np.flatnonzero((hulls.point_count >= vf.min_points) & (top >= vf.min_top_m)
                                & (top <= vf.max_top_m)
                                & (ext <= vf.max_length_m * math.sqrt(2.0)))
@@ -293,6 +295,29 @@ def detect_frame(xyz: np.ndarray, config: DetectionConfig = DEFAULT,
     result = _objects(fit, chosen, keep, config.origin_xy, when)
     _add_timings(timings, ground=t1 - t0, cluster=t2 - t1, boxfit=t3 - t2, filter=clock() - t3)
     return result
+
+
+def _split_clusters(obstacles: np.ndarray, height: np.ndarray, labels: np.ndarray, hulls: Hulls,
+                    config: DetectionConfig) -> tuple:
+    """The clusters after :func:`r3_ops.perception.split.split_rows` (parked cars in a row cut
+    between their roofs) with their measures (:func:`_measures`): ``labels, hulls, bottom, top,
+    ground_z, extent``."""
+    measures = _measures(obstacles, height, labels, hulls)
+    _, top, ground_z, extent = measures
+    cut, hulls = split_rows(obstacles, height, labels, hulls, top, extent,
+                            config.sensor_z_m - ground_z, config.ground.max_height_m, config.split)
+    if cut is not labels:
+        labels, measures = cut, _measures(obstacles, height, cut, hulls)
+    return labels, hulls, *measures
+
+
+def _measures(obstacles: np.ndarray, height: np.ndarray, labels: np.ndarray, hulls: Hulls) -> tuple:
+    """Per cluster: lowest and highest point above the ground, lowest local ground height (z) and
+    the hull's extent (bounding-box diagonal), m."""
+    k = hulls.point_count.size
+    bottom, top = _cluster_extremes(labels, height, k)
+    ground_z, _ = _cluster_extremes(labels, obstacles[:, 2] - height, k)
+    return bottom, top, ground_z, _hull_diameter_bound(hulls)
 
 
 def _lowest_visible(obstacles: np.ndarray, height: np.ndarray, ranges: np.ndarray,
