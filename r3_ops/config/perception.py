@@ -147,7 +147,7 @@ VLP16_ELEVATIONS_DEG: tuple[float, ...] = tuple(float(e) for e in np.linspace(-1
 class VehicleFilter:
     """What a vehicle looks like (:mod:`r3_ops.perception.detect` docstring, step 7)."""
 
-    version: str = "2"
+    version: str = "3"
     min_points: int = 8
     """Fewest points of a reported object."""
     min_top_m: float = 0.85
@@ -197,9 +197,12 @@ class VehicleFilter:
     and more, e.g. Mercedes Sprinter 7.4 m long, 2.4-2.8 m high; buses about 3 m)."""
     min_truck_length_m: float = 5.5
     """Shortest observed extent of a tall cluster (a truck, two faces seen), m."""
-    max_truck_length_m: float = 12.0
-    """Longest box of a tall cluster seen on two faces whose top is not seen, m (EU limit of a
-    rigid vehicle, 12 m, Directive 96/53/EC; longer is a facade)."""
+    max_truck_length_m: float = 13.5
+    """Longest box of a tall cluster seen on two faces whose top is not seen, m: the longest rigid
+    vehicles, a two-axle bus (13.5 m, EU Directive 96/53/EC as amended by 2002/7/EC) and a
+    rigid truck in Korea (13 m); longer is a facade (articulated vehicles seen on two faces are
+    left out: at 18.75 m the simulator's facades gave 33 more false positives within 30 m on
+    the `small` preset for 13 vehicles more; at 13.5 m, 3 more for 7 trucks more)."""
 
     min_truck_width_m: float = 2.0
     """Narrowest box of a tall cluster, m."""
