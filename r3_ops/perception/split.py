@@ -13,16 +13,16 @@ shorter than a bonnet), keeps the *roofs* among those groups (enough returns, a 
 width, a car's roof height) and groups roofs closer than a parking bay's width. With two or more
 groups every point of the cluster goes to the nearest roof return and the cluster becomes one
 cluster per group; the rules and the classifier then judge each part as they judge any cluster.
-Trucks, vans and buses reach ``max_top_m`` or the clustering ceiling and are never cut, nor is a
-cluster whose band holds a group longer than a car (a wall's top edge, a bus's roof).
+Trucks and buses reach ``max_top_m`` or the clustering ceiling and are never cut, a van's or an
+SUV's roof is one group, and a cluster whose band holds a group longer than a car (a wall's top
+edge, a bus's roof) is left whole.
 
 What it was measured on. PandaSet (roof Pandar64, kerbside parking): within 30 m 75 -> 77 of 88
 vehicles found, false positives unchanged (5); the other recorded sources unchanged. The
 simulator leaves 1-4 m between parked cars (:mod:`r3_ops.sim.roads`), so its clusters hold no
-rows: on its urban street cast
-from the nine roof rigs of :data:`r3_ops.sim.vehicle_training.TRAINING_RIGS` (seed 0, every fifth
-frame, within 30 m) no vehicle is gained and 4 of 1,130 false positives are added (wall and
-hedge pieces). Why only clusters seen from above: a low sensor sees a wall's or a hedge's upper
+rows: on its urban street cast from the nine roof rigs of
+:data:`r3_ops.sim.vehicle_training.TRAINING_RIGS` (seed 0, every fifth frame, within 30 m) no
+vehicle is gained and 4 of 1,130 false positives are added (wall and hedge pieces). Why only clusters seen from above: a low sensor sees a wall's or a hedge's upper
 band as ring stripes that enter and leave the band along its length, so that band falls apart
 into roof-sized pieces; without the restriction the `small` preset (three VLP-16 0.6 m high)
 gained no vehicle and 9 false positives within 30 m (980 -> 989), with it its detections are
