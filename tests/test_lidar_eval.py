@@ -131,6 +131,17 @@ def test_cars_beside_a_roof_sensor_are_reported_though_it_sees_their_seats(resul
     assert _detected_near(results, "pandaset_seq002_pandar64", "00", 2.16, -3.24)
 
 
+def test_two_cars_parked_bumper_to_bumper_are_reported_one_by_one(results):
+    """PandaSet frame 30: two kerbside cars (4.7 and 4.5 m) less than the clustering tolerance
+    apart form one 8.9 m cluster; cut between their roofs (r3_ops.perception.split) each is
+    reported, with a car's length."""
+    objects = results["pandaset_seq002_pandar64"].detections["30"]
+    for x, y in ((6.42, -3.28), (1.55, -3.14)):
+        near = np.hypot(objects["cx"] - x, objects["cy"] - y) <= 1.0
+        assert near.sum() == 1, (x, y)
+        assert 3.8 <= float(objects["length"][near][0]) <= 5.5
+
+
 def test_a_box_truck_seen_side_on_is_reported_once_a_laser_passes_over_its_top(results):
     """SUSTech's 5.1 x 1.7 x 2.3 m box truck, 21-25 m away on the slope: its top (2.3 m) is
     below the highest laser there, so it is judged by vehicle sizes, not by the facade rules."""
