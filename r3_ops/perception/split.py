@@ -48,12 +48,10 @@ def _extent(xy: np.ndarray, labels: np.ndarray, k: int) -> np.ndarray:
     return np.hypot(*(hi - lo).T)
 
 
-def _thickness(xy: np.ndarray, labels: np.ndarray, k: int) -> np.ndarray:
-    """Extent of each of the ``k`` point groups across its principal axis (bird's-eye view), m:
-    a roof seen from above is a patch, a wall's top or a rail a line."""
-    count = np.maximum(np.bincount(labels, minlength=k), 1)
-    mean = np.column_stack([np.bincount(labels, weights=xy[:, a], minlength=k) for a in (0, 1)]) / count[:, None]
-    d = xy - mean[labels]
+def _thickness(xy: np.ndarray, labels: np.ndarray, k: int, centre: np.ndarray) -> np.ndarray:
+    """Extent of each of the ``k`` point groups (centres ``centre``, (k, 2)) across its principal
+    axis (bird's-eye view), m: a roof seen from above is a patch, a wall's top or a rail a line."""
+    d = xy - centre[labels]
     sxx, syy, sxy = (np.bincount(labels, weights=w, minlength=k)
                      for w in (d[:, 0] ** 2, d[:, 1] ** 2, d[:, 0] * d[:, 1]))
     angle = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # of the principal axis
@@ -94,14 +92,14 @@ def split_rows(points: np.ndarray, height: np.ndarray, labels: np.ndarray, hulls
     n = int(group.max()) + 1
     size = np.bincount(group, minlength=n)
     span = _extent(points[band, :2], group, n)
-    thickness = _thickness(points[band, :2], group, n)
+    centre = np.column_stack([np.bincount(group, weights=points[band, a], minlength=n)
+                              for a in (0, 1)]) / size[:, None]
+    thickness = _thickness(points[band, :2], group, n, centre)
     group_top = np.full(n, -np.inf)
     np.maximum.at(group_top, group, height[band])
     roof = (size >= config.min_cabin_points) & (span >= config.min_cabin_extent_m) \
         & (thickness >= config.min_roof_width_m) & (group_top >= config.min_roof_m)
     owner = labels[band[np.unique(group, return_index=True)[1]]]
-    centre = np.column_stack([np.bincount(group, weights=points[band, a], minlength=n)
-                              for a in (0, 1)]) / size[:, None]
     too_long = np.bincount(owner[span > config.max_cabin_extent_m], minlength=k) > 0
     vehicle = np.full(n, -1)
     cut = []
