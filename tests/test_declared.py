@@ -1,6 +1,7 @@
 """The declared detector (issue 14, part 3) on the real release's held-out frames: the
 validation and test halves are disjoint and cover every category, the choice reads only the
-validation half, the report's cells are scikit-learn's on the test half, the bootstrap is seeded.
+validation half, the report's cells are scikit-learn's on the test half, the bootstrap is seeded,
+trailing windows never reach across scenarios, gaps or into later frames.
 
 Scores are made up per frame (an informative one and noise), so what the choice must find is
 known; the frames, scenarios, blocks and labels are the release's.
@@ -19,6 +20,7 @@ from sklearn.metrics import average_precision_score, roc_auc_score
 from r3_ops.config.learning import BootstrapConfig, DeclaredConfig
 from r3_ops.core.categories import CATEGORY_NAMES
 from r3_ops.learning import declared, features as feature_stage
+from r3_ops.learning.uncertainty import TrailingWindows, trailing_mean
 from r3_ops.sources.release import open_release
 
 
@@ -95,10 +97,14 @@ def test_the_choice_reads_validation_only_and_the_report_is_scikit_learns_on_tes
     halves = declared.validation_halves(scores)
     validation = scores.filter(pl.Series(halves == "validation"))
     test = scores.filter(pl.Series(halves == "test"))
+    plain = declared.choose_detector(validation, DeclaredConfig(max_fused=2, windows=(1,)))
+    assert plain.name == "good_5f"
+    assert len(plain.ranking) == 3 + 3                     # three scores, three pairs
     choice = declared.choose_detector(validation)
-    assert choice.name == "good_5f"
+    # frame-to-frame noise averages out over the longest window; fusing noise in only hurts
+    assert choice.name == "trailing_mean(good_5f, 40 frames)"
     ranking = choice.ranking
-    assert len(ranking) == 3 + 3                           # three scores, three pairs
+    assert len(ranking) == 4 * (3 + 3 + 1)                 # four windows: scores, pairs, triple
     assert ranking["mean_auroc"].is_sorted(descending=True)
     assert not set(zip(validation["scenario"], validation["frame"])) & set(
         zip(test["scenario"], test["frame"]))
@@ -112,10 +118,17 @@ def test_the_choice_reads_validation_only_and_the_report_is_scikit_learns_on_tes
     report = declared.declared_report(test, choice, targets, config)
     assert report["category"].to_list() == list(CATEGORY_NAMES)
     expert = test["is_expert"].to_numpy()
+    # the 40-frame trailing mean, computed here with polars over runs of consecutive frames
+    ordered = test.with_row_index("row").sort("scenario", "frame")
+    run = ((pl.col("scenario") != pl.col("scenario").shift(1))
+           | (pl.col("frame") != pl.col("frame").shift(1) + 1)).fill_null(True).cum_sum()
+    smoothed = (ordered.with_columns(run=run)
+                .with_columns(pl.col("good_5f").rolling_mean(40, min_samples=1).over("run"))
+                .sort("row")["good_5f"].to_numpy())
     for row in report.iter_rows(named=True):
         positive = test[row["category"]].to_numpy() & ~expert
         keep = positive | expert
-        values = test["good_5f"].to_numpy()[keep]
+        values = smoothed[keep]
         assert row["auroc"] == pytest.approx(roc_auc_score(positive[keep], values), abs=1e-12)
         assert row["aupr"] == pytest.approx(average_precision_score(positive[keep], values),
                                             abs=1e-9)
@@ -132,7 +145,7 @@ def test_the_choice_reads_validation_only_and_the_report_is_scikit_learns_on_tes
     assert summary["expert_frames"].sum() == int(scores["is_expert"].sum())
     assert summary["abnormal_frames"].sum() == int((~scores["is_expert"]).sum())
     text = declared.report_markdown(report, choice, summary, "blocked")
-    assert "`good_5f`" in text and "## The split" in text
+    assert "`trailing_mean(good_5f, 40 frames)`" in text and "## The split" in text
     assert declared.report_png(report, "t")[:4] == b"\x89PNG"
 
 
@@ -147,8 +160,52 @@ def test_a_fusion_wins_when_two_scores_each_see_half_of_the_categories(held_out)
         pl.Series("straight_1f", rng.normal(size=n) + 2.0 * straight),
         pl.Series("crossroad_1f", rng.normal(size=n) + 2.0 * crossroad))
     halves = declared.validation_halves(scores)
-    choice = declared.choose_detector(scores.filter(pl.Series(halves == "validation")))
-    assert choice.name == "rank_fusion(straight_1f, crossroad_1f)"
+    validation = scores.filter(pl.Series(halves == "validation"))
+    plain = declared.choose_detector(validation, DeclaredConfig(windows=(1,)))
+    assert plain.name == "rank_fusion(straight_1f, crossroad_1f)"
+    choice = declared.choose_detector(validation)
+    assert choice.name == "trailing_mean(rank_fusion(straight_1f, crossroad_1f), 40 frames)"
+
+
+def test_trailing_windows_stay_in_their_scenario_and_run_and_never_read_later_frames():
+    # rows shuffled; scenario a has frames 0 1 2 4 5 (a gap before 4), scenario b frames 7 8
+    scenario = np.array(["a", "b", "a", "a", "b", "a", "a"], dtype=object)
+    frame = np.array([4, 8, 0, 2, 7, 1, 5])
+    values = np.array([10.0, 20.0, 1.0, 3.0, 40.0, 2.0, 6.0])
+    windows = TrailingWindows(scenario, frame)
+    assert windows.mean(values, 1).tolist() == values.tolist()
+    assert windows.mean(values, 2).tolist() == [10.0, 30.0, 1.0, 2.5, 40.0, 1.5, 8.0]
+    assert windows.mean(values, 3).tolist() == [10.0, 30.0, 1.0, 2.0, 40.0, 1.5, 8.0]
+    assert trailing_mean(values, scenario, frame, 99).tolist() == [10.0, 30.0, 1.0, 2.0, 40.0,
+                                                                   1.5, 8.0]
+    rng = np.random.default_rng(2)
+    for seed_values in (rng.normal(size=7) for _ in range(3)):   # causal: a later frame moves
+        moved = seed_values.copy()                              # only itself and what follows
+        moved[2] += 5.0                                         # frame a/0
+        changed = windows.mean(moved, 3) != windows.mean(seed_values, 3)
+        assert changed.tolist() == [False, False, True, True, False, True, False]
+    with pytest.raises(ValueError, match="frame 2 of scenario 'a' appears twice"):
+        TrailingWindows(np.array(["a", "a"], dtype=object), np.array([2, 2]))
+    with pytest.raises(ValueError, match="window 0"):
+        windows.mean(values, 0)
+
+
+def test_candidate_aurocs_are_scikit_learns_with_ties(held_out):
+    rng = np.random.default_rng(11)
+    scores = held_out.with_columns(                      # integer scores: many ties
+        pl.Series("coarse_1f", rng.integers(0, 4, len(held_out)).astype(float)
+                  + (~held_out["is_expert"]).cast(pl.Float64).to_numpy()))
+    config = DeclaredConfig(windows=(1, 10), max_fused=1)
+    choice = declared.choose_detector(scores, config)
+    assert sorted(choice.ranking["candidate"]) == ["coarse_1f",
+                                                   "trailing_mean(coarse_1f, 10 frames)"]
+    row = choice.ranking.filter(pl.col("candidate") == "coarse_1f").row(0, named=True)
+    expert = scores["is_expert"].to_numpy()
+    for category in CATEGORY_NAMES:
+        positive = scores[category].to_numpy() & ~expert
+        keep = positive | expert
+        assert row[category] == pytest.approx(
+            roc_auc_score(positive[keep], scores["coarse_1f"].to_numpy()[keep]), abs=1e-12)
 
 
 def test_halves_without_both_classes_are_refused(held_out):

@@ -168,7 +168,7 @@ def _declared_asset(source: str, stages: Stages, paper_table_path: str) -> dg.As
         halves = declared.validation_halves(held_out, config)
         validation = held_out.filter(pl.Series(halves == "validation"))
         test = held_out.filter(pl.Series(halves == "test"))
-        choice = declared.choose_detector(validation)
+        choice = declared.choose_detector(validation, config)
         targets = declared.column_targets(_paper_table(paper_table_path),
                                           published_metric_table.collect())
         report = declared.declared_report(test, choice, targets, stages.intervals)

@@ -236,7 +236,7 @@ class BootstrapConfig:
 class DeclaredConfig:
     """How the one declared detector is chosen and reported (:mod:`r3_ops.learning.declared`)."""
 
-    version: str = "1"
+    version: str = "2"
     validation_fraction: float = 0.5
     """Share of each partition key's held-out units (expert blocks, abnormal scenarios) that
     go to validation, rounded down, so a key with one unit gives it to test; the rest is test.
@@ -245,11 +245,23 @@ class DeclaredConfig:
     """Seed of the validation/test permutations (one generator per partition key)."""
     protocol: str = "blocked"
     """The protocol whose held-out frames are cut in two (issue 14: the blocked protocol)."""
+    max_fused: int = 3
+    """Candidates fuse up to this many score columns (rank fusion; one: the score itself). The
+    paper fuses two (epistemic and reconstruction); three let a prediction score, an uncertainty
+    score and a density score meet, one for each kind of hazard."""
+    windows: tuple[int, ...] = (1, 10, 20, 40)
+    """Trailing windows (frames, 10 Hz) a candidate's score is averaged over: none, 1, 2 and
+    4 s. Every candidate is tried at each; the longest is about the length of an abnormal event
+    (the release's abnormal scenarios have 26 scored frames at the median, 46 at the 75th
+    percentile), so the alarm's memory stays as long as what it is meant to flag."""
 
     def __post_init__(self) -> None:
         if not 0.0 < self.validation_fraction < 1.0:
             raise ValueError(f"DeclaredConfig: validation_fraction {self.validation_fraction}; "
                              f"expected in (0, 1)")
+        if self.max_fused < 1 or not self.windows or min(self.windows) < 1:
+            raise ValueError(f"DeclaredConfig: max_fused {self.max_fused} and windows "
+                             f"{self.windows} must be at least 1 (and windows not empty)")
         if self.protocol not in ("blocked", "paper"):
             raise ValueError(f"DeclaredConfig: protocol {self.protocol!r}; expected 'blocked' or "
                              f"'paper'")

@@ -19,14 +19,21 @@ A key with a single unit gives it to test. Validation and test therefore share n
 abnormal scenario; the models never saw either (their training blocks and guard frames are
 outside the held-out set).
 
-**Candidates** (:func:`candidate_scores`): every score column of the scores table, and the rank
-fusion (:func:`r3_ops.learning.uncertainty.rank_fusion`, the mean of the two scores' normalised
-ranks over the frames being scored, no labels) of every pair of them: the paper recommends
-fusing epistemic uncertainty with reconstruction, and a pair is the smallest fixed fusion.
+**Candidates** (:func:`candidates`, :class:`CandidateScores`): every score column of the scores
+table and the rank fusion (the mean of the scores' normalised ranks over the frames being scored,
+no labels; :func:`r3_ops.learning.uncertainty.rank_fusion`) of every two and every three of them
+(``DeclaredConfig.max_fused``): the paper recommends fusing epistemic uncertainty with
+reconstruction, and three let a prediction score, an uncertainty score and a density score meet.
+Each is tried as it is and averaged over a trailing window of 10, 20 and 40 frames (1, 2 and 4 s;
+``DeclaredConfig.windows``, :class:`r3_ops.learning.uncertainty.TrailingWindows`): a frame's
+value is the mean over it and the scored frames just before it of its scenario, never a later
+frame, so the detector stays one that could run on the car. The release labels whole scenarios, and a
+score that is noisy from frame to frame flags more of an abnormal scenario once averaged; the
+longest window is about as long as an abnormal scenario (26 scored frames at the median).
 
 **Choice** (:func:`choose_detector`): the candidate with the highest mean validation AUROC over
-the categories that have validation positives (ties: the first in candidate order, single scores
-before fusions). **Report** (:func:`declared_report`): the chosen candidate on the test half,
+the categories that have validation positives (ties: the first in candidate order: shorter
+windows, then fewer scores). **Report** (:func:`declared_report`): the chosen candidate on the test half,
 with the scenario-level bootstrap intervals of :mod:`r3_ops.learning.bootstrap`, beside the
 paper's best per column (Table III), the published variant's best per column on this release,
 their maximum (the target) and, for context only, the best candidate per column picked on the
@@ -40,7 +47,7 @@ import itertools
 import math
 import textwrap
 import zlib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,10 +56,10 @@ import polars as pl
 from r3_ops.config.learning import BootstrapConfig, DeclaredConfig
 from r3_ops.core.categories import CATEGORY_NAMES
 from r3_ops.learning.metrics import category_label, score_column_names
-from r3_ops.learning.uncertainty import rank_fusion
+from r3_ops.learning.uncertainty import TrailingWindows, rank_fusion
 
-__all__ = ["DeclaredConfig", "Choice", "validation_halves", "candidate_scores",
-           "choose_detector", "column_targets", "declared_report", "report_markdown",
+__all__ = ["DeclaredConfig", "Candidate", "CandidateScores", "Choice", "validation_halves",
+           "candidates", "choose_detector", "column_targets", "declared_report", "report_markdown",
            "report_png"]
 
 HALVES: tuple[str, ...] = ("validation", "test")
@@ -87,60 +94,121 @@ def validation_halves(frames: pl.DataFrame, config: DeclaredConfig = DeclaredCon
     return np.array(["validation" if p in chosen else "test" for p in pairs], dtype=object)
 
 
-def candidate_scores(scores: pl.DataFrame) -> dict[str, np.ndarray]:
-    """Every score column of ``scores`` and the rank fusion of every pair of them (named
-    ``rank_fusion(a, b)``), over the rows of ``scores``; single scores first, in table order."""
-    columns = score_column_names(scores)
+@dataclass(frozen=True)
+class Candidate:
+    """One candidate detector: the score columns it fuses (one: the score itself; more: their
+    rank fusion) and the trailing window (frames; 1: none) its values are averaged over."""
+
+    columns: tuple[str, ...]
+    window: int = 1
+
+    @property
+    def name(self) -> str:
+        inner = (self.columns[0] if len(self.columns) == 1
+                 else f"rank_fusion({', '.join(self.columns)})")
+        return inner if self.window == 1 else f"trailing_mean({inner}, {self.window} frames)"
+
+
+def candidates(columns: Sequence[str], config: DeclaredConfig = DeclaredConfig()
+               ) -> list[Candidate]:
+    """Every combination of 1 to ``config.max_fused`` of ``columns`` (table order) at every
+    window of ``config.windows``; simpler first: shorter windows, then fewer columns."""
     if not columns:
-        raise ValueError("candidate_scores: no score columns named '<score>_<n>f'")
-    values = {c: scores[c].to_numpy().astype(np.float64) for c in columns}
-    for column, array in values.items():
-        if not np.isfinite(array).all():
-            raise ValueError(f"candidate_scores: score column {column!r} has non-finite values")
-    fused = {f"rank_fusion({a}, {b})": rank_fusion(values[a], values[b])
-             for a, b in itertools.combinations(columns, 2)}
-    return {**values, **fused}
+        raise ValueError("candidates: no score columns named '<score>_<n>f'")
+    return [Candidate(tuple(combo), window) for window in sorted(set(config.windows))
+            for k in range(1, min(config.max_fused, len(columns)) + 1)
+            for combo in itertools.combinations(columns, k)]
 
 
-def _aurocs(candidates: Mapping[str, np.ndarray], scores: pl.DataFrame) -> pl.DataFrame:
-    """AUROC of every candidate per category (expert frames negative, the category's abnormal
-    frames positive; null for a category without positives or negatives)."""
-    from sklearn.metrics import roc_auc_score  # seconds to import
+class CandidateScores:
+    """The values of candidates over the rows of one scores table (``scenario``, ``frame`` and
+    the score columns): each column's normalised ranks and the rows' trailing windows are
+    computed once, so thousands of candidates cost one mean and one window each."""
 
+    def __init__(self, scores: pl.DataFrame) -> None:
+        self.columns = score_column_names(scores)
+        if not self.columns:
+            raise ValueError("candidate scores: no score columns named '<score>_<n>f'")
+        self.raw = {c: scores[c].to_numpy().astype(np.float64) for c in self.columns}
+        for column, array in self.raw.items():
+            if not np.isfinite(array).all():
+                raise ValueError(f"candidate scores: score column {column!r} has non-finite "
+                                 f"values")
+        self.ranks = {c: rank_fusion(v) for c, v in self.raw.items()}
+        self.windows = TrailingWindows(scores["scenario"].to_numpy(), scores["frame"].to_numpy())
+
+    def values(self, candidate: Candidate) -> np.ndarray:
+        """The candidate's score per row: the column itself or the mean of the columns'
+        normalised ranks (:func:`r3_ops.learning.uncertainty.rank_fusion`), averaged over each
+        row's trailing window."""
+        unknown = [c for c in candidate.columns if c not in self.raw]
+        if unknown:
+            raise ValueError(f"candidate {candidate.name!r}: the scores lack columns {unknown}")
+        if len(candidate.columns) == 1:
+            fused = self.raw[candidate.columns[0]]
+        else:
+            fused = np.mean([self.ranks[c] for c in candidate.columns], axis=0)
+        return self.windows.mean(fused, candidate.window)
+
+
+def _category_aurocs(values: np.ndarray, expert: np.ndarray,
+                     positives: Mapping[str, np.ndarray]) -> dict[str, float | None]:
+    """AUROC per category: the share of (positive, expert) pairs the positive wins, ties
+    counting a half (Mann-Whitney; equal to ``sklearn.metrics.roc_auc_score``); None without
+    positives or negatives."""
+    negatives = np.sort(values[expert])
+    below = np.searchsorted(negatives, values, side="left")
+    wins = below + 0.5 * (np.searchsorted(negatives, values, side="right") - below)
+    result: dict[str, float | None] = {}
+    for category, positive in positives.items():
+        n_positive = int(positive.sum())
+        result[category] = (float(wins[positive].sum() / (n_positive * len(negatives)))
+                            if n_positive and len(negatives) else None)
+    return result
+
+
+def _ranking_table(scores: pl.DataFrame, config: DeclaredConfig) -> tuple[pl.DataFrame,
+                                                                           list[Candidate]]:
+    """AUROC of every candidate per category on ``scores`` (expert frames negative, the
+    category's abnormal frames positive) with their mean, in candidate order."""
+    table = CandidateScores(scores)
+    listed = candidates(table.columns, config)
     expert = scores["is_expert"].to_numpy()
-    rows = []
-    for name, values in candidates.items():
-        row: dict[str, object] = {"candidate": name}
-        for category in CATEGORY_NAMES:
-            positive = scores[category].to_numpy() & ~expert
-            keep = positive | expert
-            row[category] = (float(roc_auc_score(positive[keep], values[keep]))
-                             if positive.any() and expert.any() else None)
-        rows.append(row)
+    positives = {c: scores[c].to_numpy() & ~expert for c in CATEGORY_NAMES}
+    rows = [{"candidate": c.name, **_category_aurocs(table.values(c), expert, positives)}
+            for c in listed]
     schema = {"candidate": pl.String, **{c: pl.Float64 for c in CATEGORY_NAMES}}
-    table = pl.DataFrame(rows, schema=schema)
-    return table.with_columns(mean_auroc=pl.mean_horizontal(*CATEGORY_NAMES))
+    ranking = pl.DataFrame(rows, schema=schema)
+    return ranking.with_columns(mean_auroc=pl.mean_horizontal(*CATEGORY_NAMES)), listed
 
 
 @dataclass(frozen=True)
 class Choice:
-    """The declared detector: its candidate name and the validation ranking of every candidate
-    (``candidate``, AUROC per category, ``mean_auroc``; best first)."""
+    """The declared detector: the candidate, the configuration its candidates came from, and
+    the validation ranking of every candidate (``candidate``, AUROC per category,
+    ``mean_auroc``; best first)."""
 
-    name: str
+    candidate: Candidate
     ranking: pl.DataFrame
+    config: DeclaredConfig = DeclaredConfig()
+
+    @property
+    def name(self) -> str:
+        return self.candidate.name
 
 
-def choose_detector(validation: pl.DataFrame) -> Choice:
+def choose_detector(validation: pl.DataFrame, config: DeclaredConfig = DeclaredConfig()
+                    ) -> Choice:
     """The candidate with the highest mean AUROC over the categories on ``validation`` (a scores
-    table holding the validation half only)."""
+    table holding the validation half only); ties: the first in candidate order."""
     _require_classes(validation, "validation")
-    table = _aurocs(candidate_scores(validation), validation)
+    table, listed = _ranking_table(validation, config)
     if table["mean_auroc"].null_count() == len(table):
         raise ValueError("choose_detector: no category has validation positives")
     ranking = table.with_row_index("order").sort(["mean_auroc", "order"],
-                                                 descending=[True, False]).drop("order")
-    return Choice(name=ranking["candidate"][0], ranking=ranking)
+                                                 descending=[True, False])
+    chosen = listed[int(ranking["order"][0])]
+    return Choice(candidate=chosen, ranking=ranking.drop("order"), config=config)
 
 
 def column_targets(paper: Mapping, published_table: pl.DataFrame) -> pl.DataFrame:
@@ -174,15 +242,11 @@ def declared_report(test: pl.DataFrame, choice: Choice, targets: pl.DataFrame,
     from r3_ops.learning import bootstrap
 
     _require_classes(test, "test")
-    candidates = candidate_scores(test)
-    if choice.name not in candidates:
-        raise ValueError(f"declared_report: the chosen candidate {choice.name!r} cannot be "
-                         f"computed from the test scores' columns")
     column = "declared"
     table = test.select("scenario", "partition_key", "is_expert", *CATEGORY_NAMES).with_columns(
-        pl.Series(column, candidates[choice.name], dtype=pl.Float64))
+        pl.Series(column, CandidateScores(test).values(choice.candidate), dtype=pl.Float64))
     cells = bootstrap.bootstrap_cells(table, [column], config).drop("score_column")
-    on_test = _aurocs(candidates, test)
+    on_test, _ = _ranking_table(test, choice.config)
     best = []
     for category in CATEGORY_NAMES:
         values = on_test[category]
@@ -312,7 +376,7 @@ def report_png(report: pl.DataFrame, title: str) -> bytes:
     axis.axhline(0.5, color="0.7", linewidth=0.8)
     axis.grid(alpha=0.3, axis="y")
     axis.legend(fontsize=8, loc="lower left")
-    axis.set_title(title, fontsize=10)
+    axis.set_title("\n".join(textwrap.wrap(title, 110)), fontsize=10)
     figure.tight_layout()
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=100)

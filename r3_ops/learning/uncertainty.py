@@ -1,5 +1,5 @@
 """Uncertainty and novelty formulas: MDN epistemic / aleatoric / pi-entropy, ensemble spread,
-reconstruction error, rank fusion. Arrays in, float64 arrays out; definitions in
+reconstruction error, rank fusion, trailing means over frames. Arrays in, float64 arrays out; definitions in
 :mod:`r3_ops.learning.scores`' docstring (REFERENCE §7 and §8).
 """
 
@@ -65,3 +65,61 @@ def rank_fusion(*scores: np.ndarray) -> np.ndarray:
     if any(len(s) != n for s in scores):
         raise ValueError(f"rank_fusion: scores of different lengths {[len(s) for s in scores]}")
     return np.mean([rankdata(s, method="average") / n for s in scores], axis=0)
+
+
+class TrailingWindows:
+    """Trailing windows over scored frames, for averaging a score over the last frames.
+
+    A row's window holds the row and the rows just before it in time: the same ``scenario``,
+    consecutive ``frame`` numbers (10 Hz in the release), at most ``window`` rows. A frame whose
+    predecessor is not among the rows (the first scored frame of a scenario or block, a frame
+    after a gap) starts a new run, so no window reaches across scenarios, blocks or gaps, and the
+    first frames of a run average what there is. Causal: no row reads a later frame.
+    """
+
+    def __init__(self, scenario: np.ndarray, frame: np.ndarray) -> None:
+        names, codes = np.unique(np.asarray(scenario, dtype=object), return_inverse=True)
+        frame = np.asarray(frame, dtype=np.int64)
+        if len(codes) != len(frame):
+            raise ValueError(f"TrailingWindows: {len(codes)} scenarios and {len(frame)} frames")
+        self.order = np.lexsort((frame, codes))
+        code, number = codes[self.order], frame[self.order]
+        repeated = (code[1:] == code[:-1]) & (number[1:] == number[:-1])
+        if repeated.any():
+            i = int(np.flatnonzero(repeated)[0])
+            raise ValueError(f"TrailingWindows: frame {int(number[i])} of scenario "
+                             f"{names[code[i]]!r} appears twice")
+        new_run = np.ones(len(code), dtype=bool)
+        new_run[1:] = (code[1:] != code[:-1]) | (number[1:] != number[:-1] + 1)
+        position = np.arange(len(code))
+        self.run_start = np.maximum.accumulate(np.where(new_run, position, 0))
+        """Per sorted position: the sorted position of its run's first row."""
+
+    def mean(self, values: np.ndarray, window: int) -> np.ndarray:
+        """Mean of ``values`` (one per row, in the rows' order) over each row's window of at most
+        ``window`` rows; ``window`` 1 returns the values as float64."""
+        if window < 1:
+            raise ValueError(f"TrailingWindows.mean: window {window}; expected at least 1")
+        values = np.asarray(values, dtype=np.float64)
+        if len(values) != len(self.order):
+            raise ValueError(f"TrailingWindows.mean: {len(values)} values for "
+                             f"{len(self.order)} rows")
+        if window == 1:
+            return values.copy()
+        ordered = values[self.order]
+        total, count = ordered.copy(), np.ones(len(ordered))
+        back = np.arange(len(ordered)) - self.run_start         # rows before it in its run
+        for lag in range(1, min(window, len(ordered))):         # summed lag by lag, not by a
+            inside = back[lag:] >= lag                          # running sum, so a row's mean
+            total[lag:] += np.where(inside, ordered[:-lag], 0.0)  # reads its own run alone
+            count[lag:] += inside
+        result = np.empty_like(values)
+        result[self.order] = total / count
+        return result
+
+
+def trailing_mean(values: np.ndarray, scenario: np.ndarray, frame: np.ndarray,
+                  window: int) -> np.ndarray:
+    """Each row's score averaged over its trailing window of at most ``window`` frames
+    (:class:`TrailingWindows`)."""
+    return TrailingWindows(scenario, frame).mean(values, window)
