@@ -12,6 +12,7 @@ import pytest
 
 from r3_assets.runtime import drive_out as command
 from r3_ops.learning import drive_out, features as feature_stage
+from r3_ops.learning.scores import score_columns
 from r3_ops.sources.release import open_release
 
 
@@ -59,7 +60,7 @@ def test_r3_drive_out_writes_the_fold_tables(release_archive, tmp_path):
     assert manifest["drives"] == [drive] and manifest["config"]["epochs"] == 1
     cells = pl.read_csv(out / "drive_out_cells.csv")
     assert set(cells["drive"]) == {drive}
-    assert cells.height == 15 * 8                      # score columns x categories
+    assert cells.height == len(score_columns()) * 8     # score columns x categories
     assert cells["auroc"].is_between(0, 1).all()
     summary = pl.read_csv(out / "drive_out_summary.csv")
     assert (summary["folds"] == 1).all()

@@ -82,6 +82,25 @@ def test_ensemble_disagreement_is_the_spread_of_member_means() -> None:
     assert uncertainty.ensemble_disagreement(agreeing)[0] == pytest.approx(0.0)
 
 
+def test_ensemble_mixture_scores_average_each_members_own_scores() -> None:
+    rng = np.random.default_rng(4)
+    pi = rng.dirichlet(np.ones(3), size=(5, 7))                     # 5 members, 7 frames, K = 3
+    mu = rng.normal(size=(5, 7, 3, 2))
+    variance = rng.uniform(0.01, 1.0, size=(5, 7, 3, 2))
+    for baseline in (False, True):
+        averaged = uncertainty.ensemble_mixture_scores(pi, mu, variance, baseline)
+        members = [uncertainty.mixture_scores(pi[m], mu[m], variance[m], baseline) for m in range(5)]
+        for name in ("epistemic", "aleatoric", "pi_entropy"):
+            expected = np.mean([m[f"mdn_{name}"] for m in members], axis=0)
+            np.testing.assert_allclose(averaged[f"ensemble_{name}"], expected, rtol=1e-12)
+    # one member alone: its own scores
+    single = uncertainty.ensemble_mixture_scores(pi[:1], mu[:1], variance[:1])
+    np.testing.assert_allclose(single["ensemble_aleatoric"],
+                               uncertainty.mixture_scores(pi[0], mu[0], variance[0])["mdn_aleatoric"])
+    with pytest.raises(ValueError, match="expected \\(M, n, K\\)"):
+        uncertainty.ensemble_mixture_scores(pi[0], mu[0], variance[0])
+
+
 def test_rank_fusion_is_the_mean_of_normalised_ranks() -> None:
     first = np.array([10.0, 0.0, 5.0, 7.0])
     second = np.array([0.1, 0.4, 0.2, 0.3])
@@ -100,7 +119,7 @@ def test_out_of_distribution_inputs_get_higher_epistemic_reconstruction_and_clas
         outside_scores = trained.score_inputs(n_frames, outside)
         labels = np.r_[np.zeros(300), np.ones(300)]
         for name in ("mdn_epistemic", "vae_reconstruction", "ensemble_disagreement",
-                     "isolation_forest", "knn_distance"):
+                     "ensemble_epistemic", "isolation_forest", "knn_distance"):
             auroc = roc_auc_score(labels, np.r_[inside_scores[name], outside_scores[name]])
             assert auroc > 0.95, (n_frames, name, auroc)
             assert np.median(outside_scores[name]) > np.median(inside_scores[name]), (n_frames, name)

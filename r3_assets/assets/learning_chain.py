@@ -20,6 +20,7 @@ from r3_ops.config.learning import BootstrapConfig
 from r3_ops.learning import features
 from r3_ops.learning import metrics
 from r3_ops.learning import nuisance
+from r3_ops.learning.uncertainty import SCORE_NAMES
 
 PROTOCOLS = features.PROTOCOLS
 
@@ -93,7 +94,8 @@ def build_learning_assets(source: str, stages: Stages) -> list:
         })
 
     @dg.asset(key=[source, "scores"], group_name=source, kinds={"parquet"},
-              code_version=code_version(training, features_config(source, stages)),
+              code_version=code_version(training, features_config(source, stages),
+                                        extra="scores:" + ",".join(SCORE_NAMES)),
               ins={"models": dg.AssetIn([source, "models"]),
                    "features": dg.AssetIn([source, "features"])},
               description="Anomaly scores of every test frame, per protocol.")

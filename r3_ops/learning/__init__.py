@@ -11,7 +11,7 @@
   ``gemm`` and the vector exponential and logarithm they call (torch's MKL);
   :mod:`~r3_ops.learning.adam_kernel`: ``adam_step``.
 - :mod:`~r3_ops.learning.uncertainty`: ``mixture_scores``, ``ensemble_disagreement``,
-  ``reconstruction_error``, ``rank_fusion``.
+  ``ensemble_mixture_scores``, ``reconstruction_error``, ``rank_fusion``, ``trailing_mean``.
 - :mod:`~r3_ops.learning.scores`: ``score_frames`` (every score of the test frames).
 - :mod:`~r3_ops.learning.metrics`: ``metric_table``, ``format_table``;
   :mod:`~r3_ops.learning.bootstrap`: ``bootstrap_cells`` (scenario-level intervals),

@@ -633,9 +633,11 @@ class ModelSet:
                 batch["vae_reconstruction"] = uncertainty.reconstruction_error(
                     chunk.numpy(), vae.reconstruct(chunk).numpy())
                 members = chunk.unsqueeze(0).expand(ensemble.head.weight.shape[0], -1, -1)
-                pi_e, mu_e, _ = ensemble(members.contiguous())
-                means = (pi_e.double().unsqueeze(-1) * mu_e.double()).sum(dim=2)
+                pi_e, mu_e, variance_e = (t.double() for t in ensemble(members.contiguous()))
+                means = (pi_e.unsqueeze(-1) * mu_e).sum(dim=2)
                 batch["ensemble_disagreement"] = uncertainty.ensemble_disagreement(means.numpy())
+                batch.update(uncertainty.ensemble_mixture_scores(
+                    pi_e.numpy(), mu_e.numpy(), variance_e.numpy(), baseline=self.config.baseline))
                 for key, values in batch.items():
                     parts.setdefault(key, []).append(values)
         result = {key: np.concatenate(values) for key, values in parts.items()}

@@ -18,6 +18,9 @@ Score definitions (``D`` = 2 action dimensions, ``K`` mixture components, normal
 - ``ensemble_disagreement``: five MDNs trained from different seeds (and different minibatch
   orders); each member's predictive mean ``m_i = sum_k pi_ik mu_ik``; the score is the spread of the
   members' means, ``(1/M) sum_i ||m_i - (1/M) sum_l m_l||^2`` (the deep-ensemble epistemic term).
+- ``ensemble_epistemic``, ``ensemble_aleatoric``, ``ensemble_pi_entropy``: the MDN scores above
+  computed for each of the five ensemble members and averaged over them: the same uncertainty,
+  with the noise of one training seed averaged out (deep-ensemble averaging).
 - ``isolation_forest``: ``-IsolationForest.score_samples`` (scikit-learn), fitted on the normalised
   expert training inputs.
 - ``knn_distance``: mean Euclidean distance to the ``k`` nearest normalised expert training inputs

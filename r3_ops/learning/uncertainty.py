@@ -6,11 +6,11 @@ reconstruction error, rank fusion, trailing means over frames. Arrays in, float6
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import rankdata
 
 SCORE_NAMES: tuple[str, ...] = (
     "mdn_epistemic", "mdn_aleatoric", "mdn_pi_entropy", "vae_reconstruction",
-    "ensemble_disagreement", "isolation_forest", "knn_distance",
+    "ensemble_disagreement", "ensemble_epistemic", "ensemble_aleatoric", "ensemble_pi_entropy",
+    "isolation_forest", "knn_distance",
 )
 """Per-model scores, each computed for 1 and 5 frames (columns ``<name>_1f``, ``<name>_5f``)."""
 
@@ -51,6 +51,21 @@ def ensemble_disagreement(member_means: np.ndarray) -> np.ndarray:
     return np.sum((means - centre) ** 2, axis=2).mean(axis=0)
 
 
+def ensemble_mixture_scores(pi: np.ndarray, mu: np.ndarray, variance: np.ndarray,
+                            baseline: bool = False) -> dict[str, np.ndarray]:
+    """Each ensemble member's epistemic, aleatoric and pi-entropy scores
+    (:func:`mixture_scores`), averaged over the members: ``pi`` (M, n, K), ``mu`` and
+    ``variance`` (M, n, K, D). Keys ``ensemble_epistemic``, ``ensemble_aleatoric``,
+    ``ensemble_pi_entropy``, float64 arrays (n,)."""
+    pi = np.asarray(pi)
+    if pi.ndim != 3 or np.shape(mu)[:3] != pi.shape or np.shape(variance) != np.shape(mu):
+        raise ValueError(f"ensemble_mixture_scores: pi {pi.shape}, mu {np.shape(mu)}, variance "
+                         f"{np.shape(variance)}; expected (M, n, K), (M, n, K, D), (M, n, K, D)")
+    members = [mixture_scores(pi[m], mu[m], variance[m], baseline) for m in range(len(pi))]
+    return {name.replace("mdn_", "ensemble_"): np.mean([scores[name] for scores in members], axis=0)
+            for name in ("mdn_epistemic", "mdn_aleatoric", "mdn_pi_entropy")}
+
+
 def reconstruction_error(inputs: np.ndarray, reconstructions: np.ndarray) -> np.ndarray:
     """Mean squared error per row between normalised inputs and reconstructions: (n, d) -> (n,)."""
     difference = np.asarray(inputs, dtype=np.float64) - np.asarray(reconstructions, dtype=np.float64)
@@ -64,6 +79,8 @@ def rank_fusion(*scores: np.ndarray) -> np.ndarray:
     n = len(scores[0])
     if any(len(s) != n for s in scores):
         raise ValueError(f"rank_fusion: scores of different lengths {[len(s) for s in scores]}")
+    from scipy.stats import rankdata  # keeps this module light for the Dagster definitions
+
     return np.mean([rankdata(s, method="average") / n for s in scores], axis=0)
 
 
