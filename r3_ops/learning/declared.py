@@ -27,17 +27,18 @@ reconstruction, and three let a prediction score, an uncertainty score and a den
 Each is tried as it is and averaged over a trailing window of 10, 20 and 40 frames (1, 2 and 4 s;
 ``DeclaredConfig.windows``, :class:`r3_ops.learning.uncertainty.TrailingWindows`): a frame's
 value is the mean over it and the scored frames just before it of its scenario, never a later
-frame, so the detector stays one that could run on the car. The release labels whole scenarios, and a
-score that is noisy from frame to frame flags more of an abnormal scenario once averaged; the
-longest window is about as long as an abnormal scenario (26 scored frames at the median).
+frame, so the detector stays one that could run on the car. The release labels whole
+scenarios, and a score that is noisy from frame to frame flags more of an abnormal scenario once
+averaged; the longest window is about as long as an abnormal scenario (26 scored frames at the
+median).
 
 **Choice** (:func:`choose_detector`): the candidate with the highest mean validation AUROC over
 the categories that have validation positives (ties: the first in candidate order: shorter
-windows, then fewer scores). **Report** (:func:`declared_report`): the chosen candidate on the test half,
-with the scenario-level bootstrap intervals of :mod:`r3_ops.learning.bootstrap`, beside the
-paper's best per column (Table III), the published variant's best per column on this release,
-their maximum (the target) and, for context only, the best candidate per column picked on the
-test half itself.
+windows, then fewer scores). **Report** (:func:`declared_report`): the chosen candidate on the
+test half, with the scenario-level bootstrap intervals of :mod:`r3_ops.learning.bootstrap`,
+beside the paper's best per column (Table III), the published variant's best per column on this
+release, their maximum (the target) and, for context only, the best candidate per column picked
+on the test half itself.
 """
 
 from __future__ import annotations

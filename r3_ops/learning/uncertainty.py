@@ -1,6 +1,7 @@
-"""Uncertainty and novelty formulas: MDN epistemic / aleatoric / pi-entropy, ensemble spread,
-reconstruction error, rank fusion, trailing means over frames. Arrays in, float64 arrays out; definitions in
-:mod:`r3_ops.learning.scores`' docstring (REFERENCE §7 and §8).
+"""Uncertainty and novelty formulas: MDN epistemic / aleatoric / pi-entropy, ensemble spread and
+members' mean uncertainties, reconstruction error, rank fusion, trailing means over frames.
+Arrays in, float64 arrays out; definitions in :mod:`r3_ops.learning.scores`' docstring
+(REFERENCE §7 and §8).
 """
 
 from __future__ import annotations
