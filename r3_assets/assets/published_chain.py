@@ -154,7 +154,8 @@ def _declared_asset(source: str, stages: Stages, paper_table_path: str) -> dg.As
               description="One declared detector (issue 14, part 3): the blocked protocol's "
                           "held-out frames cut into validation and test halves (expert blocks "
                           "and abnormal scenarios disjoint, per partition key); a score or a "
-                          "pairwise rank fusion chosen on validation alone, reported on test "
+                          "rank fusion of two or three, averaged over a trailing 0-4 s, "
+                          "chosen on validation alone, reported on test "
                           "with scenario-level bootstrap intervals against the paper's best per "
                           "column.")
     def declared_detector(context: dg.AssetExecutionContext, scores: pl.LazyFrame,
