@@ -208,7 +208,9 @@ def test_candidate_aurocs_are_scikit_learns_with_ties(held_out):
             roc_auc_score(positive[keep], scores["coarse_1f"].to_numpy()[keep]), abs=1e-12)
 
 
-def test_halves_without_both_classes_are_refused(held_out):
+def test_halves_without_both_classes_or_frame_numbers_are_refused(held_out):
     scores = _with_scores(held_out, seed=0).filter(pl.col("is_expert"))
     with pytest.raises(ValueError, match="validation half needs expert and abnormal frames"):
         declared.choose_detector(scores)
+    with pytest.raises(ValueError, match=r"validation scores lack columns \['frame'\]"):
+        declared.choose_detector(_with_scores(held_out, seed=0).drop("frame"))

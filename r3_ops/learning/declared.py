@@ -385,7 +385,8 @@ def report_png(report: pl.DataFrame, title: str) -> bytes:
 
 
 def _require_classes(scores: pl.DataFrame, half: str) -> None:
-    missing = [c for c in ("scenario", "is_expert", *CATEGORY_NAMES) if c not in scores.columns]
+    missing = [c for c in ("scenario", "frame", "is_expert", *CATEGORY_NAMES)
+               if c not in scores.columns]
     if missing:
         raise ValueError(f"{half} scores lack columns {missing}")
     expert = scores["is_expert"]
