@@ -179,10 +179,10 @@ def test_trailing_windows_stay_in_their_scenario_and_run_and_never_read_later_fr
     assert trailing_mean(values, scenario, frame, 99).tolist() == [10.0, 30.0, 1.0, 2.0, 40.0,
                                                                    1.5, 8.0]
     rng = np.random.default_rng(2)
-    for seed_values in (rng.normal(size=7) for _ in range(3)):   # causal: a later frame moves
-        moved = seed_values.copy()                              # only itself and what follows
-        moved[2] += 5.0                                         # frame a/0
-        changed = windows.mean(moved, 3) != windows.mean(seed_values, 3)
+    for draw in (rng.normal(size=7) for _ in range(3)):
+        moved = draw.copy()
+        moved[2] += 5.0              # frame a/0 moves itself and a/1, a/2 of its run, nothing
+        changed = windows.mean(moved, 3) != windows.mean(draw, 3)    # before it or past the gap
         assert changed.tolist() == [False, False, True, True, False, True, False]
     with pytest.raises(ValueError, match="frame 2 of scenario 'a' appears twice"):
         TrailingWindows(np.array(["a", "a"], dtype=object), np.array([2, 2]))
