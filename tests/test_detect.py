@@ -190,3 +190,26 @@ def test_behind_an_obstacle_the_lowest_visible_height_is_the_first_ray_over_its_
     assert got[0] == pytest.approx(rays[rays >= 0.15].min())
     assert np.isinf(lowest_visible_height(np.array([car]), np.array([sensor]), VLP16_ELEVATIONS_DEG,
                                           np.array([20.0]))[0])  # no ray reaches 20 m up there
+
+
+def test_an_obstacle_between_a_long_vehicle_s_near_and_far_parts_shadows_the_far_part():
+    from r3_ops.perception.detect import _occluder_shadow
+
+    # seen from a 0.6 m sensor at the origin: a 0.9 m median barrier along y = 10 m, and 2 m
+    # behind it a car's side (x -9 to -4.4 m) whose lower part the barrier hides; the barrier
+    # crosses the rays to the car's far end at 12.5 m, beyond the car's nearest range (12.8 m
+    # less the 0.5 m gap: what the shadow was once measured from), but before the points there
+    # (15 m away); and a car on the open right
+    x = np.arange(-20.0, 20.0, 0.05)
+    barrier = np.column_stack([x, np.full_like(x, 10.0), np.full_like(x, 0.9)])
+    side = np.arange(-9.0, -4.4, 0.05)
+    car = np.vstack([np.column_stack([side, np.full_like(side, 12.0), np.full_like(side, z)])
+                     for z in (1.0, 1.3, 1.6)])
+    open_car = car * np.array([1.0, -1.0, 1.0]) - np.array([0.0, 0.0, 0.6])
+    points = np.vstack([barrier, car, open_car])
+    labels = np.repeat([0, 1, 2], [len(barrier), len(car), len(open_car)]).astype(np.int64)
+    ranges = np.hypot(points[:, 0], points[:, 1])
+    shadow = _occluder_shadow(points, points[:, 2], ranges, labels, np.array([1, 2]), DEFAULT)
+    # along every ray the line over the barrier's top reaches 0.6 + 0.3 * 12 / 10 m at the car
+    assert shadow[0] == pytest.approx(0.96, abs=0.02)
+    assert shadow[1] == 0.0  # nothing in front of the other car

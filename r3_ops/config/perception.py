@@ -170,7 +170,7 @@ class VehicleFilter:
     shadow_bin_deg: float = 0.5
     """Azimuth bins of the occlusion shadow test, deg."""
     shadow_gap_m: float = 0.5
-    """Obstacles at least this much nearer than a cluster can shadow its lower part, m."""
+    """Obstacles at least this much nearer than a cluster's return can shadow the cluster there, m."""
     min_observed_m: float = 1.0
     """Shortest acceptable longer extent of the hull itself, m (poles, trunks, bollards)."""
     min_length_m: float = 2.0
@@ -260,7 +260,7 @@ class VehicleFilter:
 class DetectionConfig:
     """The detection stage: all steps' parameters. ``version`` covers the nested configs."""
 
-    version: str = "4"
+    version: str = "5"
     ground: GroundConfig = field(default_factory=GroundConfig)
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
     split: SplitConfig = field(default_factory=SplitConfig)

@@ -27,9 +27,12 @@ these hold (heights are above the local ground estimate of step 1, so slopes do 
   local ground); for a low
   VLP-16 it grows to about 0.5 m at 25 m, so a fixed bottom limit would drop far vehicles. Nearer
   obstacles raise it further: behind a 0.9 m median barrier or a parked car only the upper part
-  of a vehicle is seen. In each ``shadow_bin_deg`` azimuth bin the steepest line from the sensor
-  over the nearer obstacle points gives the shadow height at the cluster's range, minimised over
-  the cluster's bins; the cluster's expected bottom is then where the lowest laser ray passing
+  of a vehicle is seen. For each of the cluster's returns, the steepest line from the sensor over
+  the obstacle points of its ``shadow_bin_deg`` azimuth bin nearer than that return gives the
+  shadow height at the return's range, minimised over the cluster's returns (each return's own
+  range, not the cluster's nearest: a median barrier 2 m in front of an oncoming car crosses the
+  rays to the car's far end beyond the car's nearest range, and still hides its lower part there);
+  the cluster's expected bottom is then where the lowest laser ray passing
   over that shadow hits it (the rings of a low VLP-16 are 0.5 m apart at 21 m, so the first
   return above a 0.7 m barrier's shadow can be 0.3-0.5 m higher than the shadow). Points more than
   ``GroundConfig.max_height_m`` above the ground never reach clustering: for the project's rig
@@ -330,7 +333,7 @@ def _lowest_visible(obstacles: np.ndarray, height: np.ndarray, ranges: np.ndarra
     lowest = lowest_visible_height(near, sensor_height_m, config.elevations_deg, threshold)
     if candidate.size == 0:
         return lowest
-    shadow = _occluder_shadow(obstacles, height, ranges, labels, candidate, near, config)
+    shadow = _occluder_shadow(obstacles, height, ranges, labels, candidate, config)
     over = lowest_visible_height(near, sensor_height_m, config.elevations_deg,
                                  np.maximum(threshold, shadow))
     return np.maximum(lowest, np.where(np.isfinite(over), over, shadow))
@@ -544,7 +547,7 @@ def _put(values: np.ndarray, rows: np.ndarray, replacement: np.ndarray) -> np.nd
 
 
 def _occluder_shadow(points: np.ndarray, height: np.ndarray, ranges: np.ndarray,
-                     labels: np.ndarray, candidate: np.ndarray, near: np.ndarray,
+                     labels: np.ndarray, candidate: np.ndarray,
                      config: DetectionConfig) -> np.ndarray:
     """Lowest height each candidate can be seen at above nearer obstacles (median barriers, cars
     in front), m above ground (``ranges``: each point's horizontal range from the origin, m)."""
@@ -553,7 +556,7 @@ def _occluder_shadow(points: np.ndarray, height: np.ndarray, ranges: np.ndarray,
         points, height, ranges, float(config.origin_xy[0]), float(config.origin_xy[1]),
         config.sensor_z_m, n_bins)
     order = np.argsort(key)  # by bin, then range
-    return _shadow_heights(order, bins, ranges, slopes, labels, sensor_h, near, candidate, n_bins,
+    return _shadow_heights(order, bins, ranges, slopes, labels, sensor_h, candidate, n_bins,
                            config.vehicle.shadow_gap_m)
 
 
@@ -669,9 +672,11 @@ def _above_ceiling(points, point_height, labels, k, xyz, xyz_height, high_mask, 
 
 
 @njit(cache=True)
-def _shadow_heights(order, bins, ranges, slopes, labels, point_sensor_h, near, chosen, n_bins, gap):
+def _shadow_heights(order, bins, ranges, slopes, labels, point_sensor_h, chosen, n_bins, gap):
     """Per chosen cluster: the lowest height above ground it can be seen at behind the obstacle
-    points nearer to the sensor (their shadow), the minimum over the cluster's azimuth bins, m."""
+    points nearer to the sensor (their shadow), m: for each of its points, the line over the
+    steepest obstacle of its azimuth bin at least ``gap`` nearer than the point, evaluated at the
+    point's range; the minimum over its points."""
     n = order.size
     start = np.zeros(n_bins + 1, np.int64)
     for t in range(n):
@@ -697,7 +702,7 @@ def _shadow_heights(order, bins, ranges, slopes, labels, point_sensor_h, near, c
         if q < 0:
             continue
         b = bins[i]
-        limit = near[q] - gap
+        limit = ranges[i] - gap
         lo = start[b]
         hi = start[b + 1]
         # last occluder nearer than the limit
@@ -710,7 +715,7 @@ def _shadow_heights(order, bins, ranges, slopes, labels, point_sensor_h, near, c
                 c = m
         shadow = 0.0
         if a > lo:
-            shadow = max(0.0, point_sensor_h[i] + near[q] * prefix[a - 1])
+            shadow = max(0.0, point_sensor_h[i] + ranges[i] * prefix[a - 1])
         if shadow < out[q]:
             out[q] = shadow
     return out
