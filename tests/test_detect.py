@@ -192,7 +192,7 @@ def test_behind_an_obstacle_the_lowest_visible_height_is_the_first_ray_over_its_
                                           np.array([20.0]))[0])  # no ray reaches 20 m up there
 
 
-def test_an_obstacle_between_a_long_vehicle_s_near_and_far_parts_shadows_the_far_part():
+def test_a_barrier_just_in_front_of_a_vehicle_shadows_its_far_end_too():
     from r3_ops.perception.detect import _occluder_shadow
 
     # seen from a 0.6 m sensor at the origin: a 0.9 m median barrier along y = 10 m, and 2 m

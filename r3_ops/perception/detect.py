@@ -28,11 +28,13 @@ these hold (heights are above the local ground estimate of step 1, so slopes do 
   VLP-16 it grows to about 0.5 m at 25 m, so a fixed bottom limit would drop far vehicles. Nearer
   obstacles raise it further: behind a 0.9 m median barrier or a parked car only the upper part
   of a vehicle is seen. For each of the cluster's returns, the steepest line from the sensor over
-  the obstacle points of its ``shadow_bin_deg`` azimuth bin nearer than that return gives the
-  shadow height at the return's range, minimised over the cluster's returns (each return's own
-  range, not the cluster's nearest: a median barrier 2 m in front of an oncoming car crosses the
-  rays to the car's far end beyond the car's nearest range, and still hides its lower part there);
-  the cluster's expected bottom is then where the lowest laser ray passing
+  the obstacle points of its ``shadow_bin_deg`` azimuth bin at least ``shadow_gap_m`` nearer than
+  that return gives the shadow height at the return's own range; the cluster's shadow is the
+  lowest over its returns. Each return counts at its own range, not the cluster's nearest: a
+  median barrier 2 m in front of an oncoming car crosses the rays to the car's far end beyond
+  the car's nearest range and still hides its lower part there. (The cluster's own nearer
+  returns shadow its farther ones too, but never its nearest, so the lowest is what its near
+  side shows.) The cluster's expected bottom is then where the lowest laser ray passing
   over that shadow hits it (the rings of a low VLP-16 are 0.5 m apart at 21 m, so the first
   return above a 0.7 m barrier's shadow can be 0.3-0.5 m higher than the shadow). Points more than
   ``GroundConfig.max_height_m`` above the ground never reach clustering: for the project's rig
