@@ -173,7 +173,8 @@ def _ranking_table(scores: pl.DataFrame, config: DeclaredConfig,
     """AUROC of every candidate per category on ``scores`` (expert frames negative, the
     category's abnormal frames positive) with their mean, in candidate order; ``table``: the
     candidates' values over ``scores`` if already built."""
-    table = table or CandidateScores(scores)
+    if table is None:
+        table = CandidateScores(scores)
     listed = candidates(table.columns, config)
     expert = scores["is_expert"].to_numpy()
     positives = {c: scores[c].to_numpy() & ~expert for c in CATEGORY_NAMES}
@@ -245,11 +246,11 @@ def declared_report(test: pl.DataFrame, choice: Choice, targets: pl.DataFrame,
 
     _require_classes(test, "test")
     column = "declared"
-    values = CandidateScores(test)
+    candidate_values = CandidateScores(test)
     table = test.select("scenario", "partition_key", "is_expert", *CATEGORY_NAMES).with_columns(
-        pl.Series(column, values.values(choice.candidate), dtype=pl.Float64))
+        pl.Series(column, candidate_values.values(choice.candidate), dtype=pl.Float64))
     cells = bootstrap.bootstrap_cells(table, [column], config).drop("score_column")
-    on_test, _ = _ranking_table(test, choice.config, values)
+    on_test, _ = _ranking_table(test, choice.config, candidate_values)
     best = []
     for category in CATEGORY_NAMES:
         values = on_test[category]
